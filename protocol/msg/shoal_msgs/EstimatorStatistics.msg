@@ -1,0 +1,17 @@
+# Counters of one estimator instance, cumulative since it started.
+shoal_msgs/MsgHeader header
+string instance
+uint32 vehicles
+uint64 received
+uint64 decoded
+# Rejected by reason (see docs/protocol.md, "Decoding errors").
+uint64 rejected_key
+uint64 rejected_truncated
+uint64 rejected_encapsulation
+uint64 rejected_oversize
+uint64 rejected_non_finite
+uint64 rejected_invalid
+# Dropped because a worker queue was full (overflow policy) or the message was too late.
+uint64 dropped_overflow
+uint64 dropped_late
+uint32 queue_depth

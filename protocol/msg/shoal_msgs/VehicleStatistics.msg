@@ -1,0 +1,13 @@
+# Per-vehicle estimator counters, cumulative since the vehicle's filters were created.
+shoal_msgs/MsgHeader header
+uint64 messages
+# Measurements applied, rejected by the Mahalanobis gate, or invalid (bad values).
+uint64 accepted
+uint64 gated
+uint64 invalid
+# Measurements older than the filter history (dropped) and late ones applied by re-running.
+uint64 late_dropped
+uint64 late_applied
+# Latency from measurement stamp to estimate publication (ms).
+float64 latency_p50_ms
+float64 latency_p99_ms

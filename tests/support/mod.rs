@@ -1,0 +1,123 @@
+//! Shared helpers of the integration tests: the Python virtual environment and free ports.
+#![allow(dead_code)] // each test binary uses a different subset
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// Root of the repository (where the root Cargo.toml is).
+pub fn repo_root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// The Python interpreter of the interop virtual environment, created on first use from
+/// `tests/python/requirements.txt` and kept in a cache directory (`$SHOAL_PY_CACHE`, else
+/// `$XDG_CACHE_HOME/shoal`, else `~/.cache/shoal`) keyed by a hash of that file, so runs and
+/// test binaries share it. Creation is serialised with a file lock.
+pub fn python() -> PathBuf {
+    venv_python("requirements.txt")
+}
+
+fn cache_dir() -> PathBuf {
+    if let Some(dir) = std::env::var_os("SHOAL_PY_CACHE") {
+        return PathBuf::from(dir);
+    }
+    if let Some(dir) = std::env::var_os("XDG_CACHE_HOME") {
+        return PathBuf::from(dir).join("shoal");
+    }
+    let home = std::env::var_os("HOME").expect("HOME is set");
+    PathBuf::from(home).join(".cache").join("shoal")
+}
+
+fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ u64::from(*b)).wrapping_mul(0x0100_0000_01b3)
+    })
+}
+
+/// Creates (once) and returns the interpreter of a venv built from `tests/python/<requirements>`.
+pub fn venv_python(requirements: &str) -> PathBuf {
+    let req_path = repo_root().join("tests").join("python").join(requirements);
+    let req = std::fs::read(&req_path).expect("requirements file exists");
+    let stem = requirements.trim_end_matches(".txt");
+    let dir = cache_dir();
+    std::fs::create_dir_all(&dir).expect("create python cache dir");
+    let venv = dir.join(format!("venv-{stem}-{:016x}", fnv1a(&req)));
+    let python = venv.join("bin").join("python");
+    let ready = venv.join(".shoal-ready");
+    if ready.exists() {
+        return python;
+    }
+    let lock = std::fs::File::create(dir.join(format!("{stem}.lock"))).expect("create lock file");
+    lock.lock().expect("lock python cache");
+    if !ready.exists() {
+        let _ = std::fs::remove_dir_all(&venv);
+        let base = std::env::var("SHOAL_PYTHON3").unwrap_or_else(|_| "python3".to_owned());
+        run(
+            Command::new(&base).args(["-m", "venv"]).arg(&venv),
+            "create venv",
+        );
+        run(
+            Command::new(&python)
+                .args([
+                    "-m",
+                    "pip",
+                    "install",
+                    "--quiet",
+                    "--disable-pip-version-check",
+                    "-r",
+                ])
+                .arg(&req_path),
+            "pip install",
+        );
+        std::fs::write(&ready, b"ok\n").expect("mark venv ready");
+    }
+    python
+}
+
+fn run(cmd: &mut Command, what: &str) {
+    let out = cmd
+        .output()
+        .unwrap_or_else(|e| panic!("{what}: cannot start: {e}"));
+    assert!(
+        out.status.success(),
+        "{what} failed ({}):\n{}\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// Runs a Python script from `tests/python/` (or any path) with the interop venv; returns
+/// stdout, panicking with both streams on failure.
+pub fn run_python(script: &Path, args: &[&str]) -> String {
+    let out = Command::new(python())
+        .arg(script)
+        .args(args)
+        .output()
+        .expect("start python");
+    assert!(
+        out.status.success(),
+        "{} failed ({}):\nstdout:\n{}\nstderr:\n{}",
+        script.display(),
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).expect("utf-8 output")
+}
+
+/// A TCP port on 127.0.0.1 that was free a moment ago.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("bind an ephemeral port")
+}
+
+/// A fresh temporary directory under the target dir, removed by the caller if wanted.
+pub fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("shoal-test-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("create temp dir");
+    dir
+}
