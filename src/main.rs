@@ -8,13 +8,15 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod agents_cmd;
 mod schema_cmd;
+mod sim_args;
+mod sim_cmd;
+mod zenoh_args;
 
 /// The subcommands that later work adds, shown in `--help` so that users see the plan.
 const PLAN: &str = "\
 Planned subcommands (not yet available):
-  sim        simulate vehicles offline and write telemetry + ground truth to MCAP
-  agents     run simulated vehicles that publish telemetry over Zenoh
   estimator  the fleet estimator service (EKF per vehicle, MCAP logging)
   demo       one-command demo: 6 vehicles, estimator, summary table
   replay     re-run the estimator on a logged MCAP with other models or settings
@@ -43,13 +45,21 @@ struct Cli {
 enum Command {
     /// Print the ROS 2 message definitions (MCAP `ros2msg` schemas) of the protocol.
     Schema(schema_cmd::SchemaArgs),
+    /// Simulate vehicles offline, as fast as possible, and write telemetry and ground truth
+    /// to MCAP.
+    Sim(sim_cmd::SimArgs),
+    /// Run simulated vehicles that publish telemetry (and ground truth) over Zenoh.
+    Agents(agents_cmd::AgentsArgs),
 }
 
 fn init_tracing(filter: Option<&str>) {
     use tracing_subscriber::EnvFilter;
     let filter = match filter {
         Some(f) => EnvFilter::new(f),
-        None => EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info")),
+        // Zenoh logs every session open at info; keep its warnings only unless asked.
+        None => {
+            EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info,zenoh=warn"))
+        }
     };
     tracing_subscriber::fmt()
         .with_env_filter(filter)
@@ -62,6 +72,8 @@ fn main() -> ExitCode {
     init_tracing(cli.log.as_deref());
     let result = match cli.command {
         Command::Schema(args) => schema_cmd::run(&args),
+        Command::Sim(args) => sim_cmd::run(&args),
+        Command::Agents(args) => agents_cmd::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -2,6 +2,7 @@
 
 mod current;
 mod dynamics;
+mod fleet;
 mod guidance;
 mod rng;
 mod sensors;
@@ -10,6 +11,10 @@ mod truth;
 
 pub use current::{CurrentConfig, CurrentConfigError, WaterCurrent};
 pub use dynamics::{DynamicsError, FossenModel, RigidBodyState, SimulatedVehicle, SixDofSimulator};
+pub use fleet::{
+    Emitted, FLEET_SPACING_M, FleetConfig, FleetSim, SCENARIO_DEPTH_M, SimError, SimEvent,
+    VehicleSpec, layout_fleet, scenario_depth_m,
+};
 pub use guidance::{
     BodyRates, Controller, ControllerConfig, Course, CourseError, CourseOptions, CourseSpec,
     DEFAULT_COURSE_SPEED_MPS, DEFAULT_START_DEPTH_M, Guidance, GuidanceConfig,

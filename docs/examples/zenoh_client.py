@@ -122,7 +122,8 @@ def main():
             received.append((str(sample.key_expr), decode_imu(sample.payload.to_bytes())))
 
     subscriber = session.declare_subscriber(listen_key, on_sample)
-    publisher = session.declare_publisher(own_key)  # default congestion control: Block
+    # Telemetry must not be dropped under load: block instead (Zenoh defaults to DROP for puts).
+    publisher = session.declare_publisher(own_key, congestion_control=zenoh.CongestionControl.BLOCK)
     deadline = time.monotonic() + args.timeout
     seq, after = 0, 0
     # Publish at 10 Hz until a sample from the other side has arrived, then three more, so

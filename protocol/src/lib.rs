@@ -24,6 +24,8 @@
 
 mod codec;
 pub mod keys;
+#[cfg(feature = "mcap")]
+mod mcap_log;
 mod messages;
 mod schema;
 mod telemetry;
@@ -34,6 +36,8 @@ pub use codec::{
     ValidationError, decode, encode, encode_into,
 };
 pub use keys::{Id, KeyError, TelemetryKind};
+#[cfg(feature = "mcap")]
+pub use mcap_log::{LogError, LogOptions, McapLog};
 pub use messages::{
     CoefficientStatus, Coefficients, Covariance6, Depth, Dvl, Estimate, EstimatorStatistics,
     FixSource, GroundTruth, Header, Heading, Imu, MAX_COEFFICIENTS, MAX_PATH_POINTS,
@@ -41,13 +45,15 @@ pub use messages::{
     PositionFix, Quaternion, ReferencePath, ThrusterState, Time, Twist, TwistWithCovariance,
     Vector3, VehicleStatistics,
 };
-pub use schema::{MSG_DEFINITIONS, msg_definition, referenced_types, ros2_type_name, schema_text};
+pub use schema::{
+    MSG_DEFINITIONS, msg_definition, referenced_types, ros2_type_name, schema_text, schema_text_for,
+};
 pub use telemetry::Telemetry;
 
 // --- vehicle description re-exports (owned by the vehicle module) ---
 pub use vehicle::{
-    AcousticFixConfig, DvlConfig, GpsConfig, HeadingConfig, HydroCoefficients, ImuConfig,
-    MAX_SENSOR_RATE_HZ, MAX_THRUSTER_UNITS, PressureConfig, RigidBody, SensorSuite, ThrusterSet,
-    ThrusterStateConfig, ThrusterUnit, VehicleDescription, VehicleError,
+    AcousticFixConfig, BUILTIN_VEHICLES, DvlConfig, GpsConfig, HeadingConfig, HydroCoefficients,
+    ImuConfig, MAX_SENSOR_RATE_HZ, MAX_THRUSTER_UNITS, PressureConfig, RigidBody, SensorSuite,
+    ThrusterSet, ThrusterStateConfig, ThrusterUnit, VehicleDescription, VehicleError,
 };
 // --- end vehicle re-exports ---

@@ -75,6 +75,12 @@ pub fn referenced_types(text: &str) -> Vec<&str> {
 
 /// The full `ros2msg` schema text of `M`, computed once per type and cached.
 pub fn schema_text<M: Message>() -> &'static str {
+    schema_text_for(M::MSG_PATH)
+        .expect("every Message type has a .msg file in MSG_DEFINITIONS (checked by a test)")
+}
+
+/// The full `ros2msg` schema text of `package/Name`, if it is one of ours.
+pub fn schema_text_for(msg_path: &str) -> Option<&'static str> {
     static CACHE: OnceLock<HashMap<&'static str, String>> = OnceLock::new();
     let cache = CACHE.get_or_init(|| {
         MSG_DEFINITIONS
@@ -82,10 +88,7 @@ pub fn schema_text<M: Message>() -> &'static str {
             .map(|(path, _)| (*path, build_schema(path)))
             .collect()
     });
-    cache
-        .get(M::MSG_PATH)
-        .map(String::as_str)
-        .expect("every Message type has a .msg file in MSG_DEFINITIONS (checked by a test)")
+    cache.get(msg_path).map(String::as_str)
 }
 
 fn build_schema(msg_path: &str) -> String {

@@ -166,7 +166,37 @@ fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
 }
 
+/// The vehicle descriptions shipped in `deploy/vehicles/`, compiled in so that the CLI
+/// works from any directory: (name, TOML text).
+pub const BUILTIN_VEHICLES: &[(&str, &str)] = &[
+    (
+        "rexrov",
+        include_str!("../../../deploy/vehicles/rexrov.toml"),
+    ),
+    (
+        "rexrov-nominal",
+        include_str!("../../../deploy/vehicles/rexrov-nominal.toml"),
+    ),
+];
+
 impl VehicleDescription {
+    /// A shipped description by name (`rexrov`, `rexrov-nominal`), else a file path.
+    pub fn builtin_or_file(name_or_path: &str) -> Result<Self, VehicleError> {
+        match BUILTIN_VEHICLES
+            .iter()
+            .find(|(name, _)| *name == name_or_path)
+        {
+            Some((name, text)) => Self::from_toml_str(text).map_err(|e| match e {
+                VehicleError::Parse { source, .. } => VehicleError::Parse {
+                    origin: format!("built-in {name}"),
+                    source,
+                },
+                other => other,
+            }),
+            None => Self::load(name_or_path),
+        }
+    }
+
     /// Parses and validates a description from TOML text.
     pub fn from_toml_str(text: &str) -> Result<Self, VehicleError> {
         Self::parse(text, "<string>")

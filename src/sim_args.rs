@@ -1,0 +1,65 @@
+//! Arguments shared by the commands that simulate vehicles (`sim`, `agents`).
+
+use anyhow::{Context, Result};
+use shoal_agents::{CourseSpec, CurrentConfig, FleetConfig, SensorPreset, layout_fleet};
+use shoal_protocol::{Id, VehicleDescription};
+
+/// How the simulated fleet looks.
+#[derive(clap::Args, Debug, Clone)]
+pub struct FleetArgs {
+    /// Courses, comma separated, assigned to vehicles in turn: be1, be2, be3, random, or a
+    /// waypoint file (.csv with x,y,depth,speed or .toml).
+    #[arg(long, value_delimiter = ',', default_value = "be1")]
+    pub course: Vec<CourseSpec>,
+
+    /// Sensor scenario: nominal, dvl-outage (20 m deep, acoustic fixes, DVL lost 120-210 s),
+    /// surface-gps.
+    #[arg(long, default_value = "nominal")]
+    pub scenario: SensorPreset,
+
+    /// Number of vehicles (laid out on a 250 m grid).
+    #[arg(long, default_value_t = 1)]
+    pub vehicles: usize,
+
+    /// Fleet id (key segment).
+    #[arg(long, default_value = "sim")]
+    pub fleet: Id,
+
+    /// Vehicle ids are this prefix plus 1, 2, ...
+    #[arg(long, default_value = "rov")]
+    pub id_prefix: String,
+
+    /// Run seed: same seed, same data.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+
+    /// True vehicle: a built-in description (rexrov, rexrov-nominal) or a TOML file.
+    #[arg(long, default_value = "rexrov")]
+    pub vehicle: String,
+
+    /// Mean water current north,east in m/s (default still water).
+    #[arg(long, value_delimiter = ',', num_args = 2, value_names = ["NORTH", "EAST"])]
+    pub current: Option<Vec<f64>>,
+}
+
+impl FleetArgs {
+    /// The simulation configuration these arguments describe.
+    pub fn fleet_config(&self) -> Result<FleetConfig> {
+        let description = VehicleDescription::builtin_or_file(&self.vehicle)
+            .with_context(|| format!("vehicle description {:?}", self.vehicle))?;
+        let vehicles = layout_fleet(&self.id_prefix, self.vehicles, &self.course, self.scenario)?;
+        let mut config = FleetConfig::new(vehicles, self.scenario, self.seed, description);
+        if let Some(c) = &self.current {
+            config.current = CurrentConfig {
+                mean_ned_mps: [c[0], c[1], 0.0],
+                ..CurrentConfig::default()
+            };
+        }
+        Ok(config)
+    }
+
+    /// Course names as given.
+    pub fn course_names(&self) -> Vec<String> {
+        self.course.iter().cloned().map(String::from).collect()
+    }
+}
