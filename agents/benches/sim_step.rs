@@ -1,6 +1,8 @@
-//! Simulator throughput: one RexROV step (thrusters, Gauss-Markov current, RK4 6-DOF) and a
+//! Simulator throughput: one RexROV step (thrusters, Gauss-Markov current, RK4 6-DOF), a
 //! fleet of 1000 vehicles stepped once (the 1000 vehicles at 100 Hz target is 100k
-//! vehicle-steps per second on one core).
+//! vehicle-steps per second on one core), and the complete simulation step of `shoal sim`
+//! and `shoal agents` (physics, guidance and control, every sensor, arrival queue) for a
+//! fleet of 100.
 
 // `criterion_group!` defines an undocumented public function.
 #![allow(missing_docs)]
@@ -9,7 +11,10 @@ use std::hint::black_box;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use nalgebra::{Vector3, Vector6};
-use shoal_agents::{CurrentConfig, SimulatedVehicle, TruthSample, WaterCurrent};
+use shoal_agents::{
+    CourseSpec, CurrentConfig, FleetConfig, FleetSim, SensorPreset, SimulatedVehicle, TruthSample,
+    WaterCurrent, layout_fleet,
+};
 use shoal_protocol::VehicleDescription;
 
 const DT_S: f64 = 0.01;
@@ -63,6 +68,25 @@ fn bench(c: &mut Criterion) {
             for v in &mut fleet {
                 v.step(DT_S);
             }
+        })
+    });
+
+    let courses = [
+        CourseSpec::Be1,
+        CourseSpec::Be2,
+        CourseSpec::Be3,
+        CourseSpec::Random,
+    ];
+    let specs = layout_fleet("rov", 100, &courses, SensorPreset::DvlOutage).expect("layout");
+    let config = FleetConfig::new(specs, SensorPreset::DvlOutage, 1, description.clone());
+    let mut sim = FleetSim::new(&config).expect("valid fleet");
+    let mut out = Vec::new();
+    group.throughput(Throughput::Elements(100));
+    group.bench_function("100_vehicles_full_sim_step", |b| {
+        b.iter(|| {
+            out.clear();
+            sim.step(&mut out);
+            black_box(out.len());
         })
     });
     group.finish();

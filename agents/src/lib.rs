@@ -1,4 +1,25 @@
-//! Vehicle side of Shoal. (Module docs are completed as the simulator lands.)
+//! # shoal-agents: the vehicle side of Shoal
+//!
+//! Simulated RexROVs that behave, and report, like real vehicles:
+//!
+//! - **Physics** ([`FossenModel`], [`SixDofSimulator`], [`SimulatedVehicle`]): the full
+//!   Fossen 6-DOF model from a [`shoal_protocol::VehicleDescription`] (added mass, Coriolis,
+//!   linear and quadratic damping on water-relative velocity, weight and buoyancy), RK4 with
+//!   a unit-quaternion attitude, and a seeded [`WaterCurrent`].
+//! - **Thrusters** ([`ThrusterAllocator`], [`ThrusterBank`]): pseudo-inverse allocation with
+//!   direction-preserving saturation, the Basic rotor model and first-order rotor dynamics.
+//! - **Sensors** ([`SensorSuiteSim`]): IMU, DVL, pressure, heading, acoustic fixes, GPS and
+//!   thruster state with noise and bias on by default, each on its own nanosecond schedule
+//!   and random stream; delays move arrival ([`TimedTelemetry::arrival_ns`]), never stamps.
+//!   Scenarios ([`SensorPreset`]): `nominal`, `dvl-outage`, `surface-gps`.
+//! - **Guidance and control** ([`Guidance`]): courses BE1-BE3, `random` and waypoint files
+//!   ([`Course`]), pure pursuit and PID loops producing the generalized force.
+//! - **Fleets** ([`FleetSim`]): many vehicles on one clock, emitting telemetry and ground
+//!   truth in deterministic arrival order; what `shoal sim` logs and `shoal agents`
+//!   publishes.
+//!
+//! Every random number comes from [`stream_rng`]: the same seed gives the same data.
+//! This crate never depends on `shoal-estimator`.
 
 mod current;
 mod dynamics;
