@@ -78,14 +78,7 @@ fn python_client_decodes_agent_imu_using_the_documented_layout() {
 async fn every_stream_arrives_on_its_key_and_decodes() {
     let port = support::free_port();
     let _agents = start_agents(port);
-    let mut config = zenoh::Config::default();
-    config.insert_json5("mode", r#""peer""#).unwrap();
-    config
-        .insert_json5("connect/endpoints", &format!(r#"["tcp/127.0.0.1:{port}"]"#))
-        .unwrap();
-    config
-        .insert_json5("scouting/multicast/enabled", "false")
-        .unwrap();
+    let config = support::zenoh_peer(None, Some(&format!("tcp/127.0.0.1:{port}")));
     let session = zenoh::open(config).await.unwrap();
     let fleet = Id::new("zt").unwrap();
     let sub = session

@@ -27,14 +27,7 @@ async fn python_eclipse_zenoh_client_exchanges_imu_samples() {
     let port = support::free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
 
-    let mut config = zenoh::Config::default();
-    config.insert_json5("mode", r#""peer""#).unwrap();
-    config
-        .insert_json5("listen/endpoints", &format!(r#"["{endpoint}"]"#))
-        .unwrap();
-    config
-        .insert_json5("scouting/multicast/enabled", "false")
-        .unwrap();
+    let config = support::zenoh_peer(Some(&endpoint), None);
     let session = zenoh::open(config).await.unwrap();
 
     let fleet = Id::new("pytest").unwrap();

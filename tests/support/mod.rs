@@ -121,3 +121,24 @@ pub fn temp_dir(name: &str) -> PathBuf {
     std::fs::create_dir_all(&dir).expect("create temp dir");
     dir
 }
+
+/// A Zenoh peer configuration for loopback tests: multicast scouting off, and the given
+/// endpoint to listen on or connect to (`tcp/127.0.0.1:<port>`).
+pub fn zenoh_peer(listen: Option<&str>, connect: Option<&str>) -> zenoh::Config {
+    let mut config = zenoh::Config::default();
+    config.insert_json5("mode", r#""peer""#).unwrap();
+    config
+        .insert_json5("scouting/multicast/enabled", "false")
+        .unwrap();
+    if let Some(endpoint) = listen {
+        config
+            .insert_json5("listen/endpoints", &format!(r#"["{endpoint}"]"#))
+            .unwrap();
+    }
+    if let Some(endpoint) = connect {
+        config
+            .insert_json5("connect/endpoints", &format!(r#"["{endpoint}"]"#))
+            .unwrap();
+    }
+    config
+}

@@ -1,0 +1,694 @@
+//! The Extended Kalman Filter that drives any [`ProcessModel`]: sub-stepped prediction,
+//! Joseph-form measurement updates with Mahalanobis gating and per-kind counters, late
+//! measurements applied at their own stamp from a bounded history, and a divergence guard
+//! that resets the filter instead of letting it output NaN.
+
+mod config;
+mod history;
+mod linear;
+mod update;
+
+#[cfg(test)]
+mod tests;
+
+use nalgebra::{Matrix3, SMatrix, SVector, Vector3, Vector6};
+use shoal_protocol::Telemetry;
+
+pub use config::{
+    CHI2_999_1, CHI2_999_2, CHI2_999_3, ConfigError, DivergenceBounds, EkfConfig, GateConfig,
+    InitialSigmas,
+};
+pub use linear::LinearModel;
+pub use update::{Measurement, MeasurementKind, discretise, substep_plan, wrap_angle};
+
+use history::{Entry, Event, History};
+use update::{RawOutcome, apply_measurement};
+
+use crate::model::{
+    BASE_STATES, IX_DOWN, IX_EAST, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW, Inputs, ProcessModel,
+};
+
+/// Maps the rotor commands of a `ThrusterState` to the generalized thrust
+/// [X, Y, Z, K, M, N] (thruster model plus allocation geometry), provided by the caller.
+pub type ThrustFn = Box<dyn Fn(&[f64]) -> Vector6<f64> + Send>;
+
+/// What happened to one event handed to the filter.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum UpdateOutcome {
+    /// The measurement updated the state.
+    Accepted,
+    /// The measurement failed the Mahalanobis gate and was not applied.
+    Gated,
+    /// Non-finite or non-positive values, or a non-positive-definite S: not applied.
+    Invalid,
+    /// Older than the history window: dropped.
+    LateDropped,
+    /// The filter is not initialised and this event cannot initialise it: dropped
+    /// (heading and depth are remembered to seed the next initialisation).
+    NotInitialised,
+    /// The filter was (re)initialised from this position fix.
+    Initialised,
+    /// A held input (IMU without gyro update, thrust) was stored.
+    InputSet,
+    /// Nothing to do (DVL without bottom lock, thrusters without a thrust function).
+    Ignored,
+}
+
+/// Why the divergence guard reset the filter.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ResetReason {
+    /// A state entry became non-finite.
+    NonFiniteState,
+    /// A covariance entry became non-finite.
+    NonFiniteCovariance,
+    /// A covariance diagonal entry (the state index) became negative.
+    NegativeVariance(usize),
+    /// A covariance diagonal entry (the state index) exceeded its configured bound.
+    VarianceBound(usize),
+}
+
+/// Accepted, gated and invalid counts of one measurement kind.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct KindCounters {
+    /// Applied to the state.
+    pub accepted: u64,
+    /// Rejected by the Mahalanobis gate.
+    pub gated: u64,
+    /// Rejected as non-finite / non-positive-definite.
+    pub invalid: u64,
+}
+
+/// Filter counters. Events re-applied during a late-measurement re-run are not counted
+/// again (their first verdict stands).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Counters {
+    /// DVL velocity updates.
+    pub dvl: KindCounters,
+    /// Gyro yaw-rate updates.
+    pub yaw_rate: KindCounters,
+    /// Heading updates.
+    pub heading: KindCounters,
+    /// Depth updates.
+    pub depth: KindCounters,
+    /// Position fix updates (the fix that initialises the filter is not counted here).
+    pub position: KindCounters,
+    /// Events older than the filter time applied at their own stamp.
+    pub late_applied: u64,
+    /// Events older than the history window, dropped.
+    pub late_dropped: u64,
+    /// Measurements dropped because the filter was not initialised.
+    pub not_initialised: u64,
+    /// Inputs with non-finite values (IMU, thrust), not stored.
+    pub invalid_inputs: u64,
+    /// (Re)initialisations (explicit or from a fix).
+    pub initialisations: u64,
+    /// Divergence resets.
+    pub resets: u64,
+}
+
+impl Counters {
+    /// The counters of one measurement kind.
+    pub fn kind(&self, kind: MeasurementKind) -> &KindCounters {
+        match kind {
+            MeasurementKind::Dvl => &self.dvl,
+            MeasurementKind::YawRate => &self.yaw_rate,
+            MeasurementKind::Heading => &self.heading,
+            MeasurementKind::Depth => &self.depth,
+            MeasurementKind::Position => &self.position,
+        }
+    }
+
+    fn kind_mut(&mut self, kind: MeasurementKind) -> &mut KindCounters {
+        match kind {
+            MeasurementKind::Dvl => &mut self.dvl,
+            MeasurementKind::YawRate => &mut self.yaw_rate,
+            MeasurementKind::Heading => &mut self.heading,
+            MeasurementKind::Depth => &mut self.depth,
+            MeasurementKind::Position => &mut self.position,
+        }
+    }
+}
+
+/// An Extended Kalman Filter over the `N`-state model `M` (N >= 8; the first eight states
+/// follow the layout of [`crate::model`]). Fixed-size matrices throughout; the history is
+/// a ring buffer that stops allocating once it reaches its working size.
+pub struct Ekf<M: ProcessModel<N>, const N: usize> {
+    model: M,
+    config: EkfConfig,
+    x: SVector<f64, N>,
+    p: SMatrix<f64, N, N>,
+    stamp_ns: u64,
+    inputs: Inputs,
+    initialised: bool,
+    counters: Counters,
+    history: History<N>,
+    last_reset: Option<ResetReason>,
+    seed_yaw: Option<(f64, f64)>,
+    seed_depth: Option<(f64, f64)>,
+    thrust_fn: Option<ThrustFn>,
+    rotor_commands: Vec<f64>,
+}
+
+impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
+    /// A new, uninitialised filter.
+    ///
+    /// # Panics
+    /// If `N < 8` (the measurement models read the eight base states).
+    pub fn new(model: M, config: EkfConfig) -> Result<Self, ConfigError> {
+        assert!(N >= BASE_STATES, "an EKF needs at least the 8 base states");
+        config.validate()?;
+        Ok(Self {
+            model,
+            history: History::new(config.history_s),
+            config,
+            x: SVector::zeros(),
+            p: SMatrix::identity(),
+            stamp_ns: 0,
+            inputs: Inputs::default(),
+            initialised: false,
+            counters: Counters::default(),
+            last_reset: None,
+            seed_yaw: None,
+            seed_depth: None,
+            thrust_fn: None,
+            rotor_commands: Vec::new(),
+        })
+    }
+
+    /// Installs the rotor-command-to-thrust map used for `ThrusterState` telemetry.
+    pub fn set_thrust_fn(&mut self, f: ThrustFn) {
+        self.thrust_fn = Some(f);
+    }
+
+    /// The process model.
+    pub fn model(&self) -> &M {
+        &self.model
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &EkfConfig {
+        &self.config
+    }
+
+    /// Whether the filter holds an estimate (false at start and after a divergence reset,
+    /// until the next position fix or [`Ekf::initialise`]).
+    pub fn is_initialised(&self) -> bool {
+        self.initialised
+    }
+
+    /// The state estimate (always finite; meaningless while not initialised).
+    pub fn state(&self) -> &SVector<f64, N> {
+        &self.x
+    }
+
+    /// The state covariance (always finite, symmetric).
+    pub fn covariance(&self) -> &SMatrix<f64, N, N> {
+        &self.p
+    }
+
+    /// The time the state refers to (ns).
+    pub fn stamp_ns(&self) -> u64 {
+        self.stamp_ns
+    }
+
+    /// The held inputs.
+    pub fn inputs(&self) -> &Inputs {
+        &self.inputs
+    }
+
+    /// The counters.
+    pub fn counters(&self) -> &Counters {
+        &self.counters
+    }
+
+    /// Why the divergence guard last reset the filter, if it ever did.
+    pub fn last_reset(&self) -> Option<ResetReason> {
+        self.last_reset
+    }
+
+    /// The latest rotor commands from `ThrusterState` telemetry.
+    pub fn rotor_commands(&self) -> &[f64] {
+        &self.rotor_commands
+    }
+
+    /// Initialises the state to `x0` with independent standard deviations `sigma0` at
+    /// `stamp_ns`, clearing the history.
+    pub fn initialise(&mut self, x0: SVector<f64, N>, sigma0: SVector<f64, N>, stamp_ns: u64) {
+        let mut x = x0;
+        x[IX_YAW] = wrap_angle(x[IX_YAW]);
+        let p = SMatrix::from_diagonal(&sigma0.component_mul(&sigma0));
+        if !(x.iter().all(|v| v.is_finite()) && p.iter().all(|v| v.is_finite())) {
+            self.counters.invalid_inputs += 1;
+            return;
+        }
+        self.x = x;
+        self.p = p;
+        self.stamp_ns = stamp_ns;
+        self.initialised = true;
+        self.counters.initialisations += 1;
+        self.history.clear();
+        self.record(stamp_ns, Event::Anchor);
+    }
+
+    /// The initial standard deviations from the configuration (base states) and the model
+    /// (extra states).
+    pub fn initial_sigma(&self) -> SVector<f64, N> {
+        let s = &self.config.initial_sigma;
+        let mut sigma = self.model.initial_extra_sigma();
+        sigma[IX_NORTH] = s.horizontal_m;
+        sigma[IX_EAST] = s.horizontal_m;
+        sigma[IX_DOWN] = s.down_m;
+        sigma[IX_YAW] = s.yaw_rad;
+        sigma[IX_U] = s.velocity_mps;
+        sigma[IX_V] = s.velocity_mps;
+        sigma[IX_W] = s.heave_mps;
+        sigma[IX_R] = s.yaw_rate_radps;
+        sigma
+    }
+
+    /// Predicts the state to `stamp_ns` (no-op for a stamp at or before the filter time),
+    /// in equal sub-steps of at most `max_substep_s`. Does nothing while not initialised
+    /// (the time is set at initialisation). Not recorded in the history: a late
+    /// measurement's re-run integrates between recorded events only.
+    pub fn predict_to(&mut self, stamp_ns: u64) {
+        if self.initialised {
+            self.predict_internal(stamp_ns);
+            self.history.trim(self.stamp_ns);
+        }
+    }
+
+    /// Applies a new IMU sample at `stamp_ns`: predicts with the old held input, stores the
+    /// new one, and (if enabled) applies gyro z as a measurement of r.
+    pub fn set_imu(
+        &mut self,
+        stamp_ns: u64,
+        specific_force_body_mps2: Vector3<f64>,
+        angular_rate_body_radps: Vector3<f64>,
+    ) -> UpdateOutcome {
+        if !(specific_force_body_mps2.iter().all(|v| v.is_finite())
+            && angular_rate_body_radps.iter().all(|v| v.is_finite()))
+        {
+            self.counters.invalid_inputs += 1;
+            return UpdateOutcome::Invalid;
+        }
+        self.process(
+            stamp_ns,
+            Event::Imu {
+                specific_force: specific_force_body_mps2,
+                angular_rate: angular_rate_body_radps,
+            },
+        )
+    }
+
+    /// Stores a new generalized thrust [X, Y, Z, K, M, N] from `stamp_ns` on.
+    pub fn set_thrust(&mut self, stamp_ns: u64, tau_body: Vector6<f64>) -> UpdateOutcome {
+        if !tau_body.iter().all(|v| v.is_finite()) {
+            self.counters.invalid_inputs += 1;
+            return UpdateOutcome::Invalid;
+        }
+        self.process(stamp_ns, Event::Thrust(tau_body))
+    }
+
+    /// Applies a measurement taken at `stamp_ns` (predicting to it first, or through the
+    /// late path if it is older than the filter time).
+    pub fn apply(&mut self, stamp_ns: u64, measurement: Measurement) -> UpdateOutcome {
+        self.process(stamp_ns, Event::Meas(measurement))
+    }
+
+    /// DVL body velocity (u, v, w) with one-sigma noise per axis.
+    pub fn update_dvl(
+        &mut self,
+        stamp_ns: u64,
+        velocity_body_mps: Vector3<f64>,
+        sigma_mps: f64,
+    ) -> UpdateOutcome {
+        self.apply(
+            stamp_ns,
+            Measurement::Dvl {
+                velocity_body_mps,
+                sigma_mps,
+            },
+        )
+    }
+
+    /// Yaw rate r (rad/s).
+    pub fn update_yaw_rate(
+        &mut self,
+        stamp_ns: u64,
+        r_radps: f64,
+        sigma_radps: f64,
+    ) -> UpdateOutcome {
+        self.apply(
+            stamp_ns,
+            Measurement::YawRate {
+                r_radps,
+                sigma_radps,
+            },
+        )
+    }
+
+    /// Heading (rad); the innovation is wrapped to (-pi, pi].
+    pub fn update_heading(&mut self, stamp_ns: u64, yaw_rad: f64, sigma_rad: f64) -> UpdateOutcome {
+        self.apply(stamp_ns, Measurement::Heading { yaw_rad, sigma_rad })
+    }
+
+    /// Depth (m, positive down).
+    pub fn update_depth(&mut self, stamp_ns: u64, depth_m: f64, sigma_m: f64) -> UpdateOutcome {
+        self.apply(stamp_ns, Measurement::Depth { depth_m, sigma_m })
+    }
+
+    /// Position fix (NED, m) with its covariance (m^2). Initialises the filter when it is
+    /// not initialised.
+    pub fn update_position(
+        &mut self,
+        stamp_ns: u64,
+        ned_m: Vector3<f64>,
+        covariance_m2: Matrix3<f64>,
+    ) -> UpdateOutcome {
+        self.apply(
+            stamp_ns,
+            Measurement::Position {
+                ned_m,
+                covariance_m2,
+            },
+        )
+    }
+
+    /// Routes one telemetry message: IMU -> held input and gyro-r update; DVL (with bottom
+    /// lock only) -> velocity update; depth, heading, position fix (acoustic or GPS) ->
+    /// updates; thruster state -> stored rotor commands and, with a thrust function, the
+    /// held generalized thrust.
+    pub fn apply_telemetry(&mut self, msg: &Telemetry) -> UpdateOutcome {
+        let stamp = msg.stamp_ns();
+        match msg {
+            Telemetry::Imu(m) => {
+                let f = &m.specific_force_body_mps2;
+                let w = &m.angular_rate_body_radps;
+                self.set_imu(
+                    stamp,
+                    Vector3::new(f.x, f.y, f.z),
+                    Vector3::new(w.x, w.y, w.z),
+                )
+            }
+            Telemetry::Dvl(m) => {
+                if !m.bottom_lock {
+                    return UpdateOutcome::Ignored;
+                }
+                let v = &m.velocity_body_mps;
+                self.update_dvl(stamp, Vector3::new(v.x, v.y, v.z), m.velocity_sigma_mps)
+            }
+            Telemetry::Depth(m) => self.update_depth(stamp, m.depth_m, m.depth_sigma_m),
+            Telemetry::Heading(m) => self.update_heading(stamp, m.yaw_rad, m.yaw_sigma_rad),
+            Telemetry::Fix(m) => {
+                let p = &m.position_ned_m;
+                let c = Matrix3::from_row_slice(&m.covariance_ned_m2);
+                self.update_position(stamp, Vector3::new(p.x, p.y, p.z), c)
+            }
+            Telemetry::Thrusters(m) => {
+                self.rotor_commands.clear();
+                self.rotor_commands.extend_from_slice(&m.rotor_command);
+                match &self.thrust_fn {
+                    Some(f) => {
+                        let tau = f(&self.rotor_commands);
+                        self.set_thrust(stamp, tau)
+                    }
+                    None => UpdateOutcome::Ignored,
+                }
+            }
+        }
+    }
+
+    // -----------------------------------------------------------------------------------
+    // internals
+    // -----------------------------------------------------------------------------------
+
+    /// In-order or late processing of one event.
+    fn process(&mut self, stamp_ns: u64, event: Event) -> UpdateOutcome {
+        if !self.initialised || stamp_ns >= self.stamp_ns {
+            if self.initialised {
+                self.predict_internal(stamp_ns);
+            }
+            let out = self.apply_event(stamp_ns, &event, true);
+            if self.initialised
+                && !matches!(event, Event::Anchor)
+                && out != UpdateOutcome::Initialised
+            {
+                self.record(stamp_ns, event);
+            }
+            return out;
+        }
+        // Late: older than the filter time.
+        let cutoff = self.stamp_ns.saturating_sub(self.history.window_ns());
+        let idx = match self.history.last_at_or_before(stamp_ns) {
+            Some(i) if stamp_ns >= cutoff && self.history.window_ns() > 0 => i,
+            _ => {
+                self.counters.late_dropped += 1;
+                return UpdateOutcome::LateDropped;
+            }
+        };
+        self.counters.late_applied += 1;
+        let now = self.stamp_ns;
+        let resets = self.counters.resets;
+        self.restore(idx);
+        self.predict_internal(stamp_ns);
+        let out = self.apply_event(stamp_ns, &event, true);
+        if self.counters.resets != resets {
+            // Diverged during the re-run: the history is gone.
+            return out;
+        }
+        self.history.insert(idx + 1, self.entry(stamp_ns, event));
+        let mut j = idx + 2;
+        while j < self.history.len() {
+            let (s, ev) = {
+                let e = self.history.get(j);
+                (e.stamp_ns, e.event)
+            };
+            self.predict_internal(s);
+            self.apply_event(s, &ev, false);
+            if self.counters.resets != resets {
+                return out;
+            }
+            let entry = self.entry(s, ev);
+            *self.history.get_mut(j) = entry;
+            j += 1;
+        }
+        self.predict_internal(now);
+        out
+    }
+
+    fn entry(&self, stamp_ns: u64, event: Event) -> Entry<N> {
+        Entry {
+            stamp_ns,
+            event,
+            x: self.x,
+            p: self.p,
+            inputs: self.inputs,
+        }
+    }
+
+    fn record(&mut self, stamp_ns: u64, event: Event) {
+        let e = self.entry(stamp_ns, event);
+        self.history.push(e, self.stamp_ns);
+    }
+
+    fn restore(&mut self, idx: usize) {
+        let e = self.history.get(idx);
+        self.x = e.x;
+        self.p = e.p;
+        self.inputs = e.inputs;
+        self.stamp_ns = e.stamp_ns;
+    }
+
+    /// Applies one event at the current filter time (`stamp_ns`, already predicted to).
+    fn apply_event(&mut self, stamp_ns: u64, event: &Event, count: bool) -> UpdateOutcome {
+        match *event {
+            Event::Anchor => UpdateOutcome::InputSet,
+            Event::Thrust(tau) => {
+                self.inputs.tau_body = tau;
+                self.inputs.thrust_valid = true;
+                UpdateOutcome::InputSet
+            }
+            Event::Imu {
+                specific_force,
+                angular_rate,
+            } => {
+                self.inputs.specific_force_body_mps2 = specific_force;
+                self.inputs.angular_rate_body_radps = angular_rate;
+                self.inputs.imu_valid = true;
+                if self.config.gyro_updates && self.initialised {
+                    let m = Measurement::YawRate {
+                        r_radps: angular_rate.z,
+                        sigma_radps: self.config.gyro_sigma_radps,
+                    };
+                    self.measure(&m, count)
+                } else {
+                    UpdateOutcome::InputSet
+                }
+            }
+            Event::Meas(m) => {
+                if self.initialised {
+                    return self.measure(&m, count);
+                }
+                match m {
+                    Measurement::Position {
+                        ned_m,
+                        covariance_m2,
+                    } => self.initialise_from_fix(stamp_ns, ned_m, covariance_m2),
+                    Measurement::Heading { yaw_rad, sigma_rad } => {
+                        if yaw_rad.is_finite() && sigma_rad.is_finite() && sigma_rad > 0.0 {
+                            self.seed_yaw = Some((wrap_angle(yaw_rad), sigma_rad));
+                        }
+                        self.counters.not_initialised += 1;
+                        UpdateOutcome::NotInitialised
+                    }
+                    Measurement::Depth { depth_m, sigma_m } => {
+                        if depth_m.is_finite() && sigma_m.is_finite() && sigma_m > 0.0 {
+                            self.seed_depth = Some((depth_m, sigma_m));
+                        }
+                        self.counters.not_initialised += 1;
+                        UpdateOutcome::NotInitialised
+                    }
+                    _ => {
+                        self.counters.not_initialised += 1;
+                        UpdateOutcome::NotInitialised
+                    }
+                }
+            }
+        }
+    }
+
+    /// (Re)initialisation from a position fix: position from the fix (down from the latest
+    /// depth if one was seen), yaw from the latest heading if one was seen, velocities
+    /// zero, covariance from the initial sigmas (heading/depth sigmas when seeded).
+    fn initialise_from_fix(
+        &mut self,
+        stamp_ns: u64,
+        ned_m: Vector3<f64>,
+        covariance_m2: Matrix3<f64>,
+    ) -> UpdateOutcome {
+        let diag_ok =
+            (0..3).all(|i| covariance_m2[(i, i)].is_finite() && covariance_m2[(i, i)] > 0.0);
+        if !ned_m.iter().all(|v| v.is_finite()) || !diag_ok {
+            self.counters.position.invalid += 1;
+            return UpdateOutcome::Invalid;
+        }
+        let mut x = SVector::<f64, N>::zeros();
+        let mut sigma = self.initial_sigma();
+        x[IX_NORTH] = ned_m.x;
+        x[IX_EAST] = ned_m.y;
+        x[IX_DOWN] = ned_m.z;
+        if let Some((d, s)) = self.seed_depth.take() {
+            x[IX_DOWN] = d;
+            sigma[IX_DOWN] = s;
+        }
+        if let Some((y, s)) = self.seed_yaw.take() {
+            x[IX_YAW] = y;
+            sigma[IX_YAW] = s;
+        }
+        self.initialise(x, sigma, stamp_ns);
+        if self.initialised {
+            UpdateOutcome::Initialised
+        } else {
+            UpdateOutcome::Invalid
+        }
+    }
+
+    fn measure(&mut self, m: &Measurement, count: bool) -> UpdateOutcome {
+        let good = (self.x, self.p);
+        let raw = apply_measurement(&mut self.x, &mut self.p, m, &self.config);
+        let out = match raw {
+            RawOutcome::Accepted => {
+                self.x[IX_YAW] = wrap_angle(self.x[IX_YAW]);
+                UpdateOutcome::Accepted
+            }
+            RawOutcome::Gated => UpdateOutcome::Gated,
+            RawOutcome::Invalid => UpdateOutcome::Invalid,
+        };
+        if count {
+            let c = self.counters.kind_mut(m.kind());
+            match raw {
+                RawOutcome::Accepted => c.accepted += 1,
+                RawOutcome::Gated => c.gated += 1,
+                RawOutcome::Invalid => c.invalid += 1,
+            }
+        }
+        if raw == RawOutcome::Accepted
+            && let Some(reason) = self.health()
+        {
+            self.reset(reason, Some(good));
+        }
+        out
+    }
+
+    /// Integrates to `stamp_ns` in sub-steps, checking health after each.
+    fn predict_internal(&mut self, stamp_ns: u64) {
+        if stamp_ns <= self.stamp_ns {
+            return;
+        }
+        let (n, h) = substep_plan(stamp_ns - self.stamp_ns, self.config.max_substep_s);
+        let qc = self.model.process_noise();
+        let good = (self.x, self.p);
+        for _ in 0..n {
+            let (f, fj) = self.model.derivative(&self.x, &self.inputs);
+            let (phi, qd) = discretise(&fj, &qc, h);
+            self.x += f * h + (fj * f) * (0.5 * h * h);
+            self.x[IX_YAW] = wrap_angle(self.x[IX_YAW]);
+            let p = phi * self.p * phi.transpose() + qd;
+            self.p = (p + p.transpose()) * 0.5;
+            if let Some(reason) = self.health() {
+                self.reset(reason, Some(good));
+                return;
+            }
+        }
+        self.stamp_ns = stamp_ns;
+    }
+
+    /// The divergence check: `None` when x and P are healthy.
+    fn health(&self) -> Option<ResetReason> {
+        if !self.x.iter().all(|v| v.is_finite()) {
+            return Some(ResetReason::NonFiniteState);
+        }
+        if !self.p.iter().all(|v| v.is_finite()) {
+            return Some(ResetReason::NonFiniteCovariance);
+        }
+        let b = &self.config.divergence;
+        for i in 0..N {
+            let d = self.p[(i, i)];
+            if d < 0.0 {
+                return Some(ResetReason::NegativeVariance(i));
+            }
+            let bound = match i {
+                IX_NORTH | IX_EAST | IX_DOWN => b.max_position_var_m2,
+                IX_U | IX_V | IX_W => b.max_velocity_var_m2ps2,
+                IX_YAW | IX_R => b.max_angle_var_rad2,
+                _ => b.max_other_var,
+            };
+            if d > bound {
+                return Some(ResetReason::VarianceBound(i));
+            }
+        }
+        None
+    }
+
+    /// Marks the filter uninitialised (until the next fix), keeping a finite state.
+    fn reset(&mut self, reason: ResetReason, good: Option<(SVector<f64, N>, SMatrix<f64, N, N>)>) {
+        tracing::warn!(
+            model = self.model.name(),
+            ?reason,
+            stamp_ns = self.stamp_ns,
+            "EKF diverged: reset, waiting for the next position fix"
+        );
+        if let Some((x, p)) = good {
+            self.x = x;
+            self.p = p;
+        }
+        if !(self.x.iter().all(|v| v.is_finite()) && self.p.iter().all(|v| v.is_finite())) {
+            self.x = SVector::zeros();
+            self.p = SMatrix::identity();
+        }
+        self.initialised = false;
+        self.last_reset = Some(reason);
+        self.counters.resets += 1;
+        self.history.clear();
+    }
+}

@@ -1,0 +1,530 @@
+//! Unit tests of the EKF core with linear and small test models.
+#![allow(clippy::field_reassign_with_default)]
+
+use nalgebra::{Matrix3, SMatrix, SVector, Vector3, Vector6};
+use shoal_protocol::Telemetry;
+use shoal_protocol::{Dvl, MsgHeader, ThrusterState};
+
+use super::*;
+use crate::model::{IX_DOWN, IX_EAST, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW};
+
+type M8 = SMatrix<f64, 8, 8>;
+type V8 = SVector<f64, 8>;
+
+const MS: u64 = 1_000_000;
+const S: u64 = 1_000_000_000;
+
+/// Deterministic uniform noise in [-1, 1).
+struct Lcg(u64);
+impl Lcg {
+    fn next(&mut self) -> f64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        ((self.0 >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+    }
+}
+
+/// NED kinematics with velocities as world rates, lightly damped, plus a cross term.
+fn cv_f() -> M8 {
+    let mut f = M8::zeros();
+    f[(IX_NORTH, IX_U)] = 1.0;
+    f[(IX_EAST, IX_V)] = 1.0;
+    f[(IX_DOWN, IX_W)] = 1.0;
+    f[(IX_YAW, IX_R)] = 1.0;
+    f[(IX_U, IX_U)] = -0.1;
+    f[(IX_U, IX_V)] = 0.05;
+    f[(IX_V, IX_V)] = -0.2;
+    f[(IX_W, IX_W)] = -0.3;
+    f[(IX_R, IX_R)] = -0.4;
+    f
+}
+
+fn cv_model() -> LinearModel<8> {
+    let qc = M8::from_diagonal(&V8::from_column_slice(&[
+        1e-3, 1e-3, 1e-3, 1e-5, 1e-2, 1e-2, 1e-3, 1e-4,
+    ]));
+    LinearModel::new(cv_f(), qc)
+}
+
+fn x0() -> V8 {
+    V8::from_column_slice(&[10.0, -5.0, 20.0, 0.3, 0.8, 0.1, 0.0, 0.01])
+}
+
+fn filter(cfg: EkfConfig) -> Ekf<LinearModel<8>, 8> {
+    let mut ekf = Ekf::new(cv_model(), cfg).unwrap();
+    let sigma = V8::from_column_slice(&[2.0, 2.0, 1.0, 0.2, 0.3, 0.3, 0.1, 0.05]);
+    ekf.initialise(x0(), sigma, S);
+    ekf
+}
+
+fn assert_spd(p: &M8) {
+    assert_eq!(*p, p.transpose(), "P symmetric");
+    assert!(p.cholesky().is_some(), "P positive definite: {p}");
+    let min = p.symmetric_eigenvalues().min();
+    assert!(min > 0.0, "min eigenvalue {min}");
+}
+
+fn max_diff(a: &[f64], b: &[f64]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs() / x.abs().max(y.abs()).max(1.0))
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn wrap_angle_range() {
+    use std::f64::consts::PI;
+    assert_eq!(wrap_angle(PI), PI);
+    assert_eq!(wrap_angle(-PI), PI);
+    assert_eq!(wrap_angle(0.3), 0.3);
+    assert_eq!(wrap_angle(-0.3), -0.3);
+    assert!((wrap_angle(3.0 * PI + 0.1) - (-PI + 0.1)).abs() < 1e-12);
+    assert!((wrap_angle(-6.2) - (2.0 * PI - 6.2)).abs() < 1e-12);
+}
+
+#[test]
+fn joseph_keeps_p_spd_over_random_updates() {
+    let mut cfg = EkfConfig::default();
+    cfg.gating.enabled = false;
+    let mut ekf = filter(cfg);
+    let mut rng = Lcg(7);
+    let mut t = S;
+    for i in 0..5000 {
+        t += (1.0 + 99.0 * (rng.next() + 1.0) / 2.0) as u64 * MS;
+        let x = *ekf.state();
+        let out = match i % 5 {
+            0 => ekf.update_dvl(
+                t,
+                Vector3::new(x[IX_U], x[IX_V], x[IX_W])
+                    + Vector3::new(rng.next(), rng.next(), rng.next()) * 0.05,
+                10f64.powf(-3.0 + 3.0 * rng.next().abs()),
+            ),
+            1 => ekf.update_heading(
+                t,
+                x[IX_YAW] + 0.1 * rng.next(),
+                1e-3 + 0.1 * rng.next().abs(),
+            ),
+            2 => ekf.update_depth(t, x[IX_DOWN] + rng.next(), 1e-4 + rng.next().abs()),
+            3 => {
+                let a = Matrix3::new(
+                    rng.next(),
+                    rng.next(),
+                    rng.next(),
+                    rng.next(),
+                    rng.next(),
+                    rng.next(),
+                    rng.next(),
+                    rng.next(),
+                    rng.next(),
+                );
+                let c = a * a.transpose() + Matrix3::identity() * 1e-3;
+                let z = Vector3::new(x[IX_NORTH], x[IX_EAST], x[IX_DOWN])
+                    + Vector3::new(rng.next(), rng.next(), rng.next()) * 3.0;
+                ekf.update_position(t, z, c)
+            }
+            _ => ekf.set_imu(
+                t,
+                Vector3::new(0.0, 0.0, -9.81),
+                Vector3::new(0.0, 0.0, x[IX_R] + 0.01 * rng.next()),
+            ),
+        };
+        assert_eq!(out, UpdateOutcome::Accepted, "step {i}");
+        if i % 7 == 0 {
+            assert_spd(ekf.covariance());
+        }
+    }
+    assert_spd(ekf.covariance());
+    assert!(ekf.is_initialised());
+    let c = ekf.counters();
+    assert_eq!(c.dvl.accepted + c.heading.accepted + c.depth.accepted, 3000);
+    assert_eq!(c.position.accepted + c.yaw_rate.accepted, 2000);
+}
+
+#[test]
+fn gating_rejects_20_sigma_outlier() {
+    let mut ekf = filter(EkfConfig::default());
+    let (x, p) = (*ekf.state(), *ekf.covariance());
+    let sigma = 0.1;
+    let s = (p[(IX_DOWN, IX_DOWN)] + sigma * sigma).sqrt();
+    let out = ekf.update_depth(S, x[IX_DOWN] + 20.0 * s, sigma);
+    assert_eq!(out, UpdateOutcome::Gated);
+    assert_eq!(ekf.counters().depth.gated, 1);
+    assert_eq!(ekf.counters().depth.accepted, 0);
+    assert_eq!(*ekf.state(), x);
+    assert_eq!(*ekf.covariance(), p);
+    // A 2-sigma one passes.
+    assert_eq!(
+        ekf.update_depth(S, x[IX_DOWN] + 2.0 * s, sigma),
+        UpdateOutcome::Accepted
+    );
+    // A 20-sigma 3-D fix is gated too.
+    let z = Vector3::new(x[0] + 40.0, x[1] - 40.0, x[2]);
+    assert_eq!(
+        ekf.update_position(S, z, Matrix3::identity()),
+        UpdateOutcome::Gated
+    );
+    assert_eq!(ekf.counters().position.gated, 1);
+}
+
+#[test]
+fn heading_innovation_wraps_across_pi() {
+    let mut ekf = filter(EkfConfig::default());
+    let mut x = x0();
+    x[IX_YAW] = 3.1;
+    ekf.initialise(x, V8::from_element(0.1), S);
+    let out = ekf.update_heading(S, -3.1, 0.05);
+    assert_eq!(out, UpdateOutcome::Accepted);
+    let yaw = ekf.state()[IX_YAW];
+    // Innovation is 2 pi - 6.2 = +0.0832 (not -6.2); the gain is 0.01 / 0.0125 = 0.8.
+    let moved = wrap_angle(yaw - 3.1);
+    let nu = 2.0 * std::f64::consts::PI - 6.2;
+    assert!((moved - 0.8 * nu).abs() < 1e-12, "moved {moved}");
+    assert!(yaw > -std::f64::consts::PI && yaw <= std::f64::consts::PI);
+    // Yaw 3.1 + 0.0666 > pi: wrapped to the negative side.
+    assert!(yaw < 0.0, "yaw {yaw}");
+}
+
+#[test]
+fn non_finite_measurements_are_invalid_and_leave_state() {
+    let mut ekf = filter(EkfConfig::default());
+    let (x, p) = (*ekf.state(), *ekf.covariance());
+    assert_eq!(ekf.update_depth(S, f64::NAN, 0.1), UpdateOutcome::Invalid);
+    assert_eq!(
+        ekf.update_depth(S, 20.0, f64::INFINITY),
+        UpdateOutcome::Invalid
+    );
+    assert_eq!(ekf.update_depth(S, 20.0, 0.0), UpdateOutcome::Invalid);
+    assert_eq!(
+        ekf.update_heading(S, f64::INFINITY, 0.1),
+        UpdateOutcome::Invalid
+    );
+    assert_eq!(
+        ekf.update_dvl(S, Vector3::new(0.0, f64::NAN, 0.0), 0.01),
+        UpdateOutcome::Invalid
+    );
+    let mut c = Matrix3::identity();
+    c[(1, 2)] = f64::NAN;
+    assert_eq!(
+        ekf.update_position(S, Vector3::new(10.0, -5.0, 20.0), c),
+        UpdateOutcome::Invalid
+    );
+    // Not positive definite: S = P + R with R = -P - 1 is negative.
+    let c = -Matrix3::identity() * 100.0;
+    assert_eq!(
+        ekf.update_position(S, Vector3::new(10.0, -5.0, 20.0), c),
+        UpdateOutcome::Invalid
+    );
+    assert_eq!(
+        ekf.set_imu(S, Vector3::new(f64::NAN, 0.0, 0.0), Vector3::zeros()),
+        UpdateOutcome::Invalid
+    );
+    let cnt = ekf.counters();
+    assert_eq!(cnt.depth.invalid, 3);
+    assert_eq!(cnt.heading.invalid, 1);
+    assert_eq!(cnt.dvl.invalid, 1);
+    assert_eq!(cnt.position.invalid, 2);
+    assert_eq!(cnt.invalid_inputs, 1);
+    assert_eq!(*ekf.state(), x);
+    assert_eq!(*ekf.covariance(), p);
+}
+
+/// Feeds a 7 s scenario; the fix stamped at 5.0 s arrives at `fix_arrival_ns`.
+fn scenario(
+    ekf: &mut Ekf<LinearModel<8>, 8>,
+    fix_arrival_ns: u64,
+    fix_stamp_ns: u64,
+) -> UpdateOutcome {
+    let fix = Vector3::new(13.5, -4.0, 20.5);
+    let fix_cov = Matrix3::new(1.0, 0.2, 0.0, 0.2, 2.0, 0.1, 0.0, 0.1, 0.5);
+    let mut fix_out = None;
+    let mut rng = Lcg(42);
+    let mut t = S;
+    while t <= 8 * S {
+        if fix_out.is_none() && t > fix_arrival_ns {
+            fix_out = Some(ekf.update_position(fix_stamp_ns, fix, fix_cov));
+        }
+        let k = (t - S) / (10 * MS);
+        ekf.set_imu(
+            t,
+            Vector3::new(0.0, 0.0, -9.81),
+            Vector3::new(0.0, 0.0, 0.01 + 0.002 * rng.next()),
+        );
+        if k % 20 == 5 {
+            ekf.update_dvl(
+                t,
+                Vector3::new(0.8, 0.1, 0.0)
+                    + Vector3::new(rng.next(), rng.next(), rng.next()) * 0.01,
+                0.01,
+            );
+        }
+        if k % 10 == 3 {
+            ekf.update_depth(t + 3 * MS, 20.0 + 0.05 * rng.next(), 0.05);
+        }
+        if k % 50 == 7 {
+            ekf.update_heading(t + 1, 0.3 + 0.01 * rng.next(), 0.02);
+        }
+        if k % 100 == 11 {
+            ekf.set_thrust(t, Vector6::repeat(rng.next()));
+        }
+        t += 10 * MS;
+    }
+    ekf.predict_to(8 * S + 500 * MS);
+    fix_out.unwrap_or(UpdateOutcome::Ignored)
+}
+
+#[test]
+fn late_fix_equals_in_order() {
+    let fix_stamp = 5 * S + 4 * MS;
+    let mut on_time = filter(EkfConfig::default());
+    let a = scenario(&mut on_time, fix_stamp - 1, fix_stamp);
+    let mut late = filter(EkfConfig::default());
+    let b = scenario(&mut late, fix_stamp + 1_800 * MS, fix_stamp);
+    assert_eq!(a, UpdateOutcome::Accepted);
+    assert_eq!(b, UpdateOutcome::Accepted);
+    assert_eq!(on_time.counters().late_applied, 0);
+    assert_eq!(late.counters().late_applied, 1);
+    assert_eq!(late.counters().position.accepted, 1);
+    assert_eq!(late.stamp_ns(), on_time.stamp_ns());
+    let dx = max_diff(on_time.state().as_slice(), late.state().as_slice());
+    let dp = max_diff(
+        on_time.covariance().as_slice(),
+        late.covariance().as_slice(),
+    );
+    assert!(dx < 1e-9 && dp < 1e-9, "dx {dx} dp {dp}");
+    // The fix mattered (it is not a no-op comparison).
+    let mut none = filter(EkfConfig::default());
+    scenario(&mut none, 100 * S, 0);
+    assert!(max_diff(none.state().as_slice(), late.state().as_slice()) > 1e-3);
+}
+
+#[test]
+fn older_than_history_is_dropped() {
+    let mut ekf = filter(EkfConfig::default());
+    for k in 1..=500u64 {
+        ekf.set_imu(S + k * 10 * MS, Vector3::zeros(), Vector3::zeros());
+    }
+    let (x, p) = (*ekf.state(), *ekf.covariance());
+    let now = ekf.stamp_ns();
+    let out = ekf.update_position(
+        now - 3_100 * MS,
+        Vector3::new(10.0, -5.0, 20.0),
+        Matrix3::identity(),
+    );
+    assert_eq!(out, UpdateOutcome::LateDropped);
+    assert_eq!(ekf.counters().late_dropped, 1);
+    assert_eq!(ekf.counters().late_applied, 0);
+    assert_eq!(*ekf.state(), x);
+    assert_eq!(*ekf.covariance(), p);
+    // Within the window it is applied.
+    let out = ekf.update_depth(now - 2_900 * MS, 20.0, 0.1);
+    assert_eq!(out, UpdateOutcome::Accepted);
+    assert_eq!(ekf.counters().late_applied, 1);
+    assert_eq!(ekf.stamp_ns(), now);
+}
+
+/// A linear model that produces NaN when the thrust X input exceeds 1e9.
+struct Poisoned(LinearModel<8>);
+impl ProcessModel<8> for Poisoned {
+    fn name(&self) -> &str {
+        "poisoned"
+    }
+    fn derivative(&self, x: &V8, inputs: &Inputs) -> (V8, M8) {
+        let (mut f, j) = self.0.derivative(x, inputs);
+        if inputs.tau_body[0] > 1e9 {
+            f[IX_NORTH] = f64::NAN;
+        }
+        (f, j)
+    }
+    fn process_noise(&self) -> M8 {
+        self.0.process_noise()
+    }
+}
+
+#[test]
+fn divergence_guard_resets_on_nan_and_recovers_at_next_fix() {
+    let mut ekf = Ekf::new(Poisoned(cv_model()), EkfConfig::default()).unwrap();
+    assert!(!ekf.is_initialised());
+    assert_eq!(
+        ekf.update_heading(S, 1.0, 0.05),
+        UpdateOutcome::NotInitialised
+    );
+    assert_eq!(
+        ekf.update_position(S, Vector3::new(1.0, 2.0, 3.0), Matrix3::identity()),
+        UpdateOutcome::Initialised
+    );
+    assert!(ekf.is_initialised());
+    assert_eq!(ekf.state()[IX_YAW], 1.0, "heading seeded yaw");
+    assert_eq!(ekf.covariance()[(IX_YAW, IX_YAW)], 0.05 * 0.05);
+    ekf.set_thrust(2 * S, Vector6::repeat(1e10));
+    ekf.predict_to(3 * S);
+    assert!(!ekf.is_initialised());
+    assert_eq!(ekf.last_reset(), Some(ResetReason::NonFiniteState));
+    assert_eq!(ekf.counters().resets, 1);
+    assert!(ekf.state().iter().all(|v| v.is_finite()));
+    assert!(ekf.covariance().iter().all(|v| v.is_finite()));
+    assert_eq!(
+        ekf.update_depth(3 * S, 3.0, 0.1),
+        UpdateOutcome::NotInitialised
+    );
+    ekf.set_thrust(3 * S, Vector6::zeros());
+    let out = ekf.update_position(4 * S, Vector3::new(7.0, 8.0, 9.0), Matrix3::identity());
+    assert_eq!(out, UpdateOutcome::Initialised);
+    assert!(ekf.is_initialised());
+    let x = ekf.state();
+    assert_eq!(
+        (x[IX_NORTH], x[IX_EAST], x[IX_DOWN]),
+        (7.0, 8.0, 3.0),
+        "down from the depth seed"
+    );
+    assert_eq!(x[IX_U], 0.0);
+    assert_eq!(ekf.covariance()[(IX_NORTH, IX_NORTH)], 100.0);
+    ekf.predict_to(5 * S);
+    assert!(ekf.is_initialised());
+    assert_eq!(ekf.counters().initialisations, 2);
+}
+
+#[test]
+fn divergence_guard_resets_on_huge_covariance() {
+    let mut model = cv_model();
+    model.f[(IX_NORTH, IX_NORTH)] = 2.0; // unstable: variance grows like e^(4 t)
+    let mut ekf = Ekf::new(model, EkfConfig::default()).unwrap();
+    ekf.update_position(0, Vector3::new(0.0, 0.0, 0.0), Matrix3::identity());
+    ekf.predict_to(10 * S);
+    assert!(!ekf.is_initialised());
+    assert_eq!(ekf.last_reset(), Some(ResetReason::VarianceBound(IX_NORTH)));
+    assert!(ekf.covariance()[(0, 0)] <= 1e6);
+    let out = ekf.update_position(11 * S, Vector3::new(5.0, 6.0, 7.0), Matrix3::identity());
+    assert_eq!(out, UpdateOutcome::Initialised);
+    assert_eq!(ekf.state()[IX_NORTH], 5.0);
+}
+
+#[test]
+fn long_predict_equals_many_short_ones() {
+    let mut long = filter(EkfConfig::default());
+    let mut short = filter(EkfConfig::default());
+    long.set_thrust(S, Vector6::zeros());
+    short.set_thrust(S, Vector6::zeros());
+    long.predict_to(11 * S);
+    for k in 1..=200u64 {
+        short.predict_to(S + k * 50 * MS);
+    }
+    assert_eq!(long.stamp_ns(), short.stamp_ns());
+    let dx = max_diff(long.state().as_slice(), short.state().as_slice());
+    let dp = max_diff(long.covariance().as_slice(), short.covariance().as_slice());
+    assert!(dx < 1e-12 && dp < 1e-12, "dx {dx} dp {dp}");
+    // And a single Euler-like step would be far off: the sub-steps matter.
+    let mut coarse_cfg = EkfConfig::default();
+    coarse_cfg.max_substep_s = 10.0;
+    let mut coarse = filter(coarse_cfg);
+    coarse.predict_to(11 * S);
+    assert!(max_diff(coarse.covariance().as_slice(), long.covariance().as_slice()) > 1e-3);
+    // The exact solution (matrix exponential of F t) is matched closely by the sub-steps.
+    let exact = (cv_f() * 10.0).exp() * x0();
+    assert!(max_diff(exact.as_slice(), long.state().as_slice()) < 1e-5);
+}
+
+#[test]
+fn telemetry_routing() {
+    let mut ekf = filter(EkfConfig::default());
+    ekf.set_thrust_fn(Box::new(|cmd: &[f64]| {
+        Vector6::new(cmd.iter().sum(), 0.0, 0.0, 0.0, 0.0, 0.0)
+    }));
+    let dvl = Dvl {
+        header: MsgHeader::new(2 * S, 1),
+        velocity_body_mps: shoal_protocol::Vector3 {
+            x: 0.8,
+            y: 0.1,
+            z: 0.0,
+        },
+        bottom_lock: false,
+        velocity_sigma_mps: 0.01,
+    };
+    assert_eq!(
+        ekf.apply_telemetry(&Telemetry::Dvl(dvl)),
+        UpdateOutcome::Ignored
+    );
+    let locked = Dvl {
+        bottom_lock: true,
+        ..dvl
+    };
+    assert_eq!(
+        ekf.apply_telemetry(&Telemetry::Dvl(locked)),
+        UpdateOutcome::Accepted
+    );
+    assert_eq!(ekf.stamp_ns(), 2 * S);
+    let thr = ThrusterState {
+        header: MsgHeader::new(2 * S + 1, 2),
+        rotor_command: vec![1.0, 2.0, 3.0],
+        thrust_n: vec![],
+    };
+    assert_eq!(
+        ekf.apply_telemetry(&Telemetry::Thrusters(thr)),
+        UpdateOutcome::InputSet
+    );
+    assert_eq!(ekf.inputs().tau_body[0], 6.0);
+    assert!(ekf.inputs().thrust_valid);
+    assert_eq!(ekf.rotor_commands(), &[1.0, 2.0, 3.0]);
+}
+
+#[test]
+fn config_rejects_bad_values() {
+    let mut cfg = EkfConfig::default();
+    cfg.max_substep_s = 0.0;
+    assert!(Ekf::new(cv_model(), cfg).is_err());
+    let mut cfg = EkfConfig::default();
+    cfg.gating.dvl = f64::INFINITY;
+    assert!(Ekf::new(cv_model(), cfg).is_ok());
+}
+
+/// The linear model plus a thrust input: u_dot += tau_X / 100, r_dot += tau_N / 100.
+struct Driven(LinearModel<8>);
+impl ProcessModel<8> for Driven {
+    fn name(&self) -> &str {
+        "driven"
+    }
+    fn derivative(&self, x: &V8, inputs: &Inputs) -> (V8, M8) {
+        let (mut f, j) = self.0.derivative(x, inputs);
+        f[IX_U] += inputs.tau_body[0] / 100.0;
+        f[IX_R] += inputs.tau_body[5] / 100.0;
+        (f, j)
+    }
+    fn process_noise(&self) -> M8 {
+        self.0.process_noise()
+    }
+}
+
+#[test]
+fn late_input_change_is_replayed_at_its_stamp() {
+    let sigma = V8::from_element(0.5);
+    let mk = || {
+        let mut ekf = Ekf::new(Driven(cv_model()), EkfConfig::default()).unwrap();
+        ekf.initialise(x0(), sigma, S);
+        ekf
+    };
+    let tau = Vector6::new(50.0, 0.0, 0.0, 0.0, 0.0, 3.0);
+    let tau_stamp = 2 * S + 505 * MS;
+    let (mut a, mut b) = (mk(), mk());
+    for (ekf, late) in [(&mut a, false), (&mut b, true)] {
+        for k in 1..=300u64 {
+            let t = S + k * 10 * MS;
+            if !late && t > tau_stamp && ekf.inputs().tau_body[0] == 0.0 {
+                ekf.set_thrust(tau_stamp, tau);
+            }
+            if late && t == 3 * S + 700 * MS {
+                assert_eq!(ekf.set_thrust(tau_stamp, tau), UpdateOutcome::InputSet);
+            }
+            ekf.set_imu(t, Vector3::zeros(), Vector3::new(0.0, 0.0, 0.01));
+            if k % 20 == 0 {
+                ekf.update_dvl(t, Vector3::new(0.8, 0.1, 0.0), 0.02);
+            }
+        }
+    }
+    assert_eq!(b.counters().late_applied, 1);
+    assert_eq!(a.inputs().tau_body, tau);
+    assert_eq!(b.inputs().tau_body, tau);
+    let dx = max_diff(a.state().as_slice(), b.state().as_slice());
+    let dp = max_diff(a.covariance().as_slice(), b.covariance().as_slice());
+    assert!(dx < 1e-9 && dp < 1e-9, "dx {dx} dp {dp}");
+}

@@ -1,0 +1,68 @@
+//! The process-model interface every EKF process model implements (kinematic, dynamic,
+//! later neural), and the inputs they are driven by.
+//!
+//! State layout shared by all models (NED world, SNAME body, roll and pitch taken as zero):
+//! index 0..8 = north_m, east_m, down_m, yaw_rad, u_mps, v_mps, w_mps, r_radps. Models may
+//! append states after index 7 (accelerometer biases, water current); measurement models
+//! only read the first eight.
+
+use nalgebra::{SMatrix, SVector, Vector3, Vector6};
+
+/// Index of north position (m).
+pub const IX_NORTH: usize = 0;
+/// Index of east position (m).
+pub const IX_EAST: usize = 1;
+/// Index of down position, i.e. depth (m).
+pub const IX_DOWN: usize = 2;
+/// Index of yaw (rad, from north, clockwise positive).
+pub const IX_YAW: usize = 3;
+/// Index of surge velocity u (m/s, body).
+pub const IX_U: usize = 4;
+/// Index of sway velocity v (m/s, body).
+pub const IX_V: usize = 5;
+/// Index of heave velocity w (m/s, body).
+pub const IX_W: usize = 6;
+/// Index of yaw rate r (rad/s, body).
+pub const IX_R: usize = 7;
+/// Number of states every model has.
+pub const BASE_STATES: usize = 8;
+
+/// Inputs held constant between two telemetry messages (zero-order hold): the latest IMU
+/// sample and the latest generalized thrust.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Inputs {
+    /// Latest accelerometer specific force, body frame, m/s^2 (level at rest: (0, 0, -g)).
+    pub specific_force_body_mps2: Vector3<f64>,
+    /// Latest gyro rate (p, q, r), body frame, rad/s.
+    pub angular_rate_body_radps: Vector3<f64>,
+    /// Whether an IMU sample has been received.
+    pub imu_valid: bool,
+    /// Generalized thrust [X, Y, Z, K, M, N] (N, N m) from the latest rotor commands,
+    /// through the vehicle's thruster model and allocation geometry.
+    pub tau_body: Vector6<f64>,
+    /// Whether a thruster state has been received.
+    pub thrust_valid: bool,
+}
+
+/// A continuous-time process model x_dot = f(x, inputs) with its exact Jacobian.
+pub trait ProcessModel<const N: usize>: Send {
+    /// Model name as it appears in keys and logs (`kinematic`, `dynamic`, ...).
+    fn name(&self) -> &str;
+
+    /// The state derivative f(x, inputs) and its exact Jacobian df/dx (N x N).
+    fn derivative(
+        &self,
+        x: &SVector<f64, N>,
+        inputs: &Inputs,
+    ) -> (SVector<f64, N>, SMatrix<f64, N, N>);
+
+    /// Continuous-time process-noise spectral density Qc (N x N): the discretised noise
+    /// over dt is about Qc dt.
+    fn process_noise(&self) -> SMatrix<f64, N, N>;
+
+    /// Initial standard deviations of the model's own states (index >= 8), used when a
+    /// filter is (re)initialised; the base states' are set by the filter.
+    fn initial_extra_sigma(&self) -> SVector<f64, N> {
+        SVector::zeros()
+    }
+}

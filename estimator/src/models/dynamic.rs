@@ -1,0 +1,426 @@
+//! The Fossen 4-DOF dynamic process model (surge, sway, heave, yaw), driven by thrust.
+//!
+//! # Equations (as implemented)
+//!
+//! SNAME body frame (x forward, y starboard, z down), NED world, roll = pitch = 0 and
+//! p = q = 0. `nu = (u, v, w, r)` is the velocity over ground; with the water current
+//! `(c_n, c_e)` (NED, m/s; zero for [`DynamicModel`]) the water-relative velocity is
+//!
+//! ```text
+//! u_c = c_n cos(yaw) + c_e sin(yaw),   v_c = -c_n sin(yaw) + c_e cos(yaw)
+//! nu_r = (u - u_c, v - v_c, w, r)
+//! ```
+//!
+//! and
+//!
+//! ```text
+//! M4 nu_dot = tau4 - c(M_RB, nu) - c(M_A, nu_r) + d(nu_r) + g4
+//! ```
+//!
+//! * `M4`: rows and columns (u, v, w, r) of `M_RB + M_A` (6x6 from the vehicle description:
+//!   rigid-body mass about the origin, general CG, and the symmetrised full added mass,
+//!   off-diagonals among these four DOF included). Positive added-mass values: the inertia
+//!   term is `m + A_ii`. Factored (Cholesky, then inverted once) in `new` and in
+//!   [`DynamicModel::set_hydrodynamics`]; a call costs one 4x4 product.
+//! * Coriolis, Fossen's momentum (Kirchhoff) form, valid for `M_RB` (Theorem 3.2) and `M_A`
+//!   (eq. 6.43): with the 6-DOF velocity `nu6 = (u, v, w, 0, 0, r)` and
+//!   `[b1; b2] = M nu6`, `C(nu6) nu6 = [omega x b1; v x b1 + omega x b2]`. With
+//!   `omega = (0, 0, r)` the four retained rows are
+//!   `c(M, nu) = (-r b1_y, r b1_x, 0, u b1_y - v b1_x)` (the yaw row of `omega x b2`
+//!   vanishes), where `b1 = M[0..3, (u, v, w, r)] nu` needs only the 3x4 block. For a diagonal
+//!   `M_A` this is, on the right-hand side:
+//!   surge `+m v r + A22 v_r r`, sway `-m u r - A11 u_r r`, heave 0, yaw
+//!   `-(A22 - A11) u_r v_r` (the Munk moment; the rigid-body yaw term vanishes with the CG at
+//!   the origin). The dropped roll and pitch rows are the 4-DOF reduction.
+//! * Damping on each DOF: `d_i = (D_lin,i + D_quad,i |nu_r,i|) nu_r,i` with the negative
+//!   coefficients of the description (the force the water applies; opposes motion).
+//! * Restoring `g4 = -g(eta)` rows (u, v, w, r) at level attitude: heave `W - B = -(B - W)`
+//!   (positive buoyancy pushes toward negative z, i.e. up); surge, sway and the yaw moment
+//!   are zero when level.
+//! * `tau4 = tau_body[(0, 1, 2, 5)]` (X, Y, Z, N) when `Inputs::thrust_valid`, else zero.
+//!   [`generalized_thrust`](super::generalized_thrust) computes `tau_body` from rotor commands.
+//! * Current (only [`DynamicCurrentModel`]): `c_n_dot = c_e_dot = 0`, a random walk.
+//! * As in the simulator (and UUV Simulator), the inertia term uses `nu_dot` for the added
+//!   mass too; `M_A d(R^T v_c)/dt` of a vehicle turning in a current is neglected.
+//!
+//! The Jacobian is analytic: `dc/dnu'` of the Coriolis form, `D_lin + 2 D_quad |nu_r|` for
+//! the damping, and the chain rule through `nu_r(yaw, u, v, c_n, c_e)`.
+//!
+//! # Process noise (diagonal Qc)
+//!
+//! position `position_psd`, yaw `yaw_psd`, u, v, w, r `accel_psd[0..4]` (the model error as
+//! a white acceleration), current `current_psd` on each axis. See [`DynamicConfig`].
+
+use nalgebra::{Matrix3x4, Matrix4, SMatrix, SVector, UnitQuaternion, Vector4};
+use serde::{Deserialize, Serialize};
+use shoal_protocol::{HydroCoefficients, VehicleDescription};
+
+use super::{ModelError, check_psd, pose_kinematics};
+use crate::model::{
+    BASE_STATES, IX_DOWN, IX_EAST, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW, Inputs, ProcessModel,
+};
+
+/// Index of the north water current (m/s, NED) in [`DynamicCurrentModel`]'s state.
+pub const IX_CURRENT_N: usize = 8;
+/// Index of the east water current (m/s, NED) in [`DynamicCurrentModel`]'s state.
+pub const IX_CURRENT_E: usize = 9;
+
+/// The 6-DOF indices of the four retained DOF (u, v, w, r).
+const DOF4: [usize; 4] = [0, 1, 2, 5];
+
+/// Noise settings of the dynamic models.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DynamicConfig {
+    /// Model-error acceleration PSD on u, v, w ((m/s^2)^2/Hz) and r ((rad/s^2)^2/Hz).
+    /// Default `[5e-3, 5e-3, 5e-3, 1e-3]` (about 0.07 m/s^2/sqrt(Hz) and
+    /// 0.03 rad/s^2/sqrt(Hz)): coefficient errors of tens of percent at RexROV's speeds.
+    pub accel_psd: [f64; 4],
+    /// White velocity noise on each position axis (roll/pitch mismatch), m^2/s. Default 1e-4.
+    pub position_psd: f64,
+    /// White rate noise on yaw, rad^2/s. Default 1e-6.
+    pub yaw_psd: f64,
+    /// Random-walk PSD of each current component, (m/s)^2/s. Default 1e-5 (the current
+    /// wanders about 0.1 m/s in 1000 s).
+    pub current_psd: f64,
+    /// Initial sigma of each current component, m/s. Default 0.3.
+    pub initial_current_sigma_mps: f64,
+}
+
+impl Default for DynamicConfig {
+    fn default() -> Self {
+        Self {
+            accel_psd: [5e-3, 5e-3, 5e-3, 1e-3],
+            position_psd: 1e-4,
+            yaw_psd: 1e-6,
+            current_psd: 1e-5,
+            initial_current_sigma_mps: 0.3,
+        }
+    }
+}
+
+impl DynamicConfig {
+    fn validate(&self) -> Result<(), ModelError> {
+        const NAMES: [&str; 4] = [
+            "accel_psd[0]",
+            "accel_psd[1]",
+            "accel_psd[2]",
+            "accel_psd[3]",
+        ];
+        for (name, &q) in NAMES.iter().zip(&self.accel_psd) {
+            check_psd(name, q)?;
+        }
+        check_psd("position_psd", self.position_psd)?;
+        check_psd("yaw_psd", self.yaw_psd)?;
+        check_psd("current_psd", self.current_psd)?;
+        check_psd("initial_current_sigma_mps", self.initial_current_sigma_mps)
+    }
+}
+
+/// Physics shared by both dynamic models.
+#[derive(Debug, Clone, PartialEq)]
+struct DynamicCore {
+    hydro: HydroCoefficients,
+    /// Rows (u, v, w, r) of M_RB.
+    m_rb4: Matrix4<f64>,
+    /// `M4^-1`, M4 = rows/cols (u, v, w, r) of M_RB + M_A.
+    m4_inv: Matrix4<f64>,
+    /// Rows 0..3, columns (u, v, w, r) of M_RB and M_A (for the momentum b1).
+    p_rb: Matrix3x4<f64>,
+    p_a: Matrix3x4<f64>,
+    d_lin: Vector4<f64>,
+    d_quad: Vector4<f64>,
+    /// `-g(eta)` rows (u, v, w, r) at level attitude (heave: W - B).
+    restoring: Vector4<f64>,
+}
+
+/// Rows 0..3, columns (u, v, w, r) of a 6x6 matrix.
+fn block3x4(m: &nalgebra::Matrix6<f64>) -> Matrix3x4<f64> {
+    Matrix3x4::from_fn(|i, j| m[(i, DOF4[j])])
+}
+
+/// Rows and columns (u, v, w, r) of a 6x6 matrix.
+fn block4(m: &nalgebra::Matrix6<f64>) -> Matrix4<f64> {
+    Matrix4::from_fn(|i, j| m[(DOF4[i], DOF4[j])])
+}
+
+/// Coriolis rows `c(M, nu')` (left-hand side) and their Jacobian with respect to `nu'`.
+#[inline(always)]
+fn coriolis(p: &Matrix3x4<f64>, nu: &Vector4<f64>) -> (Vector4<f64>, Matrix4<f64>) {
+    let b = p * nu;
+    let (u, v, r) = (nu[0], nu[1], nu[3]);
+    let c = Vector4::new(-r * b.y, r * b.x, 0.0, u * b.y - v * b.x);
+    let mut jc = Matrix4::zeros();
+    for k in 0..4 {
+        jc[(0, k)] = -r * p[(1, k)];
+        jc[(1, k)] = r * p[(0, k)];
+        jc[(3, k)] = u * p[(1, k)] - v * p[(0, k)];
+    }
+    jc[(0, 3)] -= b.y;
+    jc[(1, 3)] += b.x;
+    jc[(3, 0)] += b.y;
+    jc[(3, 1)] -= b.x;
+    (c, jc)
+}
+
+impl DynamicCore {
+    fn new(description: &VehicleDescription) -> Result<Self, ModelError> {
+        let m_rb = description.mass_matrix_rigid_body();
+        let g = description.restoring_force(&UnitQuaternion::identity());
+        let mut core = Self {
+            hydro: description.hydrodynamics.clone(),
+            m_rb4: block4(&m_rb),
+            m4_inv: Matrix4::zeros(),
+            p_rb: block3x4(&m_rb),
+            p_a: Matrix3x4::zeros(),
+            d_lin: Vector4::zeros(),
+            d_quad: Vector4::zeros(),
+            restoring: Vector4::from_fn(|i, _| -g[DOF4[i]]),
+        };
+        if !core
+            .m_rb4
+            .iter()
+            .chain(core.restoring.iter())
+            .all(|x| x.is_finite())
+        {
+            return Err(ModelError::NonFinite {
+                field: "rigid_body",
+            });
+        }
+        core.set_hydrodynamics(&description.hydrodynamics)?;
+        Ok(core)
+    }
+
+    fn set_hydrodynamics(&mut self, hydro: &HydroCoefficients) -> Result<(), ModelError> {
+        if !hydro.added_mass.iter().flatten().all(|x| x.is_finite()) {
+            return Err(ModelError::NonFinite {
+                field: "added_mass",
+            });
+        }
+        if !hydro.linear_damping.iter().all(|x| x.is_finite()) {
+            return Err(ModelError::NonFinite {
+                field: "linear_damping",
+            });
+        }
+        if !hydro.quadratic_damping.iter().all(|x| x.is_finite()) {
+            return Err(ModelError::NonFinite {
+                field: "quadratic_damping",
+            });
+        }
+        let m_a = hydro.added_mass_matrix();
+        let m4 = self.m_rb4 + block4(&m_a);
+        let m4 = (m4 + m4.transpose()) * 0.5;
+        let chol = m4
+            .cholesky()
+            .ok_or(ModelError::MassMatrixNotPositiveDefinite)?;
+        let m4_inv = chol.inverse();
+        if !m4_inv.iter().all(|x| x.is_finite()) {
+            return Err(ModelError::MassMatrixNotPositiveDefinite);
+        }
+        let lin = hydro.linear_damping_vector();
+        let quad = hydro.quadratic_damping_vector();
+        self.m4_inv = m4_inv;
+        self.p_a = block3x4(&m_a);
+        self.d_lin = Vector4::from_fn(|i, _| lin[DOF4[i]]);
+        self.d_quad = Vector4::from_fn(|i, _| quad[DOF4[i]]);
+        self.hydro = hydro.clone();
+        Ok(())
+    }
+
+    /// f and df/dx; the current is read at 8, 9 when `N == 10`.
+    #[inline(always)]
+    fn derivative<const N: usize>(
+        &self,
+        x: &SVector<f64, N>,
+        inputs: &Inputs,
+    ) -> (SVector<f64, N>, SMatrix<f64, N, N>) {
+        let with_current = N > IX_CURRENT_E;
+        let mut f = SVector::<f64, N>::zeros();
+        let mut j = SMatrix::<f64, N, N>::zeros();
+        let (s, c) = pose_kinematics(x, &mut f, &mut j);
+
+        let nu = Vector4::new(x[IX_U], x[IX_V], x[IX_W], x[IX_R]);
+        let (cn, ce) = if with_current {
+            (x[IX_CURRENT_N], x[IX_CURRENT_E])
+        } else {
+            (0.0, 0.0)
+        };
+        let u_c = cn * c + ce * s;
+        let v_c = -cn * s + ce * c;
+        let nu_r = Vector4::new(nu[0] - u_c, nu[1] - v_c, nu[2], nu[3]);
+
+        let tau = if inputs.thrust_valid {
+            let t = &inputs.tau_body;
+            Vector4::new(t[0], t[1], t[2], t[5])
+        } else {
+            Vector4::zeros()
+        };
+        let (c_rb, jc_rb) = coriolis(&self.p_rb, &nu);
+        let (c_a, jc_a) = coriolis(&self.p_a, &nu_r);
+        let abs_r = nu_r.abs();
+        let damp_coef = self.d_lin + self.d_quad.component_mul(&abs_r);
+        let damp = damp_coef.component_mul(&nu_r);
+        let force = tau - c_rb - c_a + damp + self.restoring;
+        let acc = self.m4_inv * force;
+
+        // d force / d nu_r (through the water-relative terms) and / d nu (rigid body).
+        let mut jf_r = -jc_a;
+        for i in 0..4 {
+            jf_r[(i, i)] += self.d_lin[i] + 2.0 * self.d_quad[i] * abs_r[i];
+        }
+        let ja_nu = self.m4_inv * (jf_r - jc_rb);
+        let ja_r = self.m4_inv * jf_r;
+
+        const VEL: [usize; 4] = [IX_U, IX_V, IX_W, IX_R];
+        for i in 0..4 {
+            f[VEL[i]] = acc[i];
+            for k in 0..4 {
+                j[(VEL[i], VEL[k])] = ja_nu[(i, k)];
+            }
+        }
+        if with_current {
+            // d nu_r / d(yaw, c_n, c_e): only u_r and v_r depend on them.
+            for i in 0..4 {
+                let (du, dv) = (ja_r[(i, 0)], ja_r[(i, 1)]);
+                j[(VEL[i], IX_YAW)] = -v_c * du + u_c * dv;
+                j[(VEL[i], IX_CURRENT_N)] = -c * du + s * dv;
+                j[(VEL[i], IX_CURRENT_E)] = -s * du - c * dv;
+            }
+        }
+        (f, j)
+    }
+
+    fn process_noise<const N: usize>(&self, config: &DynamicConfig) -> SMatrix<f64, N, N> {
+        let mut q = SMatrix::<f64, N, N>::zeros();
+        q[(IX_NORTH, IX_NORTH)] = config.position_psd;
+        q[(IX_EAST, IX_EAST)] = config.position_psd;
+        q[(IX_DOWN, IX_DOWN)] = config.position_psd;
+        q[(IX_YAW, IX_YAW)] = config.yaw_psd;
+        for (k, i) in [IX_U, IX_V, IX_W, IX_R].into_iter().enumerate() {
+            q[(i, i)] = config.accel_psd[k];
+        }
+        for i in BASE_STATES..N {
+            q[(i, i)] = config.current_psd;
+        }
+        q
+    }
+}
+
+/// Fossen 4-DOF dynamic model in still water, N = 8.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DynamicModel {
+    core: DynamicCore,
+    q: SMatrix<f64, 8, 8>,
+}
+
+impl DynamicModel {
+    /// State dimension.
+    pub const N: usize = 8;
+
+    /// Builds the model from a vehicle description (rigid body, hydrodynamics, buoyancy) and
+    /// the noise settings. Fails when the 4-DOF mass matrix is not positive definite.
+    pub fn new(
+        description: &VehicleDescription,
+        config: &DynamicConfig,
+    ) -> Result<Self, ModelError> {
+        config.validate()?;
+        let core = DynamicCore::new(description)?;
+        let q = core.process_noise::<8>(config);
+        Ok(Self { core, q })
+    }
+
+    /// Replaces added mass and damping (online identification) and re-factors `M4`. On error
+    /// the previous coefficients stay in force.
+    pub fn set_hydrodynamics(&mut self, hydro: &HydroCoefficients) -> Result<(), ModelError> {
+        self.core.set_hydrodynamics(hydro)
+    }
+
+    /// The coefficients in force.
+    pub fn hydrodynamics(&self) -> &HydroCoefficients {
+        &self.core.hydro
+    }
+}
+
+impl ProcessModel<8> for DynamicModel {
+    fn name(&self) -> &str {
+        "dynamic"
+    }
+
+    fn derivative(
+        &self,
+        x: &SVector<f64, 8>,
+        inputs: &Inputs,
+    ) -> (SVector<f64, 8>, SMatrix<f64, 8, 8>) {
+        self.core.derivative(x, inputs)
+    }
+
+    fn process_noise(&self) -> SMatrix<f64, 8, 8> {
+        self.q
+    }
+}
+
+/// Fossen 4-DOF dynamic model with the water current `c_n, c_e` (NED, m/s) at indices 8, 9
+/// as random-walk states, N = 10.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DynamicCurrentModel {
+    core: DynamicCore,
+    q: SMatrix<f64, 10, 10>,
+    current_sigma0: f64,
+}
+
+impl DynamicCurrentModel {
+    /// State dimension.
+    pub const N: usize = 10;
+
+    /// Builds the model from a vehicle description and the noise settings. Fails when the
+    /// 4-DOF mass matrix is not positive definite.
+    pub fn new(
+        description: &VehicleDescription,
+        config: &DynamicConfig,
+    ) -> Result<Self, ModelError> {
+        config.validate()?;
+        let core = DynamicCore::new(description)?;
+        let q = core.process_noise::<10>(config);
+        Ok(Self {
+            core,
+            q,
+            current_sigma0: config.initial_current_sigma_mps,
+        })
+    }
+
+    /// Replaces added mass and damping (online identification) and re-factors `M4`. On error
+    /// the previous coefficients stay in force.
+    pub fn set_hydrodynamics(&mut self, hydro: &HydroCoefficients) -> Result<(), ModelError> {
+        self.core.set_hydrodynamics(hydro)
+    }
+
+    /// The coefficients in force.
+    pub fn hydrodynamics(&self) -> &HydroCoefficients {
+        &self.core.hydro
+    }
+}
+
+impl ProcessModel<10> for DynamicCurrentModel {
+    fn name(&self) -> &str {
+        "dynamic-current"
+    }
+
+    fn derivative(
+        &self,
+        x: &SVector<f64, 10>,
+        inputs: &Inputs,
+    ) -> (SVector<f64, 10>, SMatrix<f64, 10, 10>) {
+        self.core.derivative(x, inputs)
+    }
+
+    fn process_noise(&self) -> SMatrix<f64, 10, 10> {
+        self.q
+    }
+
+    fn initial_extra_sigma(&self) -> SVector<f64, 10> {
+        let mut s = SVector::<f64, 10>::zeros();
+        s[IX_CURRENT_N] = self.current_sigma0;
+        s[IX_CURRENT_E] = self.current_sigma0;
+        s
+    }
+}

@@ -1,0 +1,313 @@
+//! The kinematic (INS-like) process model: the accelerometer drives the body velocity.
+//!
+//! # Derivation
+//!
+//! With `v_b = (u, v, w)` the body velocity over ground, `R` the NED-from-body rotation and
+//! `omega = (p, q, r)` the body rate, the NED acceleration is `a_n = R (v_b_dot + omega x v_b)`.
+//! The accelerometer reads the specific force `f = R^T (a_n - g_n)` with `g_n = (0, 0, g)`
+//! (NED, z down; level at rest `f = (0, 0, -g)`), so
+//!
+//! ```text
+//! v_b_dot = f + R^T g_n - omega x v_b
+//! ```
+//!
+//! With roll = pitch = 0 (`R^T g_n = (0, 0, g)`) and `omega = (0, 0, r)`,
+//! `omega x v_b = (-r v, r u, 0)`, and with the measured specific force `f_m = f + b`
+//! (accelerometer bias `b`):
+//!
+//! ```text
+//! u_dot = f_x - b_x + r v
+//! v_dot = f_y - b_y - r u
+//! w_dot = f_z - b_z + g
+//! r_dot = 0                 (random walk, corrected by the gyro measurement)
+//! b_dot = -b / tau_b        (Gauss-Markov; tau_b = infinity gives a random walk, the default)
+//! ```
+//!
+//! Without an IMU sample (`Inputs::imu_valid == false`) the specific force is taken as the
+//! level-at-rest value `(0, 0, -g) + b`, i.e. the model coasts at constant velocity (apart
+//! from the `omega x v` rotation) and the bias columns of the Jacobian are zero.
+//!
+//! # Process noise (diagonal Qc)
+//!
+//! * position: `position_psd` (m^2/s) each axis; yaw: `yaw_psd` (rad^2/s);
+//! * u, v, w: `accel_noise_density^2 + model_error_accel_psd` ((m/s^2)^2/Hz), the first from
+//!   [`ImuConfig::accel_noise_density_mps2_per_sqrt_hz`], the second the unmodelled tilt:
+//!   gravity leaks through roll and pitch as `g sin(pitch)` (about 0.34 m/s^2 at 2 deg);
+//! * r: `yaw_accel_psd` ((rad/s^2)^2/Hz), the yaw-rate random walk;
+//! * biases: `accel_bias_random_walk^2` ((m/s^3)^2/Hz) from
+//!   [`ImuConfig::accel_bias_random_walk_mps3_per_sqrt_hz`].
+
+use nalgebra::{SMatrix, SVector};
+use serde::{Deserialize, Serialize};
+use shoal_protocol::ImuConfig;
+
+use super::{ModelError, check_psd, pose_kinematics};
+use crate::model::{
+    BASE_STATES, IX_DOWN, IX_EAST, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW, Inputs, ProcessModel,
+};
+
+/// Index of the x accelerometer bias (m/s^2) in [`KinematicBiasModel`]'s state.
+pub const IX_BIAS_X: usize = 8;
+/// Index of the y accelerometer bias (m/s^2) in [`KinematicBiasModel`]'s state.
+pub const IX_BIAS_Y: usize = 9;
+/// Index of the z accelerometer bias (m/s^2) in [`KinematicBiasModel`]'s state.
+pub const IX_BIAS_Z: usize = 10;
+
+/// Noise and model settings of the kinematic models (the IMU's own figures come from
+/// [`ImuConfig`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct KinematicConfig {
+    /// Gravity the accelerometer senses, m/s^2. Default 9.81.
+    pub gravity_mps2: f64,
+    /// Extra white acceleration noise on u, v, w for the model error (gravity leaking through
+    /// unmodelled roll and pitch, 4-DOF reduction), (m/s^2)^2/Hz. Default 0.01
+    /// (0.1 m/s^2/sqrt(Hz)).
+    pub model_error_accel_psd: f64,
+    /// Yaw-rate random walk (r_dot = white noise), (rad/s^2)^2/Hz. Default 2.5e-3
+    /// (0.05 rad/s^2/sqrt(Hz)).
+    pub yaw_accel_psd: f64,
+    /// White velocity noise on each position axis (roll/pitch mismatch), m^2/s. Default 1e-4.
+    pub position_psd: f64,
+    /// White rate noise on yaw (yaw_dot = r holds only when level), rad^2/s. Default 1e-6.
+    pub yaw_psd: f64,
+    /// Accelerometer bias model of [`KinematicBiasModel`]: `None` (default) is a random walk
+    /// (right for the constant turn-on bias), `Some(tau)` a first-order Gauss-Markov process
+    /// with correlation time `tau` s.
+    pub bias_correlation_time_s: Option<f64>,
+}
+
+impl Default for KinematicConfig {
+    fn default() -> Self {
+        Self {
+            gravity_mps2: 9.81,
+            model_error_accel_psd: 0.01,
+            yaw_accel_psd: 2.5e-3,
+            position_psd: 1e-4,
+            yaw_psd: 1e-6,
+            bias_correlation_time_s: None,
+        }
+    }
+}
+
+impl KinematicConfig {
+    fn validate(&self) -> Result<(), ModelError> {
+        if !(self.gravity_mps2.is_finite() && self.gravity_mps2 > 0.0) {
+            return Err(ModelError::InvalidConfig {
+                field: "gravity_mps2",
+                message: format!("must be finite and > 0, got {}", self.gravity_mps2),
+            });
+        }
+        check_psd("model_error_accel_psd", self.model_error_accel_psd)?;
+        check_psd("yaw_accel_psd", self.yaw_accel_psd)?;
+        check_psd("position_psd", self.position_psd)?;
+        check_psd("yaw_psd", self.yaw_psd)?;
+        if let Some(tau) = self.bias_correlation_time_s
+            && (tau.is_nan() || tau <= 0.0)
+        {
+            return Err(ModelError::InvalidConfig {
+                field: "bias_correlation_time_s",
+                message: format!("must be > 0 (or absent for a random walk), got {tau}"),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Shared part of both kinematic models: constants fixed at construction.
+#[derive(Debug, Clone, PartialEq)]
+struct KinematicCore {
+    gravity: f64,
+    /// `-1 / tau_b` (0 for a random walk).
+    bias_decay: f64,
+    /// Qc diagonal of the base states.
+    q_base: SVector<f64, BASE_STATES>,
+    /// Qc of each bias state.
+    q_bias: f64,
+    /// Initial sigma of each bias state.
+    bias_sigma0: f64,
+}
+
+impl KinematicCore {
+    fn new(imu: &ImuConfig, config: &KinematicConfig) -> Result<Self, ModelError> {
+        config.validate()?;
+        check_psd(
+            "imu.accel_noise_density_mps2_per_sqrt_hz",
+            imu.accel_noise_density_mps2_per_sqrt_hz,
+        )?;
+        check_psd(
+            "imu.accel_bias_random_walk_mps3_per_sqrt_hz",
+            imu.accel_bias_random_walk_mps3_per_sqrt_hz,
+        )?;
+        let accel = imu.accel_noise_density_mps2_per_sqrt_hz.powi(2) + config.model_error_accel_psd;
+        let mut q_base = SVector::<f64, BASE_STATES>::zeros();
+        q_base[IX_NORTH] = config.position_psd;
+        q_base[IX_EAST] = config.position_psd;
+        q_base[IX_DOWN] = config.position_psd;
+        q_base[IX_YAW] = config.yaw_psd;
+        q_base[IX_U] = accel;
+        q_base[IX_V] = accel;
+        q_base[IX_W] = accel;
+        q_base[IX_R] = config.yaw_accel_psd;
+        let q_bias = imu.accel_bias_random_walk_mps3_per_sqrt_hz.powi(2);
+        // Turn-on bias plus the stationary part of the simulator's Gauss-Markov bias.
+        let tau_imu = imu.accel_bias_correlation_time_s;
+        let gm_var = if tau_imu.is_finite() && tau_imu > 0.0 {
+            q_bias * tau_imu / 2.0
+        } else {
+            0.0
+        };
+        let bias_sigma0 = (imu.accel_turn_on_bias_sigma_mps2.powi(2) + gm_var).sqrt();
+        Ok(Self {
+            gravity: config.gravity_mps2,
+            bias_decay: config.bias_correlation_time_s.map_or(0.0, |tau| -1.0 / tau),
+            q_base,
+            q_bias,
+            bias_sigma0,
+        })
+    }
+
+    /// f and df/dx; biases are read at 8..11 when `N == 11`.
+    #[inline(always)]
+    fn derivative<const N: usize>(
+        &self,
+        x: &SVector<f64, N>,
+        inputs: &Inputs,
+    ) -> (SVector<f64, N>, SMatrix<f64, N, N>) {
+        let with_bias = N > IX_BIAS_Z;
+        let mut f = SVector::<f64, N>::zeros();
+        let mut j = SMatrix::<f64, N, N>::zeros();
+        pose_kinematics(x, &mut f, &mut j);
+        let (u, v, r) = (x[IX_U], x[IX_V], x[IX_R]);
+
+        // Specific force corrected for the bias; without IMU: level at rest.
+        let (ax, ay, az) = if inputs.imu_valid {
+            let sf = &inputs.specific_force_body_mps2;
+            let (bx, by, bz) = if with_bias {
+                (x[IX_BIAS_X], x[IX_BIAS_Y], x[IX_BIAS_Z])
+            } else {
+                (0.0, 0.0, 0.0)
+            };
+            (sf.x - bx, sf.y - by, sf.z - bz + self.gravity)
+        } else {
+            (0.0, 0.0, 0.0)
+        };
+        f[IX_U] = ax + r * v;
+        f[IX_V] = ay - r * u;
+        f[IX_W] = az;
+        // f[IX_R] = 0: random walk.
+
+        j[(IX_U, IX_V)] = r;
+        j[(IX_U, IX_R)] = v;
+        j[(IX_V, IX_U)] = -r;
+        j[(IX_V, IX_R)] = -u;
+        if with_bias {
+            if inputs.imu_valid {
+                j[(IX_U, IX_BIAS_X)] = -1.0;
+                j[(IX_V, IX_BIAS_Y)] = -1.0;
+                j[(IX_W, IX_BIAS_Z)] = -1.0;
+            }
+            for i in IX_BIAS_X..=IX_BIAS_Z {
+                f[i] = self.bias_decay * x[i];
+                j[(i, i)] = self.bias_decay;
+            }
+        }
+        (f, j)
+    }
+
+    fn process_noise<const N: usize>(&self) -> SMatrix<f64, N, N> {
+        let mut q = SMatrix::<f64, N, N>::zeros();
+        for i in 0..BASE_STATES {
+            q[(i, i)] = self.q_base[i];
+        }
+        for i in BASE_STATES..N {
+            q[(i, i)] = self.q_bias;
+        }
+        q
+    }
+}
+
+/// Kinematic model without biases, N = 8: the raw accelerometer drives u, v, w.
+#[derive(Debug, Clone, PartialEq)]
+pub struct KinematicModel {
+    core: KinematicCore,
+    q: SMatrix<f64, 8, 8>,
+}
+
+impl KinematicModel {
+    /// State dimension.
+    pub const N: usize = 8;
+
+    /// Builds the model from the IMU's noise figures and the model settings.
+    pub fn new(imu: &ImuConfig, config: &KinematicConfig) -> Result<Self, ModelError> {
+        let core = KinematicCore::new(imu, config)?;
+        let q = core.process_noise::<8>();
+        Ok(Self { core, q })
+    }
+}
+
+impl ProcessModel<8> for KinematicModel {
+    fn name(&self) -> &str {
+        "kinematic"
+    }
+
+    fn derivative(
+        &self,
+        x: &SVector<f64, 8>,
+        inputs: &Inputs,
+    ) -> (SVector<f64, 8>, SMatrix<f64, 8, 8>) {
+        self.core.derivative(x, inputs)
+    }
+
+    fn process_noise(&self) -> SMatrix<f64, 8, 8> {
+        self.q
+    }
+}
+
+/// Kinematic model with accelerometer biases `b_x, b_y, b_z` (m/s^2) at indices 8..11,
+/// N = 11.
+#[derive(Debug, Clone, PartialEq)]
+pub struct KinematicBiasModel {
+    core: KinematicCore,
+    q: SMatrix<f64, 11, 11>,
+}
+
+impl KinematicBiasModel {
+    /// State dimension.
+    pub const N: usize = 11;
+
+    /// Builds the model from the IMU's noise figures and the model settings. The initial
+    /// bias sigma is the IMU's turn-on sigma combined with the stationary sigma of its
+    /// Gauss-Markov bias.
+    pub fn new(imu: &ImuConfig, config: &KinematicConfig) -> Result<Self, ModelError> {
+        let core = KinematicCore::new(imu, config)?;
+        let q = core.process_noise::<11>();
+        Ok(Self { core, q })
+    }
+}
+
+impl ProcessModel<11> for KinematicBiasModel {
+    fn name(&self) -> &str {
+        "kinematic-bias"
+    }
+
+    fn derivative(
+        &self,
+        x: &SVector<f64, 11>,
+        inputs: &Inputs,
+    ) -> (SVector<f64, 11>, SMatrix<f64, 11, 11>) {
+        self.core.derivative(x, inputs)
+    }
+
+    fn process_noise(&self) -> SMatrix<f64, 11, 11> {
+        self.q
+    }
+
+    fn initial_extra_sigma(&self) -> SVector<f64, 11> {
+        let mut s = SVector::<f64, 11>::zeros();
+        for i in IX_BIAS_X..=IX_BIAS_Z {
+            s[i] = self.core.bias_sigma0;
+        }
+        s
+    }
+}

@@ -1,0 +1,103 @@
+//! EKF process models: the IMU-driven kinematic model (with and without accelerometer
+//! biases) and the Fossen 4-DOF dynamic model (still water, or with a water current), all
+//! implementing [`ProcessModel`](crate::ProcessModel) with analytic Jacobians.
+//!
+//! # Shared kinematics
+//!
+//! Every model uses the same pose kinematics (roll = pitch = 0):
+//!
+//! ```text
+//! north_dot = u cos(yaw) - v sin(yaw)
+//! east_dot  = u sin(yaw) + v cos(yaw)
+//! down_dot  = w
+//! yaw_dot   = r
+//! ```
+//!
+//! These are exact for a level vehicle; the unmodelled roll and pitch of the 6-DOF vehicle
+//! enter as a small white "model error" on position and yaw (configurable, see
+//! [`KinematicConfig`] and [`DynamicConfig`]).
+//!
+//! # Units of the noise settings
+//!
+//! Every `*_psd` setting is a one-sided continuous-time power spectral density, i.e. the
+//! diagonal entry of `Qc`; over a step `dt` the state variance grows by about `psd * dt`.
+//! A velocity state driven by white acceleration noise of density `sigma` m/s^2/sqrt(Hz) has
+//! `psd = sigma^2` in (m/s^2)^2/Hz = m^2/s^3.
+
+mod dynamic;
+mod kinematic;
+mod thrust;
+
+#[cfg(test)]
+mod tests;
+
+pub use dynamic::{DynamicConfig, DynamicCurrentModel, DynamicModel, IX_CURRENT_E, IX_CURRENT_N};
+pub use kinematic::{
+    IX_BIAS_X, IX_BIAS_Y, IX_BIAS_Z, KinematicBiasModel, KinematicConfig, KinematicModel,
+};
+pub use thrust::generalized_thrust;
+
+use nalgebra::{SMatrix, SVector};
+
+use crate::model::{IX_DOWN, IX_EAST, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW};
+
+/// Why a process model could not be built or its coefficients replaced.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ModelError {
+    /// A configuration value is out of range; `field` names it.
+    #[error("{field} {message}")]
+    InvalidConfig {
+        /// The configuration field, e.g. `accel_psd[2]`.
+        field: &'static str,
+        /// What is wrong with it.
+        message: String,
+    },
+    /// The 4-DOF inertia matrix `M4 = M_RB + M_A` (rows and columns u, v, w, r) is not
+    /// symmetric positive definite, or contains non-finite values.
+    #[error("the 4-DOF mass matrix (M_RB + M_A on u, v, w, r) is not positive definite")]
+    MassMatrixNotPositiveDefinite,
+    /// A hydrodynamic coefficient is not finite; `field` names it.
+    #[error("{field} is not finite")]
+    NonFinite {
+        /// The coefficient, e.g. `linear_damping`.
+        field: &'static str,
+    },
+}
+
+/// Checks that a noise density is finite and non-negative.
+pub(crate) fn check_psd(field: &'static str, value: f64) -> Result<(), ModelError> {
+    if value.is_finite() && value >= 0.0 {
+        Ok(())
+    } else {
+        Err(ModelError::InvalidConfig {
+            field,
+            message: format!("must be finite and >= 0, got {value}"),
+        })
+    }
+}
+
+/// Fills the pose rows (north, east, down, yaw) of `f` and of the Jacobian `j`, which the
+/// caller passes zeroed. Returns `(sin(yaw), cos(yaw))` for reuse.
+#[inline(always)]
+pub(crate) fn pose_kinematics<const N: usize>(
+    x: &SVector<f64, N>,
+    f: &mut SVector<f64, N>,
+    j: &mut SMatrix<f64, N, N>,
+) -> (f64, f64) {
+    let (s, c) = x[IX_YAW].sin_cos();
+    let (u, v) = (x[IX_U], x[IX_V]);
+    f[IX_NORTH] = u * c - v * s;
+    f[IX_EAST] = u * s + v * c;
+    f[IX_DOWN] = x[IX_W];
+    f[IX_YAW] = x[IX_R];
+
+    j[(IX_NORTH, IX_YAW)] = -u * s - v * c;
+    j[(IX_NORTH, IX_U)] = c;
+    j[(IX_NORTH, IX_V)] = -s;
+    j[(IX_EAST, IX_YAW)] = u * c - v * s;
+    j[(IX_EAST, IX_U)] = s;
+    j[(IX_EAST, IX_V)] = c;
+    j[(IX_DOWN, IX_W)] = 1.0;
+    j[(IX_YAW, IX_R)] = 1.0;
+    (s, c)
+}

@@ -1,0 +1,448 @@
+//! Tests of the process models: exact Jacobians against central differences, hand
+//! computations, and physical sanity checks.
+
+use nalgebra::{Matrix6, SMatrix, SVector, Vector3, Vector6};
+use shoal_protocol::{ImuConfig, VehicleDescription};
+
+use super::*;
+use crate::model::{Inputs, ProcessModel};
+
+/// Small deterministic generator (no test-time dependency on `rand`).
+struct Lcg(u64);
+
+impl Lcg {
+    fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        let unit = (self.0 >> 11) as f64 / (1u64 << 53) as f64;
+        lo + (hi - lo) * unit
+    }
+}
+
+fn nominal() -> VehicleDescription {
+    VehicleDescription::builtin_or_file("rexrov-nominal").expect("nominal description")
+}
+
+fn truth() -> VehicleDescription {
+    VehicleDescription::builtin_or_file("rexrov").expect("rexrov description")
+}
+
+fn random_state<const N: usize>(rng: &mut Lcg) -> SVector<f64, N> {
+    let mut x = SVector::<f64, N>::zeros();
+    x[0] = rng.uniform(-100.0, 100.0);
+    x[1] = rng.uniform(-100.0, 100.0);
+    x[2] = rng.uniform(0.0, 50.0);
+    x[3] = rng.uniform(-3.1, 3.1);
+    x[4] = rng.uniform(-1.5, 1.5);
+    x[5] = rng.uniform(-0.6, 0.6);
+    x[6] = rng.uniform(-0.4, 0.4);
+    x[7] = rng.uniform(-0.3, 0.3);
+    for i in 8..N {
+        x[i] = rng.uniform(-0.4, 0.4);
+    }
+    x
+}
+
+fn random_inputs(rng: &mut Lcg) -> Inputs {
+    Inputs {
+        specific_force_body_mps2: Vector3::new(
+            rng.uniform(-0.5, 0.5),
+            rng.uniform(-0.5, 0.5),
+            -9.81 + rng.uniform(-0.5, 0.5),
+        ),
+        angular_rate_body_radps: Vector3::new(0.0, 0.0, rng.uniform(-0.3, 0.3)),
+        imu_valid: true,
+        tau_body: Vector6::from_fn(|_, _| rng.uniform(-1500.0, 1500.0)),
+        thrust_valid: true,
+    }
+}
+
+/// Central differences of f at x, compared entry by entry with the analytic Jacobian.
+fn check_jacobian<const N: usize>(
+    model: &impl ProcessModel<N>,
+    x: &SVector<f64, N>,
+    inputs: &Inputs,
+) {
+    let (_, jac) = model.derivative(x, inputs);
+    for k in 0..N {
+        let h = 1e-6 * x[k].abs().max(1.0);
+        let mut xp = *x;
+        let mut xm = *x;
+        xp[k] += h;
+        xm[k] -= h;
+        let column =
+            (model.derivative(&xp, inputs).0 - model.derivative(&xm, inputs).0) / (2.0 * h);
+        for i in 0..N {
+            let row_max = (0..N).map(|c| jac[(i, c)].abs()).fold(0.0, f64::max);
+            let scale = jac[(i, k)].abs().max(1e-3 * row_max).max(1e-4);
+            let err = (column[i] - jac[(i, k)]).abs();
+            assert!(
+                err <= 1e-6 * scale,
+                "{}: d f[{i}] / d x[{k}] analytic {} vs central difference {} (x = {x:?})",
+                model.name(),
+                jac[(i, k)],
+                column[i]
+            );
+        }
+    }
+}
+
+fn check_all_jacobians<const N: usize>(model: &impl ProcessModel<N>, seed: u64) {
+    let mut rng = Lcg(seed);
+    for trial in 0..25 {
+        let x = random_state::<N>(&mut rng);
+        let mut inputs = random_inputs(&mut rng);
+        // Also exercise the no-input branches.
+        inputs.imu_valid = trial % 5 != 4;
+        inputs.thrust_valid = trial % 5 != 3;
+        check_jacobian(model, &x, &inputs);
+    }
+}
+
+#[test]
+fn kinematic_jacobians_match_central_differences() {
+    let imu = ImuConfig::default();
+    let config = KinematicConfig::default();
+    check_all_jacobians(&KinematicModel::new(&imu, &config).unwrap(), 1);
+    check_all_jacobians(&KinematicBiasModel::new(&imu, &config).unwrap(), 2);
+    let gm = KinematicConfig {
+        bias_correlation_time_s: Some(300.0),
+        ..config
+    };
+    check_all_jacobians(&KinematicBiasModel::new(&imu, &gm).unwrap(), 3);
+}
+
+#[test]
+fn dynamic_jacobians_match_central_differences() {
+    let config = DynamicConfig::default();
+    for (seed, description) in [(10, nominal()), (20, truth())] {
+        check_all_jacobians(&DynamicModel::new(&description, &config).unwrap(), seed);
+        check_all_jacobians(
+            &DynamicCurrentModel::new(&description, &config).unwrap(),
+            seed + 1,
+        );
+    }
+}
+
+#[test]
+fn kinematic_bias_derivative_matches_hand_computation() {
+    let model =
+        KinematicBiasModel::new(&ImuConfig::default(), &KinematicConfig::default()).unwrap();
+    let x = SVector::<f64, 11>::from_column_slice(&[
+        1.0, 2.0, 3.0, 0.5, 1.0, 0.2, -0.1, 0.05, 0.01, -0.02, 0.03,
+    ]);
+    let inputs = Inputs {
+        specific_force_body_mps2: Vector3::new(0.3, -0.1, -9.7),
+        imu_valid: true,
+        ..Inputs::default()
+    };
+    let (f, _) = model.derivative(&x, &inputs);
+    let (s, c) = 0.5f64.sin_cos();
+    let expected = [
+        1.0 * c - 0.2 * s,
+        1.0 * s + 0.2 * c,
+        -0.1,
+        0.05,
+        0.3 - 0.01 + 0.05 * 0.2,
+        -0.1 + 0.02 - 0.05 * 1.0,
+        -9.7 - 0.03 + 9.81,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+    ];
+    for (i, e) in expected.iter().enumerate() {
+        assert!((f[i] - e).abs() < 1e-12, "f[{i}] = {} expected {e}", f[i]);
+    }
+    // Level at rest, no bias: no acceleration.
+    let plain = KinematicModel::new(&ImuConfig::default(), &KinematicConfig::default()).unwrap();
+    let rest = Inputs {
+        specific_force_body_mps2: Vector3::new(0.0, 0.0, -9.81),
+        imu_valid: true,
+        ..Inputs::default()
+    };
+    let (f, _) = plain.derivative(&SVector::<f64, 8>::zeros(), &rest);
+    assert!(f.norm() < 1e-12);
+}
+
+#[test]
+fn dynamic_derivative_matches_hand_computation_on_the_diagonal_model() {
+    let d = nominal();
+    let model = DynamicCurrentModel::new(&d, &DynamicConfig::default()).unwrap();
+    let (yaw, u, v, w, r, cn, ce) = (0.7, 1.2, -0.3, 0.2, 0.1, 0.25, -0.15);
+    let x = SVector::<f64, 10>::from_column_slice(&[0.0, 0.0, 10.0, yaw, u, v, w, r, cn, ce]);
+    let tau = Vector6::new(800.0, -200.0, 150.0, 30.0, -40.0, 90.0);
+    let inputs = Inputs {
+        tau_body: tau,
+        thrust_valid: true,
+        ..Inputs::default()
+    };
+    let (f, _) = model.derivative(&x, &inputs);
+
+    let m = 1862.87;
+    let (a11, a22, a33, a66) = (700.0, 1200.0, 3500.0, 200.0);
+    let izz = 691.23;
+    let (s, c) = f64::sin_cos(yaw);
+    let ur = u - (cn * c + ce * s);
+    let vr = v - (-cn * s + ce * c);
+    let wr = w;
+    let b_minus_w = 1028.0 * 9.81 * 1.83826 - m * 9.81;
+    let u_dot = (800.0 + m * v * r + a22 * vr * r - 70.0 * ur - 700.0 * ur.abs() * ur) / (m + a11);
+    let v_dot = (-200.0 - m * u * r - a11 * ur * r - 70.0 * vr - 900.0 * vr.abs() * vr) / (m + a22);
+    let w_dot = (150.0 - b_minus_w - 700.0 * wr - 1800.0 * wr.abs() * wr) / (m + a33);
+    let r_dot = (90.0 - (a22 - a11) * ur * vr - 100.0 * r - 500.0 * r.abs() * r) / (izz + a66);
+    let expected = [
+        u * c - v * s,
+        u * s + v * c,
+        w,
+        r,
+        u_dot,
+        v_dot,
+        w_dot,
+        r_dot,
+        0.0,
+        0.0,
+    ];
+    for (i, e) in expected.iter().enumerate() {
+        assert!(
+            (f[i] - e).abs() < 1e-12 * e.abs().max(1.0),
+            "f[{i}] = {} expected {e}",
+            f[i]
+        );
+    }
+}
+
+/// Independent 6-DOF evaluation (full matrices, p = q = 0), restricted to (u, v, w, r).
+#[test]
+fn dynamic_derivative_matches_six_dof_equations_on_the_full_model() {
+    let d = truth();
+    let model = DynamicCurrentModel::new(&d, &DynamicConfig::default()).unwrap();
+    let mut rng = Lcg(99);
+    for _ in 0..5 {
+        let x = random_state::<10>(&mut rng);
+        let inputs = random_inputs(&mut rng);
+        let (f, _) = model.derivative(&x, &inputs);
+
+        let yaw = x[3];
+        let rot = nalgebra::Rotation3::from_euler_angles(0.0, 0.0, yaw);
+        let current_body = rot.inverse() * Vector3::new(x[8], x[9], 0.0);
+        let nu = Vector6::new(x[4], x[5], x[6], 0.0, 0.0, x[7]);
+        let mut nu_r = nu;
+        nu_r[0] -= current_body.x;
+        nu_r[1] -= current_body.y;
+        let kirchhoff = |m: &Matrix6<f64>, n: &Vector6<f64>| {
+            let b = m * n;
+            let (v1, w1) = (n.fixed_rows::<3>(0), n.fixed_rows::<3>(3));
+            let (b1, b2) = (b.fixed_rows::<3>(0), b.fixed_rows::<3>(3));
+            let top = w1.cross(&b1);
+            let bottom = v1.cross(&b1) + w1.cross(&b2);
+            Vector6::new(top.x, top.y, top.z, bottom.x, bottom.y, bottom.z)
+        };
+        let rhs = inputs.tau_body
+            - kirchhoff(&d.mass_matrix_rigid_body(), &nu)
+            - kirchhoff(&d.added_mass(), &nu_r)
+            + d.hydrodynamics.damping_force(&nu_r)
+            - d.restoring_force(&nalgebra::UnitQuaternion::identity());
+        let idx = [0, 1, 2, 5];
+        let m = d.mass_matrix();
+        let m4 = SMatrix::<f64, 4, 4>::from_fn(|i, j| m[(idx[i], idx[j])]);
+        let rhs4 = nalgebra::Vector4::from_fn(|i, _| rhs[idx[i]]);
+        let acc = m4.lu().solve(&rhs4).unwrap();
+        for i in 0..4 {
+            assert!(
+                (f[4 + i] - acc[i]).abs() < 1e-10 * acc[i].abs().max(1.0),
+                "acc[{i}] {} vs {}",
+                f[4 + i],
+                acc[i]
+            );
+        }
+    }
+}
+
+#[test]
+fn at_rest_without_thrust_only_buoyancy_accelerates_upward() {
+    let d = nominal();
+    let model = DynamicModel::new(&d, &DynamicConfig::default()).unwrap();
+    let x = SVector::<f64, 8>::zeros();
+    let (f, _) = model.derivative(&x, &Inputs::default());
+    let net = d.net_buoyancy_n();
+    assert!(net > 0.0, "RexROV floats slightly");
+    let expected_w_dot = -net / (1862.87 + 3500.0);
+    assert!(
+        (f[6] - expected_w_dot).abs() < 1e-12,
+        "w_dot {} vs {expected_w_dot}",
+        f[6]
+    );
+    assert!(
+        f[6] < 0.0,
+        "positive buoyancy accelerates toward negative z (up)"
+    );
+    for i in [0, 1, 2, 3, 4, 5, 7] {
+        assert!(f[i].abs() < 1e-12, "f[{i}] = {}", f[i]);
+    }
+    // Thrust is ignored when no thruster state was received.
+    let stale = Inputs {
+        tau_body: Vector6::repeat(1000.0),
+        thrust_valid: false,
+        ..Inputs::default()
+    };
+    assert_eq!(model.derivative(&x, &stale).0, f);
+}
+
+#[test]
+fn steady_surge_at_the_root_of_the_damping_balance() {
+    let model = DynamicModel::new(&nominal(), &DynamicConfig::default()).unwrap();
+    for thrust in [100.0, 800.0, 2500.0] {
+        // -70 u - 700 u^2 + T = 0 for u > 0.
+        let u = (-70.0 + (70.0f64 * 70.0 + 4.0 * 700.0 * thrust).sqrt()) / (2.0 * 700.0);
+        let mut x = SVector::<f64, 8>::zeros();
+        x[3] = 1.0;
+        x[4] = u;
+        let inputs = Inputs {
+            tau_body: Vector6::new(thrust, 0.0, 0.0, 0.0, 0.0, 0.0),
+            thrust_valid: true,
+            ..Inputs::default()
+        };
+        let (f, _) = model.derivative(&x, &inputs);
+        assert!(f[4].abs() < 1e-12, "u_dot {} at u {u}", f[4]);
+        let mut slower = x;
+        slower[4] = 0.9 * u;
+        let below = model.derivative(&slower, &inputs).0[4];
+        assert!(below > 0.0, "slower than steady state accelerates");
+    }
+}
+
+#[test]
+fn set_hydrodynamics_matches_a_fresh_model_and_rejects_bad_inertia() {
+    let config = DynamicConfig::default();
+    let mut model = DynamicCurrentModel::new(&nominal(), &config).unwrap();
+    let t = truth();
+    model.set_hydrodynamics(&t.hydrodynamics).unwrap();
+    let mut fresh_desc = nominal();
+    fresh_desc.hydrodynamics = t.hydrodynamics.clone();
+    let fresh = DynamicCurrentModel::new(&fresh_desc, &config).unwrap();
+    let mut rng = Lcg(5);
+    let x = random_state::<10>(&mut rng);
+    let inputs = random_inputs(&mut rng);
+    let (fa, ja) = model.derivative(&x, &inputs);
+    let (fb, jb) = fresh.derivative(&x, &inputs);
+    assert!((fa - fb).norm() < 1e-12 && (ja - jb).norm() < 1e-12);
+
+    let before = model.derivative(&x, &inputs);
+    let mut bad = t.hydrodynamics.clone();
+    bad.added_mass[0][0] = -1e6;
+    assert_eq!(
+        model.set_hydrodynamics(&bad),
+        Err(ModelError::MassMatrixNotPositiveDefinite)
+    );
+    bad.added_mass[0][0] = f64::NAN;
+    assert!(model.set_hydrodynamics(&bad).is_err());
+    assert_eq!(
+        model.derivative(&x, &inputs),
+        before,
+        "old coefficients stay in force"
+    );
+    assert_eq!(model.hydrodynamics(), &t.hydrodynamics);
+}
+
+#[test]
+fn generalized_thrust_matches_a_hand_computed_case() {
+    let d = nominal();
+    // Thruster 4: position (-0.412125, -0.505415, -0.129), direction (s, -s, 0), s = 1/sqrt 2.
+    // Thruster 0: position (-0.890895, -0.334385, -0.528822),
+    //             direction (0.159742551440, 0.213609991923, -0.963770246796).
+    let mut commands = [0.0; 8];
+    commands[4] = 1000.0; // 0.00031 * 1000^2 = 310 N
+    commands[0] = -500.0; // -0.00031 * 500^2 = -77.5 N
+    let tau = generalized_thrust(&d, &commands);
+
+    let s = std::f64::consts::FRAC_1_SQRT_2;
+    let t4 = 310.0;
+    let (px, py, pz) = (-0.412125, -0.505415, -0.129);
+    let (dx, dy, dz) = (s, -s, 0.0);
+    let mut expected = [
+        t4 * dx,
+        t4 * dy,
+        t4 * dz,
+        t4 * (py * dz - pz * dy),
+        t4 * (pz * dx - px * dz),
+        t4 * (px * dy - py * dx),
+    ];
+    let t0 = -77.5;
+    let (px, py, pz) = (-0.890895, -0.334385, -0.528822);
+    let (dx, dy, dz) = (0.159742551440, 0.213609991923, -0.963770246796);
+    let e0 = [
+        dx,
+        dy,
+        dz,
+        py * dz - pz * dy,
+        pz * dx - px * dz,
+        px * dy - py * dx,
+    ];
+    for (e, a) in expected.iter_mut().zip(e0) {
+        *e += t0 * a;
+    }
+    for i in 0..6 {
+        assert!(
+            (tau[i] - expected[i]).abs() < 1e-9,
+            "tau[{i}] {} vs {}",
+            tau[i],
+            expected[i]
+        );
+    }
+    // Same as the allocation matrix route.
+    let thrusts = nalgebra::DVector::from_iterator(
+        8,
+        commands.iter().map(|&x| d.thrusters.thrust_from_command(x)),
+    );
+    let via_matrix = d.allocation_matrix() * thrusts;
+    assert!((tau - via_matrix).norm() < 1e-9);
+    // Saturation at max thrust, and non-finite commands ignored.
+    let mut big = [0.0; 8];
+    big[4] = 1e5;
+    big[5] = f64::NAN;
+    let tau_big = generalized_thrust(&d, &big);
+    assert!((tau_big[0] - 2000.0 * s).abs() < 1e-6);
+}
+
+#[test]
+fn process_noise_comes_from_the_sensor_figures() {
+    let imu = ImuConfig::default();
+    let config = KinematicConfig::default();
+    let model = KinematicBiasModel::new(&imu, &config).unwrap();
+    let q = model.process_noise();
+    let accel = 0.004f64.powi(2) + config.model_error_accel_psd;
+    assert!((q[(4, 4)] - accel).abs() < 1e-15);
+    assert!((q[(8, 8)] - 0.006f64.powi(2)).abs() < 1e-15);
+    assert_eq!(q, q.transpose());
+    let s0 = model.initial_extra_sigma();
+    assert!(s0[8] > 0.196 && s0[8] < 0.25 && s0[7] == 0.0);
+
+    let dynamic = DynamicCurrentModel::new(&nominal(), &DynamicConfig::default()).unwrap();
+    let q = dynamic.process_noise();
+    assert_eq!(q[(9, 9)], 1e-5);
+    assert_eq!(q[(4, 4)], 5e-3);
+    assert_eq!(dynamic.initial_extra_sigma()[8], 0.3);
+}
+
+#[test]
+fn configs_reject_unknown_fields_and_fill_defaults() {
+    let partial: KinematicConfig = toml::from_str("gravity_mps2 = 9.8").unwrap();
+    assert_eq!(partial.gravity_mps2, 9.8);
+    assert_eq!(
+        partial.yaw_accel_psd,
+        KinematicConfig::default().yaw_accel_psd
+    );
+    assert!(toml::from_str::<KinematicConfig>("gravity = 9.8").is_err());
+    let dynamic: DynamicConfig = toml::from_str("accel_psd = [1e-3, 1e-3, 2e-3, 1e-4]").unwrap();
+    assert_eq!(dynamic.current_psd, 1e-5);
+    assert!(toml::from_str::<DynamicConfig>("current = 1").is_err());
+    let bad = DynamicConfig {
+        accel_psd: [1e-3, -1.0, 0.0, 0.0],
+        ..DynamicConfig::default()
+    };
+    let err = DynamicModel::new(&nominal(), &bad).unwrap_err();
+    assert!(err.to_string().contains("accel_psd[1]"), "{err}");
+}
