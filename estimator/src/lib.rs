@@ -1,11 +1,24 @@
-//! # shoal-estimator (being built)
+//! # shoal-estimator: the estimation side of Shoal
 //!
-//! The estimation side of Shoal: the per-vehicle Extended Kalman Filter and its process
-//! models (kinematic, Fossen dynamic, neural), online identification of hydrodynamic
-//! coefficients by least squares, the fleet service that subscribes to telemetry over
-//! Zenoh, MCAP logging, replay and analysis. It depends on `shoal-protocol` only, never on
-//! `shoal-agents`; it has no networking in its filter code, so the live service, replay and
-//! tests all run the same filters.
+//! Per vehicle, Extended Kalman Filters ([`Ekf`]) whose process model is one of:
+//!
+//! - [`KinematicModel`] / [`KinematicBiasModel`]: IMU specific force drives the velocity
+//!   (with accelerometer-bias states in the second, the fair baseline);
+//! - [`DynamicModel`] / [`DynamicCurrentModel`]: Fossen 4-DOF driven by the thrust computed
+//!   from reported rotor commands ([`generalized_thrust`]), coefficients replaceable at run
+//!   time for online identification.
+//!
+//! Every model implements [`ProcessModel`]: the state derivative and its exact Jacobian
+//! (checked against finite differences), plus continuous process noise from the sensor
+//! figures. The filter sub-steps long gaps, applies measurements through a Cholesky solve in
+//! Joseph form with chi-square gating and counters, applies late measurements at their own
+//! stamp from a bounded history, and resets instead of producing NaN. There is no
+//! networking here: the live service, replay and tests all drive the same filters with
+//! [`Ekf::apply_telemetry`].
+//!
+//! Still to come here: identification, the neural model, the fleet service, MCAP logging,
+//! replay and analysis. This crate depends on `shoal-protocol` only, never on
+//! `shoal-agents`.
 
 mod ekf;
 mod model;

@@ -26,7 +26,10 @@ pub struct EkfConfig {
     pub history_s: f64,
     /// Bounds beyond which the filter counts as diverged and is reset.
     pub divergence: DivergenceBounds,
-    /// Whether each IMU sample's gyro z is applied as a measurement of r. Default true.
+    /// Whether each IMU sample's gyro z is applied as a measurement of r. Default false: no
+    /// model estimates the gyro bias yet, and a 50 Hz update pins r to the biased gyro
+    /// (turn-on bias 0.0087 rad/s), so yaw drifts until heading innovations exceed their gate
+    /// and the filter locks itself out (seen on 2 of 5 seeds). Heading at 10 Hz carries r.
     pub gyro_updates: bool,
     /// One-sigma noise of the gyro z measurement (rad/s). Default 0.005.
     pub gyro_sigma_radps: f64,
@@ -43,7 +46,7 @@ impl Default for EkfConfig {
             gating: GateConfig::default(),
             history_s: 3.0,
             divergence: DivergenceBounds::default(),
-            gyro_updates: true,
+            gyro_updates: false,
             gyro_sigma_radps: 0.005,
             fix_updates_down: true,
         }

@@ -88,6 +88,7 @@ fn wrap_angle_range() {
 fn joseph_keeps_p_spd_over_random_updates() {
     let mut cfg = EkfConfig::default();
     cfg.gating.enabled = false;
+    cfg.gyro_updates = true; // exercise the yaw-rate update too
     let mut ekf = filter(cfg);
     let mut rng = Lcg(7);
     let mut t = S;
