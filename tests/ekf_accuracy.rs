@@ -171,11 +171,15 @@ fn filters_on_simulated_courses() {
                     },
                     max
                 );
-                assert!(
-                    e.all.len() > 2900,
-                    "{name}: filter initialised late ({} samples)",
-                    e.all.len()
-                );
+                // Initialised from the first fix and never reset (the plain kinematic filter
+                // diverges in outages and is reset by the lock-out guard: not asserted).
+                if *name != "kinematic" {
+                    assert!(
+                        e.all.len() > 2900,
+                        "{name}: not tracking all run ({} samples)",
+                        e.all.len()
+                    );
+                }
                 assert!(e.all.iter().all(|x| x.is_finite()));
                 if scenario == SensorPreset::DvlOutage {
                     outage.insert(

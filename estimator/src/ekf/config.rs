@@ -187,6 +187,10 @@ pub struct DivergenceBounds {
     pub max_angle_var_rad2: f64,
     /// Any model-specific state (index >= 8). Default 1e12.
     pub max_other_var: f64,
+    /// Consecutive gated position fixes after which the filter counts as locked out (its
+    /// covariance too small to accept the truth) and is reset to the next fix. Default 3:
+    /// with 2 % outliers, three in a row happen once in 125 000 fixes. 0 disables it.
+    pub max_consecutive_gated_fixes: u32,
 }
 
 impl Default for DivergenceBounds {
@@ -196,6 +200,7 @@ impl Default for DivergenceBounds {
             max_velocity_var_m2ps2: 1e4,
             max_angle_var_rad2: 1e4,
             max_other_var: 1e12,
+            max_consecutive_gated_fixes: 3,
         }
     }
 }

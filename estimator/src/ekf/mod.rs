@@ -65,6 +65,9 @@ pub enum ResetReason {
     NegativeVariance(usize),
     /// A covariance diagonal entry (the state index) exceeded its configured bound.
     VarianceBound(usize),
+    /// This many position fixes in a row were gated: the filter no longer accepts the
+    /// measurements that should correct it.
+    GatedFixes(u32),
 }
 
 /// Accepted, gated and invalid counts of one measurement kind.
@@ -143,6 +146,7 @@ pub struct Ekf<M: ProcessModel<N>, const N: usize> {
     counters: Counters,
     history: History<N>,
     last_reset: Option<ResetReason>,
+    gated_fix_streak: u32,
     seed_yaw: Option<(f64, f64)>,
     seed_depth: Option<(f64, f64)>,
     thrust_fn: Option<ThrustFn>,
@@ -168,6 +172,7 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
             initialised: false,
             counters: Counters::default(),
             last_reset: None,
+            gated_fix_streak: 0,
             seed_yaw: None,
             seed_depth: None,
             thrust_fn: None,
@@ -616,6 +621,20 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
             && let Some(reason) = self.health()
         {
             self.reset(reason, Some(good));
+            return out;
+        }
+        // Only first verdicts count (`count`): a late re-run re-applies old fixes.
+        if count && m.kind() == MeasurementKind::Position {
+            self.gated_fix_streak = match raw {
+                RawOutcome::Gated => self.gated_fix_streak + 1,
+                RawOutcome::Accepted => 0,
+                RawOutcome::Invalid => self.gated_fix_streak,
+            };
+            let limit = self.config.divergence.max_consecutive_gated_fixes;
+            if limit > 0 && self.gated_fix_streak >= limit {
+                let streak = self.gated_fix_streak;
+                self.reset(ResetReason::GatedFixes(streak), None);
+            }
         }
         out
     }
@@ -687,6 +706,7 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
             self.p = SMatrix::identity();
         }
         self.initialised = false;
+        self.gated_fix_streak = 0;
         self.last_reset = Some(reason);
         self.counters.resets += 1;
         self.history.clear();

@@ -402,6 +402,46 @@ fn divergence_guard_resets_on_huge_covariance() {
 }
 
 #[test]
+fn consecutive_gated_fixes_reset_the_filter_to_the_next_fix() {
+    let mut ekf = filter(EkfConfig::default());
+    let cov = Matrix3::identity() * 0.25;
+    let far = Vector3::new(100.0, 0.0, 20.0);
+    // Confident filter at the origin: a fix 100 m away is gated, twice without effect...
+    for k in 1..=2 {
+        assert_eq!(ekf.update_position(k * S, far, cov), UpdateOutcome::Gated);
+        assert!(ekf.is_initialised());
+    }
+    // ...an accepted fix in between restarts the count...
+    let x = ekf.state();
+    let near = Vector3::new(x[IX_NORTH], x[IX_EAST], x[IX_DOWN]);
+    assert_eq!(
+        ekf.update_position(3 * S, near, cov),
+        UpdateOutcome::Accepted
+    );
+    for k in 4..=5 {
+        assert_eq!(ekf.update_position(k * S, far, cov), UpdateOutcome::Gated);
+    }
+    assert!(ekf.is_initialised());
+    // ...and the third in a row declares a lock-out: reset, re-initialised by the next fix.
+    assert_eq!(ekf.update_position(6 * S, far, cov), UpdateOutcome::Gated);
+    assert!(!ekf.is_initialised());
+    assert_eq!(ekf.last_reset(), Some(ResetReason::GatedFixes(3)));
+    assert_eq!(
+        ekf.update_position(7 * S, far, cov),
+        UpdateOutcome::Initialised
+    );
+    assert_eq!(ekf.state()[IX_NORTH], 100.0);
+
+    let mut off = EkfConfig::default();
+    off.divergence.max_consecutive_gated_fixes = 0;
+    let mut ekf = filter(off);
+    for k in 1..=10 {
+        assert_eq!(ekf.update_position(k * S, far, cov), UpdateOutcome::Gated);
+    }
+    assert!(ekf.is_initialised(), "disabled guard never resets");
+}
+
+#[test]
 fn long_predict_equals_many_short_ones() {
     let mut long = filter(EkfConfig::default());
     let mut short = filter(EkfConfig::default());
