@@ -50,6 +50,9 @@ fn start_agents(port: u16) -> Agents {
 
 #[test]
 fn python_client_decodes_agent_imu_using_the_documented_layout() {
+    // First make sure the venv exists: creating it on a fresh machine takes longer than the
+    // agents run.
+    support::python();
     let port = support::free_port();
     let _agents = start_agents(port);
     let out = support::run_python(
