@@ -100,6 +100,28 @@ fn one_second(t0_ns: u64, seq: u32) -> Vec<Telemetry> {
 /// filter never runs for hours without a fix (which would, correctly, reset it).
 const STEPS: u64 = 100;
 
+/// [`STEPS`] predicts of 20 ms, each followed by a DVL update; the outcome of each.
+fn dvl_steps<M: ProcessModel<N>, const N: usize>(
+    ekf: &mut Ekf<M, N>,
+) -> [UpdateOutcome; STEPS as usize] {
+    std::array::from_fn(|i| {
+        ekf.update_dvl((i as u64 + 1) * 20 * MS, Vector3::new(0.8, 0.0, 0.0), 0.015)
+    })
+}
+
+/// A benchmark routine running [`dvl_steps`] on a fresh filter from `new` (setup untimed).
+fn bench_steps<M: ProcessModel<N>, const N: usize>(
+    new: &impl Fn() -> Ekf<M, N>,
+) -> impl FnMut(&mut criterion::Bencher<'_>) + '_ {
+    move |b| {
+        b.iter_batched(
+            new,
+            |mut ekf| black_box(dvl_steps(&mut ekf)),
+            BatchSize::SmallInput,
+        )
+    }
+}
+
 fn bench(c: &mut Criterion) {
     let desc = VehicleDescription::builtin_or_file("rexrov").expect("built-in");
     let tau = generalized_thrust(&desc, &[0.0, 0.0, 0.0, 0.0, 900.0, 900.0, -900.0, -900.0]);
@@ -116,50 +138,20 @@ fn bench(c: &mut Criterion) {
 
     let mut group = c.benchmark_group("predict_20ms_plus_dvl_update");
     group.throughput(Throughput::Elements(STEPS));
-    group.bench_function("dynamic", |b| {
-        b.iter_batched(
-            new_dynamic,
-            |mut ekf| {
-                for i in 1..=STEPS {
-                    let out = ekf.update_dvl(i * 20 * MS, Vector3::new(0.8, 0.0, 0.0), 0.015);
-                    debug_assert_eq!(out, UpdateOutcome::Accepted);
-                    black_box(out);
-                }
-                ekf
-            },
-            BatchSize::SmallInput,
-        )
-    });
-    group.bench_function("kinematic_bias", |b| {
-        b.iter_batched(
-            new_kinematic,
-            |mut ekf| {
-                for i in 1..=STEPS {
-                    let out = ekf.update_dvl(i * 20 * MS, Vector3::new(0.8, 0.0, 0.0), 0.015);
-                    debug_assert_eq!(out, UpdateOutcome::Accepted);
-                    black_box(out);
-                }
-                ekf
-            },
-            BatchSize::SmallInput,
-        )
-    });
+    group.bench_function("dynamic", bench_steps(&new_dynamic));
+    group.bench_function("kinematic_bias", bench_steps(&new_kinematic));
     group.finish();
     // Every measured step really updated the filter.
-    let mut check = new_kinematic();
-    for i in 1..=STEPS {
-        assert_eq!(
-            check.update_dvl(i * 20 * MS, Vector3::new(0.8, 0.0, 0.0), 0.015),
-            UpdateOutcome::Accepted
-        );
-    }
-    let mut check = new_dynamic();
-    for i in 1..=STEPS {
-        assert_eq!(
-            check.update_dvl(i * 20 * MS, Vector3::new(0.8, 0.0, 0.0), 0.015),
-            UpdateOutcome::Accepted
-        );
-    }
+    assert!(
+        dvl_steps(&mut new_dynamic())
+            .iter()
+            .all(|o| *o == UpdateOutcome::Accepted)
+    );
+    assert!(
+        dvl_steps(&mut new_kinematic())
+            .iter()
+            .all(|o| *o == UpdateOutcome::Accepted)
+    );
 
     let mut group = c.benchmark_group("one_vehicle_second");
     let mut second = 1u64;
