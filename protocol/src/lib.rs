@@ -26,6 +26,8 @@ mod codec;
 pub mod keys;
 #[cfg(feature = "mcap")]
 mod mcap_log;
+#[cfg(feature = "mcap")]
+mod mcap_read;
 mod messages;
 mod schema;
 mod telemetry;
@@ -38,6 +40,10 @@ pub use codec::{
 pub use keys::{Id, KeyError, TelemetryKind};
 #[cfg(feature = "mcap")]
 pub use mcap_log::{LogError, LogOptions, McapLog};
+#[cfg(feature = "mcap")]
+pub use mcap_read::{
+    LogEntry, LogRecord, LogSummary, ReadError, RunLog, decode_entry, read_log, read_log_bytes,
+};
 pub use messages::{
     CoefficientStatus, Coefficients, Covariance6, Depth, Dvl, Estimate, EstimatorStatistics,
     FixSource, GroundTruth, Header, Heading, Imu, MAX_COEFFICIENTS, MAX_PATH_POINTS,
