@@ -5,11 +5,10 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow};
 use indicatif::{ProgressBar, ProgressStyle};
-use shoal_agents::{FleetSim, SimEvent};
-use shoal_protocol::{TelemetryKind, encode, keys};
+use shoal_agents::FleetSim;
 use tracing::info;
-use zenoh::qos::CongestionControl;
 
+use crate::fleet_publish::FleetPublishers;
 use crate::sim_args::FleetArgs;
 use crate::zenoh_args::ZenohArgs;
 
@@ -68,35 +67,9 @@ async fn run_async(args: &AgentsArgs) -> Result<()> {
     let mut sim = FleetSim::new(&config)?;
     let session = args.zenoh.open().await?;
     let fleet = &args.fleet.fleet;
-    let ids = sim.ids().to_vec();
-
-    let declare = |key: String| {
-        let session = session.clone();
-        async move {
-            session
-                .declare_publisher(key.clone())
-                .congestion_control(CongestionControl::Block)
-                .await
-                .map_err(|e| anyhow!("declaring publisher {key}: {e}"))
-        }
-    };
-    let mut telemetry = Vec::with_capacity(ids.len());
-    let mut truth = Vec::with_capacity(ids.len());
-    let mut reference = Vec::with_capacity(ids.len());
-    for id in &ids {
-        let mut per_kind = Vec::with_capacity(TelemetryKind::ALL.len());
-        for kind in TelemetryKind::ALL {
-            per_kind.push(declare(keys::telemetry(fleet, id, kind)).await?);
-        }
-        telemetry.push(per_kind);
-        truth.push(declare(keys::truth(fleet, id)).await?);
-        reference.push(declare(keys::reference(fleet, id)).await?);
-    }
-    let paths: Vec<(usize, Vec<u8>)> = sim
-        .reference_paths()
-        .map(|(i, p)| Ok((i, encode(p)?)))
-        .collect::<Result<_>>()?;
-    info!(vehicles = ids.len(), fleet = %fleet, "agents ready");
+    let mut publishers = FleetPublishers::declare(&session, fleet, &sim).await?;
+    let vehicles = sim.ids().len();
+    info!(vehicles, fleet = %fleet, "agents ready");
     tokio::time::sleep(Duration::from_secs_f64(args.warmup.max(0.0))).await;
 
     let end_ns = (args.duration * 1e9).round() as u64;
@@ -107,55 +80,28 @@ async fn run_async(args: &AgentsArgs) -> Result<()> {
             .with_style(ProgressStyle::with_template("{spinner} {msg}").expect("valid template"))
     };
     let start = Instant::now();
-    let mut published: u64 = 0;
     let mut next_reference_ns = 0;
     let mut out = Vec::new();
-    let mut buf = Vec::with_capacity(256);
     let ctrl_c = tokio::signal::ctrl_c();
     tokio::pin!(ctrl_c);
     while sim.now_ns() < end_ns {
         if sim.now_ns() >= next_reference_ns {
-            for (i, bytes) in &paths {
-                reference[*i]
-                    .put(bytes.clone())
-                    .await
-                    .map_err(|e| anyhow!("{e}"))?;
-            }
+            publishers.publish_references().await?;
             next_reference_ns += REFERENCE_PERIOD_NS;
         }
         out.clear();
         sim.step(&mut out);
         for e in &out {
-            match &e.event {
-                SimEvent::Telemetry(msg) => {
-                    msg.encode_into(&mut buf)?;
-                    let k = TelemetryKind::ALL
-                        .iter()
-                        .position(|k| *k == msg.kind())
-                        .expect("ALL lists every kind");
-                    telemetry[e.vehicle][k]
-                        .put(buf.clone())
-                        .await
-                        .map_err(|e| anyhow!("{e}"))?;
-                }
-                SimEvent::Truth(t) if !args.no_truth => {
-                    shoal_protocol::encode_into(t, &mut buf)?;
-                    truth[e.vehicle]
-                        .put(buf.clone())
-                        .await
-                        .map_err(|e| anyhow!("{e}"))?;
-                }
-                SimEvent::Truth(_) => continue,
-            }
-            published += 1;
+            publishers.publish(e, !args.no_truth).await?;
         }
         let now_ns = sim.now_ns();
         if now_ns.is_multiple_of(1_000_000_000) {
             progress.set_message(format!(
-                "sim {:.0}/{:.0} s, {published} messages, {:.0} msg/s",
+                "sim {:.0}/{:.0} s, {} messages, {:.0} msg/s",
                 now_ns as f64 * 1e-9,
                 args.duration,
-                published as f64 / start.elapsed().as_secs_f64().max(1e-9)
+                publishers.telemetry_published + publishers.truth_published,
+                publishers.telemetry_published as f64 / start.elapsed().as_secs_f64().max(1e-9)
             ));
             progress.tick();
         }
@@ -172,7 +118,8 @@ async fn run_async(args: &AgentsArgs) -> Result<()> {
     }
     progress.finish_and_clear();
     info!(
-        published,
+        telemetry = publishers.telemetry_published,
+        truth = publishers.truth_published,
         sim_s = sim.now_ns() as f64 * 1e-9,
         wall_s = start.elapsed().as_secs_f64(),
         "agents done"

@@ -9,21 +9,23 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod agents_cmd;
+mod analyze_cmd;
+mod bench_cmd;
+mod demo_cmd;
+mod estimator_cmd;
+mod fleet_publish;
+mod identify_cmd;
 mod schema_cmd;
 mod sim_args;
 mod sim_cmd;
+mod train_cmd;
 mod zenoh_args;
 
 /// The subcommands that later work adds, shown in `--help` so that users see the plan.
 const PLAN: &str = "\
 Planned subcommands (not yet available):
-  estimator  the fleet estimator service (EKF per vehicle, MCAP logging)
-  demo       one-command demo: 6 vehicles, estimator, summary table
   replay     re-run the estimator on a logged MCAP with other models or settings
-  analyze    metrics, tables and plots from an MCAP log
-  identify   batch identification of hydrodynamic coefficients from a log
-  train      train the neural process model from logs
-  bench      load generator + estimator benchmark";
+";
 
 #[derive(Parser)]
 #[command(
@@ -50,6 +52,27 @@ enum Command {
     Sim(sim_cmd::SimArgs),
     /// Run simulated vehicles that publish telemetry (and ground truth) over Zenoh.
     Agents(agents_cmd::AgentsArgs),
+    /// Train the neural process model (shoal-neural) from MCAP logs, or sweep activations
+    /// x optimisers.
+    Train(train_cmd::TrainArgs),
+    /// Metrics, tables and plots from an MCAP log: accuracy against ground truth, outage
+    /// and fix windows, NEES and innovation statistics, gating counts.
+    Analyze(analyze_cmd::AnalyzeArgs),
+    /// The fleet estimator service: EKFs per vehicle over Zenoh, estimates, statistics,
+    /// MCAP log.
+    Estimator(estimator_cmd::EstimatorArgs),
+    /// One-command demo: simulated vehicles, the estimator and a summary table, in one
+    /// process.
+    Demo(demo_cmd::DemoArgs),
+    /// Benchmark: a load generator against the estimator on this machine (realistic and
+    /// saturation phases); writes bench.json.
+    Bench(bench_cmd::BenchArgs),
+    /// Batch identification of the hydrodynamic coefficients from an MCAP log: writes a
+    /// vehicle-description fragment with standard deviations and verdicts.
+    Identify(identify_cmd::IdentifyArgs),
+    /// The load generator of `shoal bench` (internal).
+    #[command(hide = true)]
+    BenchLoad(bench_cmd::LoadArgs),
 }
 
 fn init_tracing(filter: Option<&str>) {
@@ -74,6 +97,13 @@ fn main() -> ExitCode {
         Command::Schema(args) => schema_cmd::run(&args),
         Command::Sim(args) => sim_cmd::run(&args),
         Command::Agents(args) => agents_cmd::run(&args),
+        Command::Train(args) => train_cmd::run(&args),
+        Command::Analyze(args) => analyze_cmd::run(&args),
+        Command::Estimator(args) => estimator_cmd::run(&args),
+        Command::Demo(args) => demo_cmd::run(&args),
+        Command::Bench(args) => bench_cmd::run(&args),
+        Command::Identify(args) => identify_cmd::run(&args),
+        Command::BenchLoad(args) => bench_cmd::run_load(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

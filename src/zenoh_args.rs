@@ -1,13 +1,15 @@
-//! Zenoh session options shared by the networked commands.
+//! Zenoh session options shared by the networked commands; they map onto
+//! [`shoal_service::ZenohSettings`], the `[zenoh]` table of the estimator's config file.
 
 use anyhow::{Context, Result, anyhow};
+use shoal_service::ZenohSettings;
 
 /// How to join the Zenoh network.
-#[derive(clap::Args, Debug, Clone)]
+#[derive(clap::Args, Debug, Clone, Default)]
 pub struct ZenohArgs {
-    /// Zenoh mode: peer (default) or client (through a router).
-    #[arg(long, default_value = "peer", value_parser = ["peer", "client"])]
-    pub mode: String,
+    /// Zenoh mode: peer (the default) or client (through a router).
+    #[arg(long, value_parser = ["peer", "client"])]
+    pub mode: Option<String>,
 
     /// Endpoints to connect to, e.g. tcp/127.0.0.1:7447 (comma separated).
     #[arg(long, value_delimiter = ',')]
@@ -23,38 +25,33 @@ pub struct ZenohArgs {
 }
 
 impl ZenohArgs {
-    /// The Zenoh configuration these options describe.
-    pub fn config(&self) -> Result<zenoh::Config> {
-        let mut config = zenoh::Config::default();
-        let set = |config: &mut zenoh::Config, key: &str, value: String| {
-            config
-                .insert_json5(key, &value)
-                .map_err(|e| anyhow!("zenoh config {key} = {value}: {e}"))
-        };
-        set(&mut config, "mode", format!("{:?}", self.mode))?;
+    /// Overrides `settings` with the options given.
+    pub fn apply(&self, settings: &mut ZenohSettings) {
+        if let Some(mode) = &self.mode {
+            settings.mode = mode.clone();
+        }
         if !self.connect.is_empty() {
-            set(
-                &mut config,
-                "connect/endpoints",
-                serde_json::to_string(&self.connect)?,
-            )?;
+            settings.connect = self.connect.clone();
         }
         if !self.listen.is_empty() {
-            set(
-                &mut config,
-                "listen/endpoints",
-                serde_json::to_string(&self.listen)?,
-            )?;
+            settings.listen = self.listen.clone();
         }
         if self.no_multicast {
-            set(&mut config, "scouting/multicast/enabled", "false".into())?;
+            settings.multicast_scouting = false;
         }
-        Ok(config)
+    }
+
+    /// The settings these options describe on top of the defaults.
+    pub fn settings(&self) -> ZenohSettings {
+        let mut s = ZenohSettings::default();
+        self.apply(&mut s);
+        s
     }
 
     /// Opens a session.
     pub async fn open(&self) -> Result<zenoh::Session> {
-        zenoh::open(self.config()?)
+        let config = self.settings().zenoh_config()?;
+        zenoh::open(config)
             .await
             .map_err(|e| anyhow!("{e}"))
             .context("opening the Zenoh session")

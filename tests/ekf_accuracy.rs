@@ -1,26 +1,108 @@
 //! The filters on simulator data: every process model runs on the same simulated telemetry,
-//! and its horizontal position error against ground truth is measured. Prints a table (run
-//! with `--nocapture`); the figures go into docs/accuracy.md.
+//! and its error against ground truth is measured. Prints tables (run with `--nocapture`);
+//! the figures go into docs/accuracy.md.
+//!
+//! One simulation feeds several filter variants at once (models, gyro updates on or off,
+//! fixes at their stamp or at their arrival), so that variants are compared on identical
+//! telemetry. The campaign (3 courses x 2 scenarios x 5 seeds) runs once per test binary and
+//! is shared by the tests that read it.
 
-use nalgebra::{Matrix2, SVector, Vector2};
+use std::collections::BTreeMap;
+use std::sync::OnceLock;
+
+use nalgebra::{DMatrix, DVector, Matrix2, SVector, Vector2, Vector3};
 use shoal_agents::{CourseSpec, FleetConfig, FleetSim, SensorPreset, SimEvent, layout_fleet};
 use shoal_estimator::{
-    DynamicConfig, DynamicModel, Ekf, EkfConfig, IX_EAST, IX_NORTH, KinematicBiasModel,
-    KinematicConfig, KinematicModel, ProcessModel, generalized_thrust,
+    DynamicConfig, DynamicModel, Ekf, EkfConfig, IX_BIAS_X, IX_BIAS_Z, IX_DOWN, IX_EAST,
+    IX_GYRO_BIAS_Z, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW, KinematicBiasModel, KinematicConfig,
+    KinematicModel, ProcessModel, generalized_thrust, wrap_angle,
 };
-use shoal_protocol::{Telemetry, VehicleDescription};
+use shoal_protocol::{GroundTruth, Telemetry, VehicleDescription};
 
-/// Horizontal errors of one filter over one run.
-#[derive(Default)]
+/// Seeds of the campaign (dvl-outage and nominal tables).
+const SEEDS: [u64; 5] = [7, 8, 9, 10, 11];
+/// Seeds of the consistency (NEES) runs on BE2 nominal.
+const NEES_SEEDS: [u64; 5] = [100, 101, 102, 103, 104];
+const RUN_S: u64 = 300;
+
+/// Errors of one filter over one run.
+#[derive(Default, Clone)]
 struct Errors {
+    /// Horizontal position error (m) at each 10 Hz truth sample once initialised.
     all: Vec<f64>,
+    /// The same during the DVL outage (t = 120-210 s), dvl-outage only.
     outage: Vec<f64>,
-    /// Horizontal-position NEES at each truth sample (10 Hz) once initialised.
-    nees: Vec<f64>,
+    /// Horizontal-position NEES at each truth sample (NaN while not initialised).
+    nees_pos: Vec<f64>,
+    /// Full-state NEES at each truth sample (NaN while not initialised).
+    nees_full: Vec<f64>,
+    /// Sum over samples of e_i^2 / P_ii per state, and the sample count.
+    per_state: Vec<f64>,
+    per_state_n: usize,
+    /// Divergence resets (lock-outs included) during the run.
+    resets: u64,
+    /// State dimension.
+    dim: usize,
 }
 
 fn rmse(v: &[f64]) -> f64 {
     (v.iter().map(|e| e * e).sum::<f64>() / v.len().max(1) as f64).sqrt()
+}
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len().max(1) as f64
+}
+
+/// Sample standard deviation.
+fn std_dev(v: &[f64]) -> f64 {
+    let m = mean(v);
+    (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (v.len().max(2) - 1) as f64).sqrt()
+}
+
+fn min_max(v: &[f64]) -> (f64, f64) {
+    v.iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), x| {
+            (lo.min(*x), hi.max(*x))
+        })
+}
+
+/// "mean +- std (min-max)".
+fn spread(v: &[f64]) -> String {
+    let (lo, hi) = min_max(v);
+    format!("{:.3} +- {:.3} ({:.3}-{:.3})", mean(v), std_dev(v), lo, hi)
+}
+
+/// What the truth says about every state a filter may carry.
+struct Truth {
+    base: [f64; 8],
+    gyro_bias_z_radps: f64,
+    accel_bias_mps2: Vector3<f64>,
+}
+
+impl Truth {
+    fn new(t: &GroundTruth, biases: (Vector3<f64>, Vector3<f64>)) -> Self {
+        let q = &t.ned_from_body;
+        let yaw = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+            q.w, q.x, q.y, q.z,
+        ))
+        .euler_angles()
+        .2;
+        let v = &t.velocity_body_mps;
+        let mut base = [0.0; 8];
+        base[IX_NORTH] = t.position_ned_m.x;
+        base[IX_EAST] = t.position_ned_m.y;
+        base[IX_DOWN] = t.position_ned_m.z;
+        base[IX_YAW] = yaw;
+        base[IX_U] = v.x;
+        base[IX_V] = v.y;
+        base[IX_W] = v.z;
+        base[IX_R] = t.angular_rate_body_radps.z;
+        Self {
+            base,
+            gyro_bias_z_radps: biases.1.z,
+            accel_bias_mps2: biases.0,
+        }
+    }
 }
 
 trait Filter {
@@ -28,6 +110,10 @@ trait Filter {
     fn position(&self) -> Option<Vector2<f64>>;
     /// Horizontal position covariance (north, east).
     fn position_cov(&self) -> Matrix2<f64>;
+    /// Full-state error (yaw wrapped) and covariance, while initialised.
+    fn full_error(&self, truth: &Truth) -> Option<(DVector<f64>, DMatrix<f64>)>;
+    fn resets(&self) -> u64;
+    fn dim(&self) -> usize;
 }
 
 impl<M: ProcessModel<N>, const N: usize> Filter for Ekf<M, N> {
@@ -40,44 +126,60 @@ impl<M: ProcessModel<N>, const N: usize> Filter for Ekf<M, N> {
             .then(|| Vector2::new(x[IX_NORTH], x[IX_EAST]))
     }
     fn position_cov(&self) -> Matrix2<f64> {
+        self.covariance()
+            .fixed_view::<2, 2>(IX_NORTH, IX_NORTH)
+            .into_owned()
+    }
+    fn full_error(&self, truth: &Truth) -> Option<(DVector<f64>, DMatrix<f64>)> {
+        if !self.is_initialised() {
+            return None;
+        }
+        let mut t = SVector::<f64, N>::zeros();
+        t.fixed_rows_mut::<8>(0).copy_from_slice(&truth.base);
+        if self.model().gyro_bias_index() == Some(IX_GYRO_BIAS_Z) {
+            t[IX_GYRO_BIAS_Z] = truth.gyro_bias_z_radps;
+        }
+        // The accelerometer biases, in the kinematic-bias model only (N = 12).
+        if N > IX_BIAS_Z {
+            for k in 0..3 {
+                t[IX_BIAS_X + k] = truth.accel_bias_mps2[k];
+            }
+        }
+        let mut e = self.state() - t;
+        e[IX_YAW] = wrap_angle(e[IX_YAW]);
         let p = self.covariance();
-        Matrix2::new(
-            p[(IX_NORTH, IX_NORTH)],
-            p[(IX_NORTH, IX_EAST)],
-            p[(IX_EAST, IX_NORTH)],
-            p[(IX_EAST, IX_EAST)],
-        )
+        Some((
+            DVector::from_column_slice(e.as_slice()),
+            DMatrix::from_column_slice(N, N, p.as_slice()),
+        ))
+    }
+    fn resets(&self) -> u64 {
+        self.counters().resets
+    }
+    fn dim(&self) -> usize {
+        N
     }
 }
 
-fn filters(truth_desc: &VehicleDescription) -> Vec<(&'static str, Box<dyn Filter>)> {
-    let imu = &truth_desc.sensors.imu;
-    let kin = Ekf::new(
-        KinematicModel::new(imu, &KinematicConfig::default()).unwrap(),
-        EkfConfig::default(),
-    )
-    .unwrap();
-    let kin_bias = Ekf::new(
-        KinematicBiasModel::new(imu, &KinematicConfig::default()).unwrap(),
-        EkfConfig::default(),
-    )
-    .unwrap();
-    let mut dynamic = Ekf::new(
-        DynamicModel::new(truth_desc, &DynamicConfig::default()).unwrap(),
-        EkfConfig::default(),
-    )
-    .unwrap();
-    let desc = truth_desc.clone();
-    dynamic.set_thrust_fn(Box::new(move |cmds| generalized_thrust(&desc, cmds)));
-    vec![
-        ("kinematic", Box::new(kin)),
-        ("kinematic-bias", Box::new(kin_bias)),
-        ("dynamic", Box::new(dynamic)),
-    ]
+#[derive(Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Debug)]
+enum Model {
+    Kinematic,
+    KinematicBias,
+    Dynamic,
 }
 
-/// How position fixes reach the filters.
-#[derive(Clone, Copy, PartialEq)]
+impl Model {
+    fn name(self) -> &'static str {
+        match self {
+            Self::Kinematic => "kinematic",
+            Self::KinematicBias => "kinematic-bias",
+            Self::Dynamic => "dynamic",
+        }
+    }
+}
+
+/// How position fixes reach a filter.
+#[derive(Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Debug)]
 enum Fixes {
     /// At their measurement stamp (the late path of the filter).
     AtStamp,
@@ -85,27 +187,79 @@ enum Fixes {
     AtArrival,
 }
 
-fn run(
-    course: CourseSpec,
-    scenario: SensorPreset,
-    seed: u64,
-    seconds: u64,
-) -> Vec<(&'static str, Errors)> {
-    run_with(course, scenario, seed, seconds, Fixes::AtStamp)
+/// One filter configuration fed by a simulation.
+#[derive(Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Debug)]
+struct Variant {
+    model: Model,
+    gyro_updates: bool,
+    fixes: Fixes,
 }
 
-fn run_with(
-    course: CourseSpec,
+impl Variant {
+    /// A model with the default configuration, fixes at their stamp.
+    fn default_of(model: Model) -> Self {
+        Self {
+            model,
+            gyro_updates: EkfConfig::default().gyro_updates,
+            fixes: Fixes::AtStamp,
+        }
+    }
+
+    fn build(self, desc: &VehicleDescription) -> Box<dyn Filter> {
+        let imu = &desc.sensors.imu;
+        let cfg = EkfConfig {
+            gyro_updates: self.gyro_updates,
+            ..EkfConfig::default()
+        };
+        match self.model {
+            Model::Kinematic => Box::new(
+                Ekf::new(
+                    KinematicModel::new(imu, &KinematicConfig::default()).unwrap(),
+                    cfg,
+                )
+                .unwrap(),
+            ),
+            Model::KinematicBias => Box::new(
+                Ekf::new(
+                    KinematicBiasModel::new(imu, &KinematicConfig::default()).unwrap(),
+                    cfg,
+                )
+                .unwrap(),
+            ),
+            Model::Dynamic => {
+                let mut ekf = Ekf::new(
+                    DynamicModel::new(desc, &DynamicConfig::default()).unwrap(),
+                    cfg,
+                )
+                .unwrap();
+                let d = desc.clone();
+                ekf.set_thrust_fn(Box::new(move |cmds| generalized_thrust(&d, cmds)));
+                Box::new(ekf)
+            }
+        }
+    }
+}
+
+/// Runs one simulation and feeds every variant the same telemetry.
+fn run(
+    course: &CourseSpec,
     scenario: SensorPreset,
     seed: u64,
     seconds: u64,
-    fixes: Fixes,
-) -> Vec<(&'static str, Errors)> {
+    variants: &[Variant],
+) -> Vec<Errors> {
     let desc = VehicleDescription::builtin_or_file("rexrov").unwrap();
-    let vehicles = layout_fleet("rov", 1, &[course], scenario).unwrap();
+    let vehicles = layout_fleet("rov", 1, std::slice::from_ref(course), scenario).unwrap();
     let mut sim = FleetSim::new(&FleetConfig::new(vehicles, scenario, seed, desc.clone())).unwrap();
-    let mut filters = filters(&desc);
-    let mut errors: Vec<Errors> = filters.iter().map(|_| Errors::default()).collect();
+    let mut filters: Vec<Box<dyn Filter>> = variants.iter().map(|v| v.build(&desc)).collect();
+    let mut errors: Vec<Errors> = filters
+        .iter()
+        .map(|f| Errors {
+            per_state: vec![0.0; f.dim()],
+            dim: f.dim(),
+            ..Errors::default()
+        })
+        .collect();
     let mut out = Vec::new();
     let end_ns = seconds * 1_000_000_000;
     while sim.now_ns() < end_ns {
@@ -114,103 +268,362 @@ fn run_with(
         let mut truth = None;
         for e in &out {
             match &e.event {
-                SimEvent::Telemetry(Telemetry::Fix(fix)) if fixes == Fixes::AtArrival => {
-                    let mut fix = *fix;
-                    fix.header.stamp = shoal_protocol::Time::from_ns(e.arrival_ns);
-                    filters
-                        .iter_mut()
-                        .for_each(|(_, f)| f.apply(&Telemetry::Fix(fix)));
+                SimEvent::Telemetry(Telemetry::Fix(fix)) => {
+                    let mut late = *fix;
+                    late.header.stamp = shoal_protocol::Time::from_ns(e.arrival_ns);
+                    for (f, v) in filters.iter_mut().zip(variants) {
+                        match v.fixes {
+                            Fixes::AtStamp => f.apply(&Telemetry::Fix(*fix)),
+                            Fixes::AtArrival => f.apply(&Telemetry::Fix(late)),
+                        }
+                    }
                 }
-                SimEvent::Telemetry(msg) => filters.iter_mut().for_each(|(_, f)| f.apply(msg)),
-                SimEvent::Truth(t) => truth = Some(*t),
+                SimEvent::Telemetry(msg) => filters.iter_mut().for_each(|f| f.apply(msg)),
+                SimEvent::Truth(t) => truth = Some(t.clone()),
             }
         }
         // Compare after the step's telemetry (the IMU at the same stamp) is applied.
-        if let Some(t) = truth {
-            let stamp_s = t.header.stamp.as_secs_f64();
-            let p = Vector2::new(t.position_ned_m.x, t.position_ned_m.y);
-            for ((_, f), errs) in filters.iter().zip(errors.iter_mut()) {
-                if let Some(est) = f.position() {
-                    let d = est - p;
-                    let e = d.norm();
-                    errs.all.push(e);
-                    let nees = f.position_cov().cholesky().map(|c| d.dot(&c.solve(&d)));
-                    errs.nees.push(nees.unwrap_or(f64::INFINITY));
-                    if scenario == SensorPreset::DvlOutage && (120.0..210.0).contains(&stamp_s) {
-                        errs.outage.push(e);
+        let Some(t) = truth else { continue };
+        let stamp_s = t.header.stamp.as_secs_f64();
+        let truth = Truth::new(&t, sim.imu_biases(0).expect("the vehicle has an IMU"));
+        let p = Vector2::new(t.position_ned_m.x, t.position_ned_m.y);
+        for (f, errs) in filters.iter().zip(errors.iter_mut()) {
+            let Some(est) = f.position() else {
+                errs.nees_pos.push(f64::NAN);
+                errs.nees_full.push(f64::NAN);
+                continue;
+            };
+            let d = est - p;
+            errs.all.push(d.norm());
+            if scenario == SensorPreset::DvlOutage && (120.0..210.0).contains(&stamp_s) {
+                errs.outage.push(d.norm());
+            }
+            let nees = f.position_cov().cholesky().map(|c| d.dot(&c.solve(&d)));
+            errs.nees_pos.push(nees.unwrap_or(f64::INFINITY));
+            let (e, cov) = f.full_error(&truth).expect("initialised");
+            let full = cov.clone().cholesky().map(|c| e.dot(&c.solve(&e)));
+            errs.nees_full.push(full.unwrap_or(f64::INFINITY));
+            if stamp_s >= 30.0 {
+                for i in 0..errs.dim {
+                    errs.per_state[i] += e[i] * e[i] / cov[(i, i)];
+                }
+                errs.per_state_n += 1;
+            }
+        }
+        for (f, errs) in filters.iter().zip(errors.iter_mut()) {
+            errs.resets = f.resets();
+        }
+    }
+    errors
+}
+
+type Key = (String, &'static str, u64, Variant);
+
+/// Results of the whole campaign, keyed by (course, scenario, seed, variant).
+struct Campaign {
+    runs: BTreeMap<Key, Errors>,
+}
+
+fn courses() -> [CourseSpec; 3] {
+    [CourseSpec::Be1, CourseSpec::Be2, CourseSpec::Be3]
+}
+
+fn scenario_name(s: SensorPreset) -> &'static str {
+    match s {
+        SensorPreset::Nominal => "nominal",
+        SensorPreset::DvlOutage => "dvl-outage",
+        SensorPreset::SurfaceGps => "surface-gps",
+    }
+}
+
+/// Every variant of the campaign: each model with gyro updates off and on, and the bias
+/// models with fixes at arrival (default gyro setting).
+fn campaign_variants() -> Vec<Variant> {
+    let mut v = Vec::new();
+    for model in [Model::Kinematic, Model::KinematicBias, Model::Dynamic] {
+        for gyro_updates in [false, true] {
+            v.push(Variant {
+                model,
+                gyro_updates,
+                fixes: Fixes::AtStamp,
+            });
+        }
+    }
+    for model in [Model::KinematicBias, Model::Dynamic] {
+        v.push(Variant {
+            fixes: Fixes::AtArrival,
+            ..Variant::default_of(model)
+        });
+    }
+    v
+}
+
+fn campaign() -> &'static Campaign {
+    static CAMPAIGN: OnceLock<Campaign> = OnceLock::new();
+    CAMPAIGN.get_or_init(|| {
+        let variants = campaign_variants();
+        let mut jobs = Vec::new();
+        for course in courses() {
+            for scenario in [SensorPreset::Nominal, SensorPreset::DvlOutage] {
+                for seed in SEEDS {
+                    jobs.push((course.clone(), scenario, seed));
+                }
+            }
+        }
+        // Two worker threads (the machine has two cores); results are keyed, so the order
+        // of completion does not matter.
+        let jobs = std::sync::Mutex::new(jobs);
+        let runs = std::sync::Mutex::new(BTreeMap::new());
+        std::thread::scope(|s| {
+            for _ in 0..2 {
+                s.spawn(|| {
+                    loop {
+                        let Some((course, scenario, seed)) = jobs.lock().unwrap().pop() else {
+                            break;
+                        };
+                        let errors = run(&course, scenario, seed, RUN_S, &variants);
+                        let mut runs = runs.lock().unwrap();
+                        for (v, e) in variants.iter().zip(errors) {
+                            runs.insert(
+                                (
+                                    String::from(course.clone()),
+                                    scenario_name(scenario),
+                                    seed,
+                                    *v,
+                                ),
+                                e,
+                            );
+                        }
+                    }
+                });
+            }
+        });
+        Campaign {
+            runs: runs.into_inner().unwrap(),
+        }
+    })
+}
+
+impl Campaign {
+    fn get(&self, course: &str, scenario: &'static str, seed: u64, v: Variant) -> &Errors {
+        &self.runs[&(course.to_owned(), scenario, seed, v)]
+    }
+
+    /// One figure of a variant over the seeds.
+    fn over_seeds(
+        &self,
+        course: &str,
+        scenario: &'static str,
+        v: Variant,
+        f: impl Fn(&Errors) -> f64,
+    ) -> Vec<f64> {
+        SEEDS
+            .iter()
+            .map(|&s| f(self.get(course, scenario, s, v)))
+            .collect()
+    }
+}
+
+fn course_names() -> [&'static str; 3] {
+    ["be1", "be2", "be3"]
+}
+
+#[test]
+fn filters_on_simulated_courses() {
+    let c = campaign();
+    let models = [Model::Kinematic, Model::KinematicBias, Model::Dynamic];
+    println!(
+        "Horizontal RMSE (m), {} seeds {:?}, default config (gyro updates {}): mean +- std (min-max)",
+        SEEDS.len(),
+        SEEDS,
+        EkfConfig::default().gyro_updates
+    );
+    println!(
+        "{:<5} {:<11} {:<15} {:<34} {:<34} {:>6}",
+        "course", "scenario", "model", "rmse_m", "outage_rmse_m", "resets"
+    );
+    for course in course_names() {
+        for scenario in ["nominal", "dvl-outage"] {
+            for model in models {
+                let v = Variant::default_of(model);
+                let all = c.over_seeds(course, scenario, v, |e| rmse(&e.all));
+                let outage = c.over_seeds(course, scenario, v, |e| rmse(&e.outage));
+                let resets: u64 = SEEDS
+                    .iter()
+                    .map(|&s| c.get(course, scenario, s, v).resets)
+                    .sum();
+                println!(
+                    "{course:<5} {scenario:<11} {:<15} {:<34} {:<34} {resets:>6}",
+                    model.name(),
+                    spread(&all),
+                    if scenario == "nominal" {
+                        "-".to_owned()
+                    } else {
+                        spread(&outage)
+                    },
+                );
+                for (seed, e) in SEEDS.iter().map(|&s| (s, c.get(course, scenario, s, v))) {
+                    assert!(e.all.iter().all(|x| x.is_finite()));
+                    // Initialised from the first fix and never reset (the plain kinematic
+                    // filter diverges in outages and is reset by the lock-out guard: not
+                    // asserted).
+                    if model != Model::Kinematic {
+                        assert!(
+                            e.all.len() > 2900 && e.resets == 0,
+                            "{} {course} {scenario} seed {seed}: {} samples, {} resets",
+                            model.name(),
+                            e.all.len(),
+                            e.resets
+                        );
+                    }
+                    // All sensors on: every model tracks the vehicle (the design's 1 m target).
+                    if scenario == "nominal" {
+                        let r = rmse(&e.all);
+                        assert!(
+                            r < 1.0,
+                            "{} {course} nominal seed {seed}: {r}",
+                            model.name()
+                        );
                     }
                 }
             }
         }
     }
-    filters.iter().map(|(n, _)| *n).zip(errors).collect()
+    // The design's targets against the fair (bias-estimating) kinematic filter, on every
+    // course and seed: during the 90 s DVL outage at most 0.6 x its RMSE, over the whole
+    // run no worse than it + 5 %.
+    println!("dynamic / kinematic-bias during the outage, per seed:");
+    for course in course_names() {
+        let dynamic = Variant::default_of(Model::Dynamic);
+        let kin = Variant::default_of(Model::KinematicBias);
+        let mut ratios = Vec::new();
+        for seed in SEEDS {
+            let (d, k) = (
+                c.get(course, "dvl-outage", seed, dynamic),
+                c.get(course, "dvl-outage", seed, kin),
+            );
+            let (d_out, k_out) = (rmse(&d.outage), rmse(&k.outage));
+            let (d_all, k_all) = (rmse(&d.all), rmse(&k.all));
+            ratios.push(d_out / k_out);
+            assert!(
+                d_out <= 0.6 * k_out,
+                "{course} seed {seed}: outage {d_out} vs {k_out}"
+            );
+            assert!(
+                d_all <= 1.05 * k_all,
+                "{course} seed {seed}: run {d_all} vs {k_all}"
+            );
+        }
+        println!("{course}: {}", spread(&ratios));
+    }
 }
 
 #[test]
-fn filters_on_simulated_courses() {
-    let mut outage: std::collections::BTreeMap<(String, &str), (f64, f64)> = Default::default();
+fn delayed_fixes_are_better_applied_at_their_stamp() {
+    // dvl-outage: fixes about 1 s late are what keeps the position during the outage.
+    let c = campaign();
     println!(
-        "{:<6} {:<11} {:<15} {:>8} {:>11} {:>8}",
-        "course", "scenario", "model", "rmse_m", "outage_m", "max_m"
+        "Whole-run RMSE (m), dvl-outage, {} seeds: mean +- std (min-max)",
+        SEEDS.len()
     );
-    for course in [CourseSpec::Be1, CourseSpec::Be2, CourseSpec::Be3] {
-        for scenario in [SensorPreset::Nominal, SensorPreset::DvlOutage] {
-            let results = run(course.clone(), scenario, 7, 300);
-            for (name, e) in &results {
-                let max = e.all.iter().cloned().fold(0.0, f64::max);
-                println!(
-                    "{:<6} {:<11} {:<15} {:>8.3} {:>11} {:>8.3}",
-                    String::from(course.clone()),
-                    scenario.to_string(),
-                    name,
-                    rmse(&e.all),
-                    if e.outage.is_empty() {
-                        "-".into()
-                    } else {
-                        format!("{:.3}", rmse(&e.outage))
-                    },
-                    max
-                );
-                // Initialised from the first fix and never reset (the plain kinematic filter
-                // diverges in outages and is reset by the lock-out guard: not asserted).
-                if *name != "kinematic" {
+    println!(
+        "{:<5} {:<15} {:<34} {:<34}",
+        "course", "model", "at_stamp_m", "at_arrival_m"
+    );
+    for course in course_names() {
+        for model in [Model::KinematicBias, Model::Dynamic] {
+            let stamp = Variant::default_of(model);
+            let arrival = Variant {
+                fixes: Fixes::AtArrival,
+                ..stamp
+            };
+            let a = c.over_seeds(course, "dvl-outage", stamp, |e| rmse(&e.all));
+            let b = c.over_seeds(course, "dvl-outage", arrival, |e| rmse(&e.all));
+            println!(
+                "{course:<5} {:<15} {:<34} {:<34}",
+                model.name(),
+                spread(&a),
+                spread(&b)
+            );
+            // The dynamic filter, whose prediction is good enough for 1 s to matter, gains
+            // clearly on every seed; the kinematic one is dominated by its own drift
+            // (reported, not asserted).
+            if model == Model::Dynamic {
+                for (seed, (ra, rb)) in SEEDS.iter().zip(a.iter().zip(&b)) {
                     assert!(
-                        e.all.len() > 2900,
-                        "{name}: not tracking all run ({} samples)",
-                        e.all.len()
-                    );
-                }
-                assert!(e.all.iter().all(|x| x.is_finite()));
-                if scenario == SensorPreset::DvlOutage {
-                    outage.insert(
-                        (String::from(course.clone()), name),
-                        (rmse(&e.outage), rmse(&e.all)),
-                    );
-                }
-                // All sensors on: every model tracks the vehicle (the design's 1 m target).
-                if scenario == SensorPreset::Nominal {
-                    assert!(
-                        rmse(&e.all) < 1.0,
-                        "{name} on {course:?} nominal: {}",
-                        rmse(&e.all)
+                        *ra < 0.8 * rb,
+                        "dynamic {course} seed {seed}: at stamp {ra} m, at arrival {rb} m"
                     );
                 }
             }
         }
     }
-    // The design's targets against the fair (bias-estimating) kinematic filter: during the
-    // 90 s DVL outage at most 0.6 x its RMSE, over the whole run no worse than it + 5 %.
-    for course in ["be1", "be2", "be3"] {
-        let (dyn_out, dyn_all) = outage[&(course.to_owned(), "dynamic")];
-        let (kin_out, kin_all) = outage[&(course.to_owned(), "kinematic-bias")];
-        assert!(
-            dyn_out <= 0.6 * kin_out,
-            "{course}: outage {dyn_out} vs {kin_out}"
-        );
-        assert!(
-            dyn_all <= 1.05 * kin_all,
-            "{course}: run {dyn_all} vs {kin_all}"
-        );
+}
+
+#[test]
+fn gyro_updates_with_the_gyro_bias_state() {
+    // Each model with the gyro applied at 50 Hz (r + b_gz where the model has the bias state)
+    // against without, on identical telemetry.
+    let c = campaign();
+    println!(
+        "Gyro updates off vs on, {} seeds: whole-run RMSE (m) mean +- std (min-max), outage RMSE, resets",
+        SEEDS.len()
+    );
+    println!(
+        "{:<5} {:<11} {:<15} {:<34} {:<34} {:<15} {:<15} {:>4} {:>4}",
+        "course",
+        "scenario",
+        "model",
+        "rmse_off",
+        "rmse_on",
+        "outage_off",
+        "outage_on",
+        "r_off",
+        "r_on"
+    );
+    for course in course_names() {
+        for scenario in ["nominal", "dvl-outage"] {
+            for model in [Model::Kinematic, Model::KinematicBias, Model::Dynamic] {
+                let off = Variant {
+                    model,
+                    gyro_updates: false,
+                    fixes: Fixes::AtStamp,
+                };
+                let on = Variant {
+                    gyro_updates: true,
+                    ..off
+                };
+                let f = |v, g: fn(&Errors) -> f64| c.over_seeds(course, scenario, v, g);
+                let resets = |v| -> u64 {
+                    SEEDS
+                        .iter()
+                        .map(|&s| c.get(course, scenario, s, v).resets)
+                        .sum()
+                };
+                let (out_off, out_on) = (f(off, |e| rmse(&e.outage)), f(on, |e| rmse(&e.outage)));
+                let outage = |v: &[f64]| {
+                    if scenario == "nominal" {
+                        "-".to_owned()
+                    } else {
+                        format!("{:.3}", mean(v))
+                    }
+                };
+                println!(
+                    "{course:<5} {scenario:<11} {:<15} {:<34} {:<34} {:<15} {:<15} {:>4} {:>4}",
+                    model.name(),
+                    spread(&f(off, |e| rmse(&e.all))),
+                    spread(&f(on, |e| rmse(&e.all))),
+                    outage(&out_off),
+                    outage(&out_on),
+                    resets(off),
+                    resets(on)
+                );
+                // With the bias state the gyro never locks a filter out.
+                if model != Model::Kinematic {
+                    assert_eq!(resets(on), 0, "{} {course} {scenario}", model.name());
+                }
+            }
+        }
     }
 }
 
@@ -222,102 +635,109 @@ fn chi2_quantile(p: f64, dof: f64) -> f64 {
     dof * (1.0 - a + z * a.sqrt()).powi(3)
 }
 
-#[test]
-fn delayed_fixes_are_better_applied_at_their_stamp() {
-    // dvl-outage: fixes about 1 s late are what keeps the position during the outage.
-    println!(
-        "{:<6} {:<15} {:>14} {:>14}",
-        "course", "model", "at_stamp_m", "at_arrival_m"
+/// Mean, median and the fraction inside the 95 % band of the M-run average NEES of `dof`
+/// degrees of freedom, from sample 300 (30 s) on.
+fn nees_summary(runs: &[&[f64]], dof: usize) -> (f64, f64, f64, (f64, f64)) {
+    let m = runs.len() as f64;
+    let band = (
+        chi2_quantile(0.025, dof as f64 * m) / m,
+        chi2_quantile(0.975, dof as f64 * m) / m,
     );
-    for course in [CourseSpec::Be1, CourseSpec::Be2, CourseSpec::Be3] {
-        let stamp = run_with(
-            course.clone(),
-            SensorPreset::DvlOutage,
-            7,
-            300,
-            Fixes::AtStamp,
-        );
-        let arrival = run_with(
-            course.clone(),
-            SensorPreset::DvlOutage,
-            7,
-            300,
-            Fixes::AtArrival,
-        );
-        for ((name, a), (_, b)) in stamp.iter().zip(&arrival) {
-            if *name == "kinematic" {
-                continue; // diverges either way without bias states
-            }
-            let (ra, rb) = (rmse(&a.all), rmse(&b.all));
-            println!(
-                "{:<6} {:<15} {:>14.3} {:>14.3}",
-                String::from(course.clone()),
-                name,
-                ra,
-                rb
-            );
-            // The dynamic filter, whose prediction is good enough for 1 s to matter, gains
-            // clearly; the kinematic one is dominated by its own drift (reported, not asserted).
-            if *name == "dynamic" {
-                assert!(
-                    ra < 0.8 * rb,
-                    "{name} on {course:?}: at stamp {ra} m, at arrival {rb} m"
-                );
-            }
-        }
-    }
+    let len = runs.iter().map(|r| r.len()).min().unwrap();
+    // Skip the first 30 s: initialisation from the first fix is not what is measured.
+    let avg: Vec<f64> = (300..len)
+        .map(|t| runs.iter().map(|r| r[t]).sum::<f64>() / m)
+        .collect();
+    let inside = avg
+        .iter()
+        .filter(|v| (band.0..=band.1).contains(*v))
+        .count() as f64
+        / avg.len() as f64;
+    let mut sorted = avg.clone();
+    sorted.sort_by(f64::total_cmp);
+    (mean(&avg), sorted[sorted.len() / 2], inside, band)
 }
 
 #[test]
-fn nees_of_the_horizontal_position_on_nominal_runs() {
+fn nees_on_nominal_runs() {
     // Monte Carlo over seeds: at each instant, the NEES averaged over M runs should fall in
-    // the 95 % band [chi2(0.025, 2M), chi2(0.975, 2M)] / M about 95 % of the time.
-    const M: u64 = 5;
-    let runs: Vec<_> = (0..M)
-        .map(|seed| run(CourseSpec::Be2, SensorPreset::Nominal, 100 + seed, 300))
+    // the 95 % band [chi2(0.025, d M), chi2(0.975, d M)] / M about 95 % of the time (d the
+    // number of states compared).
+    // The default configuration of each model, and the bias models with gyro updates on
+    // (where the gyro bias state is observable).
+    let mut variants: Vec<Variant> = [Model::Kinematic, Model::KinematicBias, Model::Dynamic]
+        .into_iter()
+        .map(Variant::default_of)
         .collect();
-    let (lo, hi) = (
-        chi2_quantile(0.025, 2.0 * M as f64) / M as f64,
-        chi2_quantile(0.975, 2.0 * M as f64) / M as f64,
-    );
-    println!("95 % band of the {M}-run average: [{lo:.3}, {hi:.3}], expected mean 2");
-    for (seed, r) in runs.iter().enumerate() {
-        for (name, e) in r {
-            let mut sorted = e.nees[300..].to_vec();
-            sorted.sort_by(f64::total_cmp);
-            println!(
-                "seed {}: {name:<15} median NEES {:.2}, max {:.1}, RMSE {:.3} m",
-                100 + seed,
-                sorted[sorted.len() / 2],
-                sorted[sorted.len() - 1],
-                rmse(&e.all)
-            );
-        }
+    for model in [Model::KinematicBias, Model::Dynamic] {
+        variants.push(Variant {
+            gyro_updates: !EkfConfig::default().gyro_updates,
+            ..Variant::default_of(model)
+        });
     }
-    for (k, (name, _)) in runs[0].iter().enumerate() {
-        let len = runs.iter().map(|r| r[k].1.nees.len()).min().unwrap();
-        // Skip the first 30 s: initialisation from the first fix is not what is measured.
-        let avg: Vec<f64> = (300..len)
-            .map(|t| runs.iter().map(|r| r[k].1.nees[t]).sum::<f64>() / M as f64)
+    let runs: Vec<Vec<Errors>> = std::thread::scope(|s| {
+        let handles: Vec<_> = NEES_SEEDS
+            .iter()
+            .map(|&seed| {
+                let variants = &variants;
+                s.spawn(move || {
+                    run(
+                        &CourseSpec::Be2,
+                        SensorPreset::Nominal,
+                        seed,
+                        RUN_S,
+                        variants,
+                    )
+                })
+            })
             .collect();
-        let mean = avg.iter().sum::<f64>() / avg.len() as f64;
-        let inside =
-            avg.iter().filter(|v| (lo..=hi).contains(*v)).count() as f64 / avg.len() as f64;
-        let mut sorted = avg.clone();
-        sorted.sort_by(f64::total_cmp);
-        let median = sorted[sorted.len() / 2];
+        handles.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    println!(
+        "BE2 nominal, seeds {NEES_SEEDS:?}: NEES of the {}-run average from t = 30 s",
+        NEES_SEEDS.len()
+    );
+    for (k, v) in variants.iter().enumerate() {
+        let label = format!(
+            "{}{}",
+            v.model.name(),
+            if v.gyro_updates { "+gyro" } else { "" }
+        );
+        let name = label.as_str();
+        let pos: Vec<&[f64]> = runs.iter().map(|r| r[k].nees_pos.as_slice()).collect();
+        let full: Vec<&[f64]> = runs.iter().map(|r| r[k].nees_full.as_slice()).collect();
+        let dim = runs[0][k].dim;
+        let (mean_p, median_p, inside_p, band_p) = nees_summary(&pos, 2);
+        let (mean_f, median_f, inside_f, band_f) = nees_summary(&full, dim);
         println!(
-            "{name:<15} mean NEES {mean:.3}, median {median:.3}, inside band {:.1} %",
-            100.0 * inside
+            "{name:<20} position (2): mean {mean_p:.3}, median {median_p:.3}, inside [{:.3}, {:.3}] {:.1} %",
+            band_p.0,
+            band_p.1,
+            100.0 * inside_p
+        );
+        println!(
+            "{name:<20} full ({dim}):    mean {mean_f:.3}, median {median_f:.3}, inside [{:.3}, {:.3}] {:.1} %",
+            band_f.0,
+            band_f.1,
+            100.0 * inside_f
+        );
+        // Per state: the mean of e_i^2 / P_ii (1 for a consistent filter).
+        let per_state: Vec<String> = (0..dim)
+            .map(|i| {
+                let s: f64 = runs.iter().map(|r| r[k].per_state[i]).sum();
+                let n: usize = runs.iter().map(|r| r[k].per_state_n).sum();
+                format!("{:.2}", s / n as f64)
+            })
+            .collect();
+        println!("{name:<20} per state e^2/P: [{}]", per_state.join(", "));
+        assert!(
+            (band_p.0..=band_p.1).contains(&mean_p),
+            "{name}: mean position NEES {mean_p} outside {band_p:?}"
         );
         assert!(
-            (lo..=hi).contains(&mean),
-            "{name}: mean NEES {mean} outside [{lo}, {hi}]"
-        );
-        assert!(
-            inside >= 0.9,
-            "{name}: only {:.1} % inside the band",
-            100.0 * inside
+            inside_p >= 0.9,
+            "{name}: only {:.1} % of position NEES inside the band",
+            100.0 * inside_p
         );
     }
 }

@@ -225,6 +225,22 @@ fn samples() -> Vec<Encoded> {
     ));
     out.push(collect(
         (0..n)
+            .map(|i| {
+                let dim = 1 + i as usize; // 1-, 2- and 3-element innovations
+                Innovation {
+                    header: r.header(i),
+                    model: ["kinematic", "dynamic", "neural"][i as usize].into(),
+                    kind: [0u8, 4, 3][i as usize],
+                    innovation: (0..dim).map(|_| r.f()).collect(),
+                    innovation_covariance: (0..dim * dim).map(|_| r.pos()).collect(),
+                    nis: r.pos(),
+                    gated: i == 1,
+                }
+            })
+            .collect(),
+    ));
+    out.push(collect(
+        (0..n)
             .map(|i| VehicleStatistics {
                 header: r.header(i),
                 messages: 1 << 40 | u64::from(i),
@@ -294,7 +310,7 @@ fn python_mcap_ros2_decodes_every_message_type_from_the_msg_text() {
     writer.finish().unwrap();
     drop(writer);
     std::fs::write(&json_path, serde_json::to_vec_pretty(&expected).unwrap()).unwrap();
-    assert_eq!(schemas_seen, 13, "every message type is covered");
+    assert_eq!(schemas_seen, 14, "every message type is covered");
 
     let script = support::repo_root().join("tests/python/decode_mcap.py");
     let out = support::run_python(
@@ -302,7 +318,7 @@ fn python_mcap_ros2_decodes_every_message_type_from_the_msg_text() {
         &[mcap_path.to_str().unwrap(), json_path.to_str().unwrap()],
     );
     assert!(
-        out.contains("matched 39 messages of 13 types"),
+        out.contains("matched 42 messages of 14 types"),
         "python said: {out}"
     );
 }

@@ -1,7 +1,8 @@
 //! EKF hot path: one predict (20 ms, the IMU period) plus a DVL update with the dynamic
-//! model, the same with the kinematic-bias model, and one simulated second of a vehicle's
-//! telemetry at realistic rates (IMU 50 Hz, DVL 7, depth 10, heading 10, thrusters 10, and a
-//! position fix) through `apply_telemetry`.
+//! model (9 states: the 8 base states and the gyro bias), the same with the kinematic-bias
+//! model (12 states), and one simulated second of a vehicle's telemetry at realistic rates
+//! (IMU 50 Hz, DVL 7, depth 10, heading 10, thrusters 10, and a position fix) through
+//! `apply_telemetry`. Every step includes the history bookkeeping for late measurements.
 
 // `criterion_group!` defines an undocumented public function.
 #![allow(missing_docs)]
@@ -153,6 +154,17 @@ fn bench(c: &mut Criterion) {
             .all(|o| *o == UpdateOutcome::Accepted)
     );
 
+    // On a shared machine the wall-clock figures above include time the thread waited for a
+    // core; the thread's own on-CPU time is the figure that does not depend on the load.
+    for (name, per_step) in [
+        ("dynamic", cpu_ns_per_step(&new_dynamic)),
+        ("kinematic_bias", cpu_ns_per_step(&new_kinematic)),
+    ] {
+        if let Some(ns) = per_step {
+            println!("predict_20ms_plus_dvl_update/{name}: {ns:.0} ns on-CPU per step");
+        }
+    }
+
     let mut group = c.benchmark_group("one_vehicle_second");
     let mut second = 1u64;
     let mut fresh = new_dynamic();
@@ -173,6 +185,31 @@ fn bench(c: &mut Criterion) {
         )
     });
     group.finish();
+}
+
+/// The calling thread's on-CPU time (ns), from the scheduler's statistics (Linux only).
+fn thread_cpu_ns() -> Option<u64> {
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()?
+        .split_whitespace()
+        .next()?
+        .parse()
+        .ok()
+}
+
+/// On-CPU time per step of [`dvl_steps`] over 300 fresh filters (built before the clock
+/// starts), or `None` where the scheduler statistics are not available.
+fn cpu_ns_per_step<M: ProcessModel<N>, const N: usize>(
+    new: &impl Fn() -> Ekf<M, N>,
+) -> Option<f64> {
+    const FILTERS: usize = 300;
+    let mut filters: Vec<_> = (0..FILTERS).map(|_| new()).collect();
+    let start = thread_cpu_ns()?;
+    for ekf in &mut filters {
+        black_box(dvl_steps(ekf));
+    }
+    let end = thread_cpu_ns()?;
+    Some((end - start) as f64 / (FILTERS as f64 * STEPS as f64))
 }
 
 criterion_group!(benches, bench);

@@ -16,11 +16,19 @@
 //! networking here: the live service, replay and tests all drive the same filters with
 //! [`Ekf::apply_telemetry`].
 //!
-//! Still to come here: identification, the neural model, the fleet service, MCAP logging,
+//! Online identification ([`Identifier`]): per vehicle, a sliding window of regression
+//! rows of the 4-DOF model (linear in added mass, linear and quadratic damping and the heave
+//! bias), refitted about once a second with faer (QR, SVD for the excitation verdicts),
+//! with a ridge prior toward the nominal coefficients, sign constraints, Huber weights,
+//! standard deviations, and a rate-limited hand-over validated on held-out recent rows.
+//! Message by message like the filters; see `docs/identification.md`.
+//!
+//! Still to come here: the neural model, the fleet service, MCAP logging,
 //! replay and analysis. This crate depends on `shoal-protocol` only, never on
 //! `shoal-agents`.
 
 mod ekf;
+mod ident;
 mod model;
 mod models;
 
@@ -29,8 +37,14 @@ pub use ekf::{
     GateConfig, InitialSigmas, KindCounters, LinearModel, Measurement, MeasurementKind,
     ResetReason, ThrustFn, UpdateOutcome, discretise, substep_plan, wrap_angle,
 };
+pub use ident::{
+    AccelerationSource, CoefficientEstimate, Decision, IX_HEAVE_BIAS, IdentConfig, IdentError,
+    IdentStats, IdentUpdate, Identifier, N_PARAMS, PARAM_NAMES, PARAM_UNITS, Sample,
+    VelocitySource, status_name,
+};
 pub use model::{
-    BASE_STATES, IX_DOWN, IX_EAST, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW, Inputs, ProcessModel,
+    BASE_STATES, IX_DOWN, IX_EAST, IX_GYRO_BIAS_Z, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW,
+    Inputs, ProcessModel,
 };
 pub use models::{
     DynamicConfig, DynamicCurrentModel, DynamicModel, IX_BIAS_X, IX_BIAS_Y, IX_BIAS_Z,

@@ -3,8 +3,9 @@
 //!
 //! State layout shared by all models (NED world, SNAME body, roll and pitch taken as zero):
 //! index 0..8 = north_m, east_m, down_m, yaw_rad, u_mps, v_mps, w_mps, r_radps. Models may
-//! append states after index 7 (accelerometer biases, water current); measurement models
-//! only read the first eight.
+//! append states after index 7; a model that carries the gyro z bias has it at index 8
+//! ([`IX_GYRO_BIAS_Z`]), then its own states (accelerometer biases, water current).
+//! Measurement models read the first eight, plus the gyro bias for the yaw-rate update.
 
 use nalgebra::{SMatrix, SVector, Vector3, Vector6};
 
@@ -26,6 +27,9 @@ pub const IX_W: usize = 6;
 pub const IX_R: usize = 7;
 /// Number of states every model has.
 pub const BASE_STATES: usize = 8;
+/// Index of the gyro z bias b_gz (rad/s) in the models that carry it
+/// ([`ProcessModel::gyro_bias_index`]); the gyro measures r + b_gz.
+pub const IX_GYRO_BIAS_Z: usize = 8;
 
 /// Inputs held constant between two telemetry messages (zero-order hold): the latest IMU
 /// sample and the latest generalized thrust.
@@ -64,5 +68,11 @@ pub trait ProcessModel<const N: usize>: Send {
     /// filter is (re)initialised; the base states' are set by the filter.
     fn initial_extra_sigma(&self) -> SVector<f64, N> {
         SVector::zeros()
+    }
+
+    /// Index of the gyro z-bias state, if the model carries one: the yaw-rate measurement is
+    /// then r + b_gz instead of r. Default `None`.
+    fn gyro_bias_index(&self) -> Option<usize> {
+        None
     }
 }

@@ -7,6 +7,7 @@
 //! shoal/<fleet>/vehicles/<vehicle>/truth              simulator ground truth
 //! shoal/<fleet>/vehicles/<vehicle>/reference          the path guidance follows
 //! shoal/<fleet>/vehicles/<vehicle>/estimate/<model>   one filter's estimate
+//! shoal/<fleet>/vehicles/<vehicle>/innovation/<model> one filter's measurement updates
 //! shoal/<fleet>/vehicles/<vehicle>/coefficients       identified coefficients
 //! shoal/<fleet>/vehicles/<vehicle>/stats              per-vehicle estimator counters
 //! shoal/<fleet>/vehicles/<vehicle>/state              queryable: current estimates
@@ -178,6 +179,11 @@ pub enum VehicleStream<'a> {
         /// The model id.
         model: &'a str,
     },
+    /// One model's measurement updates (innovations).
+    Innovation {
+        /// The model id.
+        model: &'a str,
+    },
     /// Identified coefficients.
     Coefficients,
     /// Per-vehicle estimator statistics.
@@ -246,6 +252,9 @@ pub fn parse(key: &str) -> Result<ParsedKey<'_>, KeyError> {
                 "estimate" => VehicleStream::Estimate {
                     model: validate_id(next("missing model")?)?,
                 },
+                "innovation" => VehicleStream::Innovation {
+                    model: validate_id(next("missing model")?)?,
+                },
                 "coefficients" => VehicleStream::Coefficients,
                 "stats" => VehicleStream::Stats,
                 "state" => VehicleStream::State,
@@ -300,6 +309,11 @@ pub fn reference(fleet: &Id, vehicle: &Id) -> String {
 /// `shoal/<fleet>/vehicles/<vehicle>/estimate/<model>`
 pub fn estimate(fleet: &Id, vehicle: &Id, model: &Id) -> String {
     vehicle_key(fleet, vehicle, &format!("estimate/{model}"))
+}
+
+/// `shoal/<fleet>/vehicles/<vehicle>/innovation/<model>`
+pub fn innovation(fleet: &Id, vehicle: &Id, model: &Id) -> String {
+    vehicle_key(fleet, vehicle, &format!("innovation/{model}"))
 }
 
 /// `shoal/<fleet>/vehicles/<vehicle>/coefficients`
@@ -364,6 +378,16 @@ pub mod select {
     /// Every estimate of every vehicle of a fleet.
     pub fn fleet_estimates(fleet: &Id) -> String {
         format!("{ROOT}/{fleet}/vehicles/*/estimate/*")
+    }
+
+    /// Every model's innovations of one vehicle.
+    pub fn vehicle_innovations(fleet: &Id, vehicle: &Id) -> String {
+        format!("{ROOT}/{fleet}/vehicles/{vehicle}/innovation/*")
+    }
+
+    /// Every innovation of every vehicle of a fleet.
+    pub fn fleet_innovations(fleet: &Id) -> String {
+        format!("{ROOT}/{fleet}/vehicles/*/innovation/*")
     }
 
     /// Ground truth of every vehicle of a fleet.
@@ -445,6 +469,10 @@ mod tests {
                 estimate(&f, &v, &m),
                 VehicleStream::Estimate { model: "dynamic" },
             ),
+            (
+                innovation(&f, &v, &m),
+                VehicleStream::Innovation { model: "dynamic" },
+            ),
             (coefficients(&f, &v), VehicleStream::Coefficients),
             (vehicle_stats(&f, &v), VehicleStream::Stats),
             (vehicle_state(&f, &v), VehicleStream::State),
@@ -497,6 +525,10 @@ mod tests {
             "shoal/f/vehicles/*/truth",
             "shoal/f/vehicles/v/estimate",
             "shoal/f/vehicles/v/estimate/**",
+            "shoal/f/vehicles/v/innovation",
+            "shoal/f/vehicles/v/innovation/*",
+            "shoal/f/vehicles/v/innovation/Dyn",
+            "shoal/f/vehicles/v/innovation/dynamic/dvl",
             "shoal/f/robots/v/truth",
             "shoal/f/estimators/e/other",
             "shoal//vehicles/v/truth",
@@ -518,5 +550,17 @@ mod tests {
             "shoal/f/vehicles/v/estimate/*"
         );
         assert_eq!(select::estimators_alive(&f), "shoal/f/estimators/*/alive");
+        assert_eq!(
+            select::vehicle_innovations(&f, &v),
+            "shoal/f/vehicles/v/innovation/*"
+        );
+        assert_eq!(
+            select::fleet_innovations(&f),
+            "shoal/f/vehicles/*/innovation/*"
+        );
+        assert_eq!(
+            innovation(&f, &v, &id("kinematic")),
+            "shoal/f/vehicles/v/innovation/kinematic"
+        );
     }
 }

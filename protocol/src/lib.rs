@@ -5,8 +5,9 @@
 //! the simulator (truth) and the estimator (belief) share. It depends on no other Shoal crate.
 //!
 //! - **Messages** ([`Imu`], [`Dvl`], [`Depth`], [`Heading`], [`PositionFix`],
-//!   [`ThrusterState`] as telemetry; [`Estimate`], [`Coefficients`], [`GroundTruth`],
-//!   [`ReferencePath`], [`VehicleStatistics`], [`EstimatorStatistics`] as outputs) mirror the
+//!   [`ThrusterState`] as telemetry; [`Estimate`], [`Innovation`], [`Coefficients`],
+//!   [`GroundTruth`], [`ReferencePath`], [`VehicleStatistics`], [`EstimatorStatistics`] as
+//!   outputs) mirror the
 //!   ROS 2 `.msg` files in `protocol/msg/`. Every Shoal message starts with a [`MsgHeader`]:
 //!   the measurement stamp (sensor clock, not arrival) and a per-publisher sequence number.
 //!   Frames: NED world (x north, y east, z down), SNAME body (x forward, y starboard, z down);
@@ -46,10 +47,10 @@ pub use mcap_read::{
 };
 pub use messages::{
     CoefficientStatus, Coefficients, Covariance6, Depth, Dvl, Estimate, EstimatorStatistics,
-    FixSource, GroundTruth, Header, Heading, Imu, MAX_COEFFICIENTS, MAX_PATH_POINTS,
-    MAX_STRING_BYTES, MAX_THRUSTERS, MsgHeader, Odometry, Point, Pose, PoseWithCovariance,
-    PositionFix, Quaternion, ReferencePath, ThrusterState, Time, Twist, TwistWithCovariance,
-    Vector3, VehicleStatistics,
+    FixSource, GroundTruth, Header, Heading, Imu, Innovation, InnovationKind, MAX_COEFFICIENTS,
+    MAX_INNOVATION_DIM, MAX_PATH_POINTS, MAX_STRING_BYTES, MAX_THRUSTERS, MsgHeader, Odometry,
+    Point, Pose, PoseWithCovariance, PositionFix, Quaternion, ReferencePath, ThrusterState, Time,
+    Twist, TwistWithCovariance, Vector3, VehicleStatistics,
 };
 pub use schema::{
     MSG_DEFINITIONS, msg_definition, referenced_types, ros2_type_name, schema_text, schema_text_for,

@@ -18,7 +18,8 @@ use std::path::Path;
 use crate::codec::{DecodeError, decode};
 use crate::keys::{self, EstimatorStream, Id, ParsedKey, VehicleStream};
 use crate::messages::{
-    Coefficients, Estimate, EstimatorStatistics, GroundTruth, ReferencePath, VehicleStatistics,
+    Coefficients, Estimate, EstimatorStatistics, GroundTruth, Innovation, ReferencePath,
+    VehicleStatistics,
 };
 use crate::telemetry::Telemetry;
 
@@ -59,6 +60,10 @@ pub struct LogRecord {
 }
 
 /// A decoded message by what its key says it is.
+// Estimates (two 6x6 covariances) dwarf the other variants, but records are handed over one
+// at a time and most of a log's records are estimates or telemetry: boxing would only add
+// an allocation per estimate.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq)]
 pub enum LogEntry {
     /// Telemetry of one vehicle.
@@ -91,6 +96,15 @@ pub enum LogEntry {
         /// The message.
         estimate: Estimate,
     },
+    /// One model's measurement update (innovation, its covariance, the gate verdict).
+    Innovation {
+        /// The vehicle.
+        vehicle: Id,
+        /// The model id (`kinematic`, `dynamic`, ...).
+        model: Id,
+        /// The message.
+        innovation: Innovation,
+    },
     /// Identified coefficients.
     Coefficients {
         /// The vehicle.
@@ -122,6 +136,7 @@ impl LogEntry {
             | Self::Truth { vehicle, .. }
             | Self::Reference { vehicle, .. }
             | Self::Estimate { vehicle, .. }
+            | Self::Innovation { vehicle, .. }
             | Self::Coefficients { vehicle, .. }
             | Self::VehicleStats { vehicle, .. } => Some(vehicle),
             Self::EstimatorStats { .. } => None,
@@ -194,6 +209,8 @@ pub fn read_log(
 }
 
 /// [`read_log`] on bytes in memory; `Err(())` when they are not MCAP.
+// The only failure is "not MCAP", which `read_log` turns into a `ReadError` with the path.
+#[allow(clippy::result_unit_err)]
 pub fn read_log_bytes(
     bytes: &[u8],
     mut on_record: impl FnMut(LogRecord),
@@ -295,6 +312,11 @@ pub fn decode_entry(topic: &str, payload: &[u8]) -> Result<Option<(Id, LogEntry)
                     model: id(model),
                     estimate: decode(payload)?,
                 },
+                VehicleStream::Innovation { model } => LogEntry::Innovation {
+                    vehicle,
+                    model: id(model),
+                    innovation: decode(payload)?,
+                },
                 VehicleStream::Coefficients => LogEntry::Coefficients {
                     vehicle,
                     coefficients: decode(payload)?,
@@ -354,7 +376,7 @@ mod tests {
                 };
                 log.write("shoal/f/vehicles/a/telemetry/imu", i + 1, i, &imu)
                     .unwrap();
-                if (i as usize + 1) % flush_every == 0 {
+                if (i as usize + 1).is_multiple_of(flush_every) {
                     log.flush().unwrap();
                 }
             }
@@ -368,6 +390,25 @@ mod tests {
             .unwrap();
             log.write_payload("/rosout", "shoal_msgs/Depth", 501, 501, &[0; 8])
                 .unwrap();
+            let innovation = crate::messages::Innovation {
+                header: MsgHeader::new(490, 0),
+                model: "dynamic".into(),
+                kind: crate::messages::InnovationKind::Depth.to_wire(),
+                innovation: vec![0.1],
+                innovation_covariance: vec![0.04],
+                nis: 0.25,
+                gated: false,
+            };
+            if finish {
+                // Only in the complete log: the truncation test counts the IMU messages.
+                log.write(
+                    "shoal/f/vehicles/a/innovation/dynamic",
+                    502,
+                    490,
+                    &innovation,
+                )
+                .unwrap();
+            }
             if finish {
                 log.finish().unwrap();
             } else {
@@ -385,8 +426,19 @@ mod tests {
         let mut seen = Vec::new();
         let summary = read_log_bytes(&bytes, |r| seen.push(r)).unwrap();
         assert_eq!(summary.truncated, None);
-        assert_eq!(summary.records, 100);
-        assert_eq!(seen.len(), 100);
+        assert_eq!(summary.records, 101);
+        assert_eq!(seen.len(), 101);
+        match &seen[100].entry {
+            LogEntry::Innovation {
+                vehicle,
+                model,
+                innovation,
+            } => {
+                assert_eq!((vehicle.as_str(), model.as_str()), ("a", "dynamic"));
+                assert_eq!(innovation.nis, 0.25);
+            }
+            other => panic!("unexpected {other:?}"),
+        }
         assert_eq!(summary.foreign_messages, 1);
         assert_eq!(
             summary

@@ -14,6 +14,8 @@ pub const MAX_PATH_POINTS: usize = 20_000;
 pub const MAX_COEFFICIENTS: usize = 64;
 /// Upper bound on the length in bytes of any string field.
 pub const MAX_STRING_BYTES: usize = 64;
+/// Upper bound on the dimension of an [`Innovation`] (DVL and 3-D fixes have 3).
+pub const MAX_INNOVATION_DIM: usize = 3;
 
 // ---------------------------------------------------------------------------------------------
 // Standard ROS 2 types
@@ -492,6 +494,112 @@ pub struct Coefficients {
     pub adopted: bool,
 }
 
+/// Which measurement model an [`Innovation`] comes from; the same kinds as the estimator's
+/// `MeasurementKind`, each with its own gate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum InnovationKind {
+    /// DVL body velocity (u, v, w), m/s.
+    Dvl,
+    /// Gyro z as a measurement of the yaw rate, rad/s.
+    YawRate,
+    /// Heading, rad.
+    Heading,
+    /// Depth, m.
+    Depth,
+    /// Position fix (north, east and optionally down), m.
+    Position,
+}
+
+impl InnovationKind {
+    /// Every kind, in wire order.
+    pub const ALL: [Self; 5] = [
+        Self::Dvl,
+        Self::YawRate,
+        Self::Heading,
+        Self::Depth,
+        Self::Position,
+    ];
+
+    /// The `kind` byte on the wire.
+    pub const fn to_wire(self) -> u8 {
+        match self {
+            Self::Dvl => 0,
+            Self::YawRate => 1,
+            Self::Heading => 2,
+            Self::Depth => 3,
+            Self::Position => 4,
+        }
+    }
+
+    /// Parses the `kind` byte; unknown values are an error.
+    pub fn from_wire(value: u8) -> Result<Self, ValidationError> {
+        Self::ALL
+            .into_iter()
+            .find(|k| k.to_wire() == value)
+            .ok_or(ValidationError::InvalidEnum {
+                field: "kind",
+                value: u32::from(value),
+            })
+    }
+
+    /// Lower-case name (`dvl`, `yaw_rate`, `heading`, `depth`, `position`).
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            Self::Dvl => "dvl",
+            Self::YawRate => "yaw_rate",
+            Self::Heading => "heading",
+            Self::Depth => "depth",
+            Self::Position => "position",
+        }
+    }
+
+    /// Unit of the innovation's elements.
+    pub const fn unit(self) -> &'static str {
+        match self {
+            Self::Dvl => "m/s",
+            Self::YawRate => "rad/s",
+            Self::Heading => "rad",
+            Self::Depth | Self::Position => "m",
+        }
+    }
+}
+
+/// `shoal_msgs/msg/Innovation`: one measurement update of one filter.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Innovation {
+    /// Stamp of the measurement (not of the update) and sequence number.
+    pub header: MsgHeader,
+    /// Process model name.
+    pub model: String,
+    /// One [`InnovationKind`] byte; see [`Innovation::kind`].
+    pub kind: u8,
+    /// y = z - h(x), 1 to [`MAX_INNOVATION_DIM`] elements, in the kind's unit.
+    pub innovation: Vec<f64>,
+    /// S = H P H' + R, row-major, `innovation.len()^2` elements.
+    pub innovation_covariance: Vec<f64>,
+    /// Normalised innovation squared y' S^-1 y.
+    pub nis: f64,
+    /// Rejected by the gate (not applied).
+    pub gated: bool,
+}
+
+impl Innovation {
+    /// The typed kind (validated messages always have a known one).
+    pub fn kind(&self) -> Result<InnovationKind, ValidationError> {
+        InnovationKind::from_wire(self.kind)
+    }
+
+    /// The dimension of the innovation.
+    pub fn dimension(&self) -> usize {
+        self.innovation.len()
+    }
+
+    /// Diagonal element `i` of S.
+    pub fn variance(&self, i: usize) -> f64 {
+        self.innovation_covariance[i * self.innovation.len() + i]
+    }
+}
+
 /// `shoal_msgs/msg/VehicleStatistics`: per-vehicle estimator counters.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 #[allow(missing_docs)] // documented field by field in the .msg file and docs/protocol.md
@@ -750,6 +858,42 @@ message!(Coefficients, "shoal_msgs/Coefficients", |m| {
         CoefficientStatus::from_wire(s)?;
     }
     Ok(())
+});
+
+message!(Innovation, "shoal_msgs/Innovation", |m| {
+    m.header.stamp.validate("header.stamp")?;
+    string("model", &m.model)?;
+    InnovationKind::from_wire(m.kind)?;
+    let n = m.innovation.len();
+    max_len("innovation", n, MAX_INNOVATION_DIM)?;
+    if n == 0 {
+        return Err(ValidationError::InvalidValue {
+            field: "innovation",
+            reason: "must have at least one element",
+        });
+    }
+    max_len(
+        "innovation_covariance",
+        m.innovation_covariance.len(),
+        MAX_INNOVATION_DIM * MAX_INNOVATION_DIM,
+    )?;
+    if m.innovation_covariance.len() != n * n {
+        return Err(ValidationError::InvalidValue {
+            field: "innovation_covariance",
+            reason: "must have len(innovation)^2 elements",
+        });
+    }
+    finite("innovation", &m.innovation)?;
+    finite("innovation_covariance", &m.innovation_covariance)?;
+    for i in 0..n {
+        if m.innovation_covariance[i * n + i] < 0.0 {
+            return Err(ValidationError::InvalidValue {
+                field: "innovation_covariance",
+                reason: "diagonal must not be negative",
+            });
+        }
+    }
+    non_negative("nis", m.nis)
 });
 
 message!(VehicleStatistics, "shoal_msgs/VehicleStatistics", |m| {

@@ -262,6 +262,40 @@ fn estimator_stats() -> impl Strategy<Value = EstimatorStatistics> {
         )
 }
 
+fn innovation() -> impl Strategy<Value = Innovation> {
+    (
+        header(),
+        text(),
+        0u8..5,
+        prop::collection::vec(finite(), 1..=MAX_INNOVATION_DIM),
+        sigma(),
+        any::<bool>(),
+    )
+        .prop_flat_map(|(header, model, kind, y, nis, gated)| {
+            let n = y.len();
+            (
+                Just((header, model, kind, y, nis, gated)),
+                prop::collection::vec(finite(), n * n),
+                prop::collection::vec(sigma(), n),
+            )
+        })
+        .prop_map(|((header, model, kind, y, nis, gated), mut s, diag)| {
+            let n = y.len();
+            for (i, d) in diag.into_iter().enumerate() {
+                s[i * n + i] = d;
+            }
+            Innovation {
+                header,
+                model,
+                kind,
+                innovation: y,
+                innovation_covariance: s,
+                nis,
+                gated,
+            }
+        })
+}
+
 fn roundtrip<M: Message + PartialEq + std::fmt::Debug>(msg: &M) -> Result<(), TestCaseError> {
     let bytes = encode(msg).map_err(|e| TestCaseError::fail(e.to_string()))?;
     prop_assert_eq!(&bytes[..4], &[0u8, 1, 0, 0][..]);
@@ -290,6 +324,7 @@ proptest! {
     #[test] fn coefficients_roundtrip(m in coefficients()) { roundtrip(&m)?; }
     #[test] fn vehicle_stats_roundtrip(m in vehicle_stats()) { roundtrip(&m)?; }
     #[test] fn estimator_stats_roundtrip(m in estimator_stats()) { roundtrip(&m)?; }
+    #[test] fn innovation_roundtrips(m in innovation()) { roundtrip(&m)?; }
 
     #[test]
     fn telemetry_enum_roundtrips(m in prop_oneof![
@@ -317,6 +352,7 @@ proptest! {
         let _ = decode::<EstimatorStatistics>(&bytes);
         let _ = decode::<VehicleStatistics>(&bytes);
         let _ = decode::<Odometry>(&bytes);
+        let _ = decode::<Innovation>(&bytes);
     }
 }
 
@@ -463,6 +499,73 @@ fn typed_errors_for_each_kind_of_bad_input() {
     let bytes = cdr_body(&long);
     let err = decode::<ThrusterState>(&bytes).unwrap_err();
     assert_eq!(err.reason(), crate::RejectReason::Oversize);
+}
+
+#[test]
+fn innovation_validation() {
+    let good = Innovation {
+        header: MsgHeader::new(5, 1),
+        model: "dynamic".into(),
+        kind: InnovationKind::Position.to_wire(),
+        innovation: vec![0.5, -0.25],
+        innovation_covariance: vec![1.0, 0.1, 0.1, 2.0],
+        nis: 0.3,
+        gated: false,
+    };
+    assert_eq!(decode::<Innovation>(&encode(&good).unwrap()).unwrap(), good);
+    assert_eq!(good.kind().unwrap(), InnovationKind::Position);
+    assert_eq!(good.variance(1), 2.0);
+    for k in InnovationKind::ALL {
+        assert_eq!(InnovationKind::from_wire(k.to_wire()).unwrap(), k);
+    }
+    let invalid = |f: &dyn Fn(&mut Innovation)| {
+        let mut m = good.clone();
+        f(&mut m);
+        m.validate().unwrap_err()
+    };
+    assert!(matches!(
+        invalid(&|m| m.kind = 5),
+        ValidationError::InvalidEnum {
+            field: "kind",
+            value: 5
+        }
+    ));
+    assert!(matches!(
+        invalid(&|m| m.innovation.clear()),
+        ValidationError::InvalidValue {
+            field: "innovation",
+            ..
+        }
+    ));
+    assert!(matches!(
+        invalid(&|m| m.innovation = vec![0.0; 4]),
+        ValidationError::TooLong {
+            field: "innovation",
+            ..
+        }
+    ));
+    assert!(matches!(
+        invalid(&|m| m.innovation_covariance.pop().map(drop).unwrap_or(())),
+        ValidationError::InvalidValue {
+            field: "innovation_covariance",
+            ..
+        }
+    ));
+    assert!(matches!(
+        invalid(&|m| m.innovation_covariance[3] = -1.0),
+        ValidationError::InvalidValue {
+            field: "innovation_covariance",
+            ..
+        }
+    ));
+    assert!(matches!(
+        invalid(&|m| m.nis = f64::NAN),
+        ValidationError::NonFinite { field: "nis" }
+    ));
+    assert!(matches!(
+        invalid(&|m| m.nis = -1.0),
+        ValidationError::InvalidValue { field: "nis", .. }
+    ));
 }
 
 /// Encodes without validation, to build inputs a correct encoder refuses to produce.

@@ -37,6 +37,7 @@ pub const MSG_DEFINITIONS: &[(&str, &str)] = msg_files![
     "shoal_msgs" / "ReferencePath",
     "shoal_msgs" / "Estimate",
     "shoal_msgs" / "Coefficients",
+    "shoal_msgs" / "Innovation",
     "shoal_msgs" / "VehicleStatistics",
     "shoal_msgs" / "EstimatorStatistics",
 ];

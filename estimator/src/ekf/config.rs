@@ -26,10 +26,12 @@ pub struct EkfConfig {
     pub history_s: f64,
     /// Bounds beyond which the filter counts as diverged and is reset.
     pub divergence: DivergenceBounds,
-    /// Whether each IMU sample's gyro z is applied as a measurement of r. Default false: no
-    /// model estimates the gyro bias yet, and a 50 Hz update pins r to the biased gyro
-    /// (turn-on bias 0.0087 rad/s), so yaw drifts until heading innovations exceed their gate
-    /// and the filter locks itself out (seen on 2 of 5 seeds). Heading at 10 Hz carries r.
+    /// Whether each IMU sample's gyro z is applied as a measurement of r + b_gz (of r alone
+    /// for a model without the gyro-bias state). Default false: with the bias state it is
+    /// safe (no lock-outs over 5 seeds x 3 courses x 2 scenarios) but gains at most 2.4 % in
+    /// horizontal RMSE, within the seed spread (docs/accuracy.md), for 50 extra updates a
+    /// second; heading at 10 Hz already carries r. On a model without the bias state it pins
+    /// r to the biased gyro (turn-on bias 0.0087 rad/s) and the filter locks itself out.
     pub gyro_updates: bool,
     /// One-sigma noise of the gyro z measurement (rad/s). Default 0.005.
     pub gyro_sigma_radps: f64,

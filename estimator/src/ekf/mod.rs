@@ -4,6 +4,7 @@
 //! that resets the filter instead of letting it output NaN.
 
 mod config;
+mod fast;
 mod history;
 mod linear;
 mod update;
@@ -21,7 +22,8 @@ pub use config::{
 pub use linear::LinearModel;
 pub use update::{Measurement, MeasurementKind, discretise, substep_plan, wrap_angle};
 
-use history::{Entry, Event, History};
+use fast::{Pattern, all_finite, propagate_covariance, propagate_mean};
+use history::{Event, History};
 use update::{RawOutcome, apply_measurement};
 
 use crate::model::{
@@ -151,17 +153,37 @@ pub struct Ekf<M: ProcessModel<N>, const N: usize> {
     seed_depth: Option<(f64, f64)>,
     thrust_fn: Option<ThrustFn>,
     rotor_commands: Vec<f64>,
+    /// Divergence bound of each covariance diagonal entry (from `config.divergence`).
+    var_bound: SVector<f64, N>,
+    /// The model's gyro z-bias state, if it has one.
+    gyro_bias_ix: Option<usize>,
+    /// Structural sparsity of the model's Jacobian, learnt as it predicts.
+    pattern: Pattern<N>,
 }
 
 impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
     /// A new, uninitialised filter.
     ///
     /// # Panics
-    /// If `N < 8` (the measurement models read the eight base states).
+    /// If `N < 8` (the measurement models read the eight base states) or `N > 64` (the
+    /// sparsity pattern of the prediction holds one bit per state).
     pub fn new(model: M, config: EkfConfig) -> Result<Self, ConfigError> {
         assert!(N >= BASE_STATES, "an EKF needs at least the 8 base states");
         config.validate()?;
+        let b = &config.divergence;
+        let var_bound = SVector::from_fn(|i, _| match i {
+            IX_NORTH | IX_EAST | IX_DOWN => b.max_position_var_m2,
+            IX_U | IX_V | IX_W => b.max_velocity_var_m2ps2,
+            IX_YAW | IX_R => b.max_angle_var_rad2,
+            _ => b.max_other_var,
+        });
+        let gyro_bias_ix = model
+            .gyro_bias_index()
+            .filter(|&i| i >= BASE_STATES && i < N);
         Ok(Self {
+            pattern: Pattern::default(),
+            var_bound,
+            gyro_bias_ix,
             model,
             history: History::new(config.history_s),
             config,
@@ -442,66 +464,49 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
             }
             return out;
         }
-        // Late: older than the filter time.
-        let cutoff = self.stamp_ns.saturating_sub(self.history.window_ns());
-        let idx = match self.history.last_at_or_before(stamp_ns) {
-            Some(i) if stamp_ns >= cutoff && self.history.window_ns() > 0 => i,
-            _ => {
-                self.counters.late_dropped += 1;
-                return UpdateOutcome::LateDropped;
-            }
+        // Late: older than the filter time. Roll back to the last checkpoint at or before
+        // its stamp and re-run every event after it, the late one in its place.
+        let now = self.stamp_ns;
+        let cutoff = now.saturating_sub(self.history.window_ns());
+        let rollback = if stamp_ns >= cutoff && self.history.window_ns() > 0 {
+            self.history.insert_late(stamp_ns, event)
+        } else {
+            None
+        };
+        let Some((checkpoint, late_abs)) = rollback else {
+            self.counters.late_dropped += 1;
+            return UpdateOutcome::LateDropped;
         };
         self.counters.late_applied += 1;
-        let now = self.stamp_ns;
         let resets = self.counters.resets;
-        self.restore(idx);
-        self.predict_internal(stamp_ns);
-        let out = self.apply_event(stamp_ns, &event, true);
-        if self.counters.resets != resets {
-            // Diverged during the re-run: the history is gone.
-            return out;
-        }
-        self.history.insert(idx + 1, self.entry(stamp_ns, event));
-        let mut j = idx + 2;
-        while j < self.history.len() {
-            let (s, ev) = {
-                let e = self.history.get(j);
-                (e.stamp_ns, e.event)
-            };
+        self.x = checkpoint.x;
+        self.p = checkpoint.p;
+        self.inputs = checkpoint.inputs;
+        self.stamp_ns = checkpoint.stamp_ns;
+        let mut out = UpdateOutcome::Invalid;
+        for abs in checkpoint.after + 1..self.history.end_abs() {
+            let (s, ev) = self.history.event(abs);
             self.predict_internal(s);
-            self.apply_event(s, &ev, false);
+            // Only the late event is counted: the others were counted when they arrived.
+            let o = self.apply_event(s, &ev, abs == late_abs);
+            if abs == late_abs {
+                out = o;
+            }
             if self.counters.resets != resets {
+                // Diverged during the re-run: the history is gone.
                 return out;
             }
-            let entry = self.entry(s, ev);
-            *self.history.get_mut(j) = entry;
-            j += 1;
+            self.history
+                .after_event(abs, false, || (self.stamp_ns, self.x, self.p, self.inputs));
         }
         self.predict_internal(now);
         out
     }
 
-    fn entry(&self, stamp_ns: u64, event: Event) -> Entry<N> {
-        Entry {
-            stamp_ns,
-            event,
-            x: self.x,
-            p: self.p,
-            inputs: self.inputs,
-        }
-    }
-
     fn record(&mut self, stamp_ns: u64, event: Event) {
-        let e = self.entry(stamp_ns, event);
-        self.history.push(e, self.stamp_ns);
-    }
-
-    fn restore(&mut self, idx: usize) {
-        let e = self.history.get(idx);
-        self.x = e.x;
-        self.p = e.p;
-        self.inputs = e.inputs;
-        self.stamp_ns = e.stamp_ns;
+        self.history.push(stamp_ns, event, || {
+            (self.stamp_ns, self.x, self.p, self.inputs)
+        });
     }
 
     /// Applies one event at the current filter time (`stamp_ns`, already predicted to).
@@ -599,109 +604,79 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
     }
 
     fn measure(&mut self, m: &Measurement, count: bool) -> UpdateOutcome {
-        let good = (self.x, self.p);
-        let raw = apply_measurement(&mut self.x, &mut self.p, m, &self.config);
-        let out = match raw {
-            RawOutcome::Accepted => {
-                self.x[IX_YAW] = wrap_angle(self.x[IX_YAW]);
-                UpdateOutcome::Accepted
-            }
-            RawOutcome::Gated => UpdateOutcome::Gated,
-            RawOutcome::Invalid => UpdateOutcome::Invalid,
+        let raw = apply_measurement(&self.x, &self.p, m, &self.config, self.gyro_bias_ix);
+        let (out, verdict) = match raw {
+            RawOutcome::Accepted(..) => (UpdateOutcome::Accepted, Verdict::Accepted),
+            RawOutcome::Gated => (UpdateOutcome::Gated, Verdict::Gated),
+            RawOutcome::Invalid => (UpdateOutcome::Invalid, Verdict::Invalid),
         };
         if count {
             let c = self.counters.kind_mut(m.kind());
-            match raw {
-                RawOutcome::Accepted => c.accepted += 1,
-                RawOutcome::Gated => c.gated += 1,
-                RawOutcome::Invalid => c.invalid += 1,
+            match verdict {
+                Verdict::Accepted => c.accepted += 1,
+                Verdict::Gated => c.gated += 1,
+                Verdict::Invalid => c.invalid += 1,
             }
         }
-        if raw == RawOutcome::Accepted
-            && let Some(reason) = self.health()
-        {
-            self.reset(reason, Some(good));
-            return out;
+        if let RawOutcome::Accepted(mut x, p) = raw {
+            x[IX_YAW] = wrap_angle(x[IX_YAW]);
+            // The candidate is checked before it replaces the state, so a reset keeps the
+            // last healthy state without a copy of it on every update.
+            if let Some(reason) = health(&x, &p, &self.var_bound) {
+                self.reset(reason);
+                return out;
+            }
+            self.x = x;
+            self.p = p;
         }
         // Only first verdicts count (`count`): a late re-run re-applies old fixes.
         if count && m.kind() == MeasurementKind::Position {
-            self.gated_fix_streak = match raw {
-                RawOutcome::Gated => self.gated_fix_streak + 1,
-                RawOutcome::Accepted => 0,
-                RawOutcome::Invalid => self.gated_fix_streak,
+            self.gated_fix_streak = match verdict {
+                Verdict::Gated => self.gated_fix_streak + 1,
+                Verdict::Accepted => 0,
+                Verdict::Invalid => self.gated_fix_streak,
             };
             let limit = self.config.divergence.max_consecutive_gated_fixes;
             if limit > 0 && self.gated_fix_streak >= limit {
                 let streak = self.gated_fix_streak;
-                self.reset(ResetReason::GatedFixes(streak), None);
+                self.reset(ResetReason::GatedFixes(streak));
             }
         }
         out
     }
 
-    /// Integrates to `stamp_ns` in sub-steps, checking health after each.
+    /// Integrates to `stamp_ns` in sub-steps, checking health after each. On divergence the
+    /// filter is reset and keeps the state of the last healthy sub-step.
     fn predict_internal(&mut self, stamp_ns: u64) {
         if stamp_ns <= self.stamp_ns {
             return;
         }
         let (n, h) = substep_plan(stamp_ns - self.stamp_ns, self.config.max_substep_s);
         let qc = self.model.process_noise();
-        let good = (self.x, self.p);
         for _ in 0..n {
             let (f, fj) = self.model.derivative(&self.x, &self.inputs);
-            let (phi, qd) = discretise(&fj, &qc, h);
-            self.x += f * h + (fj * f) * (0.5 * h * h);
-            self.x[IX_YAW] = wrap_angle(self.x[IX_YAW]);
-            let p = phi * self.p * phi.transpose() + qd;
-            self.p = (p + p.transpose()) * 0.5;
-            if let Some(reason) = self.health() {
-                self.reset(reason, Some(good));
+            let mut x = propagate_mean(&self.x, &f, &fj, h);
+            x[IX_YAW] = wrap_angle(x[IX_YAW]);
+            let p = propagate_covariance(&self.p, &fj, &qc, h, &mut self.pattern);
+            if let Some(reason) = health(&x, &p, &self.var_bound) {
+                self.reset(reason);
                 return;
             }
+            self.x = x;
+            self.p = p;
         }
         self.stamp_ns = stamp_ns;
     }
 
-    /// The divergence check: `None` when x and P are healthy.
-    fn health(&self) -> Option<ResetReason> {
-        if !self.x.iter().all(|v| v.is_finite()) {
-            return Some(ResetReason::NonFiniteState);
-        }
-        if !self.p.iter().all(|v| v.is_finite()) {
-            return Some(ResetReason::NonFiniteCovariance);
-        }
-        let b = &self.config.divergence;
-        for i in 0..N {
-            let d = self.p[(i, i)];
-            if d < 0.0 {
-                return Some(ResetReason::NegativeVariance(i));
-            }
-            let bound = match i {
-                IX_NORTH | IX_EAST | IX_DOWN => b.max_position_var_m2,
-                IX_U | IX_V | IX_W => b.max_velocity_var_m2ps2,
-                IX_YAW | IX_R => b.max_angle_var_rad2,
-                _ => b.max_other_var,
-            };
-            if d > bound {
-                return Some(ResetReason::VarianceBound(i));
-            }
-        }
-        None
-    }
-
     /// Marks the filter uninitialised (until the next fix), keeping a finite state.
-    fn reset(&mut self, reason: ResetReason, good: Option<(SVector<f64, N>, SMatrix<f64, N, N>)>) {
+    fn reset(&mut self, reason: ResetReason) {
         tracing::warn!(
             model = self.model.name(),
             ?reason,
             stamp_ns = self.stamp_ns,
             "EKF diverged: reset, waiting for the next position fix"
         );
-        if let Some((x, p)) = good {
-            self.x = x;
-            self.p = p;
-        }
-        if !(self.x.iter().all(|v| v.is_finite()) && self.p.iter().all(|v| v.is_finite())) {
+        if !(all_finite(self.x.as_slice()) && all_finite(self.p.as_slice())) {
             self.x = SVector::zeros();
             self.p = SMatrix::identity();
         }
@@ -711,4 +686,39 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
         self.counters.resets += 1;
         self.history.clear();
     }
+}
+
+/// First verdict of a measurement, for the counters.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Verdict {
+    Accepted,
+    Gated,
+    Invalid,
+}
+
+/// The divergence check: `None` when x and P are healthy. Finiteness in one vectorised pass
+/// each, then the diagonal against its bounds: the off-diagonal entries of a finite P with a
+/// bounded diagonal are bounded too as long as P stays positive semi-definite, which the
+/// Joseph form and the symmetric propagation preserve.
+fn health<const N: usize>(
+    x: &SVector<f64, N>,
+    p: &SMatrix<f64, N, N>,
+    var_bound: &SVector<f64, N>,
+) -> Option<ResetReason> {
+    if !all_finite(x.as_slice()) {
+        return Some(ResetReason::NonFiniteState);
+    }
+    if !all_finite(p.as_slice()) {
+        return Some(ResetReason::NonFiniteCovariance);
+    }
+    for i in 0..N {
+        let d = p[(i, i)];
+        if d < 0.0 {
+            return Some(ResetReason::NegativeVariance(i));
+        }
+        if d > var_bound[i] {
+            return Some(ResetReason::VarianceBound(i));
+        }
+    }
+    None
 }

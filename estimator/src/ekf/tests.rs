@@ -569,3 +569,235 @@ fn late_input_change_is_replayed_at_its_stamp() {
     let dp = max_diff(a.covariance().as_slice(), b.covariance().as_slice());
     assert!(dx < 1e-9 && dp < 1e-9, "dx {dx} dp {dp}");
 }
+
+/// A random symmetric positive-definite N x N matrix with entries spread over several
+/// orders of magnitude (like a filter's covariance: metres, radians, biases).
+fn random_spd<const N: usize>(rng: &mut Lcg) -> SMatrix<f64, N, N> {
+    let a = SMatrix::<f64, N, N>::from_fn(|_, _| rng.next());
+    let scale =
+        SVector::<f64, N>::from_fn(|i, _| 10f64.powf(-2.0 + 3.0 * ((i * 7) % 5) as f64 / 4.0));
+    let d = SMatrix::<f64, N, N>::from_diagonal(&scale);
+    let p = d * (a * a.transpose() + SMatrix::identity() * 0.1) * d;
+    (p + p.transpose()) * 0.5
+}
+
+/// max |a - b| / max |b|: relative to the matrix's scale.
+fn rel_diff<const R: usize, const C: usize>(a: &SMatrix<f64, R, C>, b: &SMatrix<f64, R, C>) -> f64 {
+    (a - b).amax() / b.amax()
+}
+
+fn check_fast_update<const N: usize, const M: usize>(rng: &mut Lcg, h: &fast::Selector<M>) -> f64 {
+    let p = random_spd::<N>(rng);
+    let x = SVector::<f64, N>::from_fn(|_, _| rng.next());
+    let z = SVector::<f64, M>::from_fn(|_, _| rng.next());
+    let r = random_spd::<M>(rng);
+    let (x_ref, p_ref) = update::textbook_update(&x, &p, &z, &h.dense::<N>(), &r);
+    let update::RawOutcome::Accepted(x_fast, p_fast) =
+        update::kalman_update(&x, &p, &z, h, &r, [false; M], f64::INFINITY)
+    else {
+        panic!("the update was not applied");
+    };
+    assert_eq!(p_fast, p_fast.transpose());
+    rel_diff(&p_fast, &p_ref).max(rel_diff(&x_fast, &x_ref))
+}
+
+#[test]
+fn fast_joseph_update_matches_the_textbook_form() {
+    let mut rng = Lcg(2024);
+    let mut worst = 0.0f64;
+    // DVL, fix (3-D and 2-D), depth, and the gyro with its bias (r + b_gz).
+    let dvl = fast::Selector::new([IX_U, IX_V, IX_W]);
+    let fix2 = fast::Selector::new([IX_NORTH, IX_EAST]);
+    let fix3 = fast::Selector::new([IX_NORTH, IX_EAST, IX_DOWN]);
+    let depth = fast::Selector::new([IX_DOWN]);
+    let gyro = fast::Selector {
+        ix: [IX_R],
+        plus: [Some(8)],
+    };
+    for _ in 0..200 {
+        worst = worst
+            .max(check_fast_update::<9, 3>(&mut rng, &dvl))
+            .max(check_fast_update::<12, 2>(&mut rng, &fix2))
+            .max(check_fast_update::<12, 3>(&mut rng, &fix3))
+            .max(check_fast_update::<8, 1>(&mut rng, &depth))
+            .max(check_fast_update::<9, 1>(&mut rng, &gyro));
+    }
+    assert!(worst < 1e-12, "fast vs textbook Joseph: {worst:e}");
+}
+
+#[test]
+fn sparse_propagation_matches_the_dense_discretisation() {
+    let mut rng = Lcg(77);
+    let mut worst = 0.0f64;
+    // One pattern across trials, as in a filter: it grows as new non-zeros appear.
+    let mut pattern = fast::Pattern::default();
+    for trial in 0..200 {
+        // A Jacobian with the models' kind of sparsity (half the entries zero), and a
+        // dense-ish Qc.
+        let f = SMatrix::<f64, 11, 11>::from_fn(|i, j| {
+            let v = rng.next();
+            if (i * 5 + j * 3 + trial) % 2 == 0 {
+                v
+            } else {
+                0.0
+            }
+        });
+        let qc = random_spd::<11>(&mut rng) * 1e-3;
+        let p = random_spd::<11>(&mut rng);
+        let h = 0.001 + 0.05 * (rng.next() + 1.0) / 2.0;
+        let (phi, qd) = discretise(&f, &qc, h);
+        let dense = phi * p * phi.transpose() + qd;
+        let dense = (dense + dense.transpose()) * 0.5;
+        let fast = fast::propagate_covariance(&p, &f, &qc, h, &mut pattern);
+        assert_eq!(fast, fast.transpose());
+        worst = worst.max(rel_diff(&fast, &dense));
+    }
+    assert!(worst < 1e-12, "sparse vs dense propagation: {worst:e}");
+}
+
+#[test]
+fn health_check_flags_each_kind_of_divergence() {
+    let ekf = filter(EkfConfig::default());
+    let (x, p) = (*ekf.state(), *ekf.covariance());
+    assert_eq!(health(&x, &p, &ekf.var_bound), None);
+    let mut bad_x = x;
+    bad_x[3] = f64::INFINITY;
+    assert_eq!(
+        health(&bad_x, &p, &ekf.var_bound),
+        Some(ResetReason::NonFiniteState)
+    );
+    let mut bad_p = p;
+    bad_p[(2, 5)] = f64::NAN; // off-diagonal: the diagonal check alone would miss it
+    assert_eq!(
+        health(&x, &bad_p, &ekf.var_bound),
+        Some(ResetReason::NonFiniteCovariance)
+    );
+    let mut neg = p;
+    neg[(6, 6)] = -1e-9;
+    assert_eq!(
+        health(&x, &neg, &ekf.var_bound),
+        Some(ResetReason::NegativeVariance(6))
+    );
+    let mut big = p;
+    big[(IX_U, IX_U)] = 2e4;
+    assert_eq!(
+        health(&x, &big, &ekf.var_bound),
+        Some(ResetReason::VarianceBound(IX_U))
+    );
+}
+
+/// The linear test model with a gyro z-bias state at index 8 (a random walk).
+struct GyroBiased(LinearModel<9>);
+impl ProcessModel<9> for GyroBiased {
+    fn name(&self) -> &str {
+        "gyro-biased"
+    }
+    fn derivative(
+        &self,
+        x: &SVector<f64, 9>,
+        inputs: &Inputs,
+    ) -> (SVector<f64, 9>, SMatrix<f64, 9, 9>) {
+        self.0.derivative(x, inputs)
+    }
+    fn process_noise(&self) -> SMatrix<f64, 9, 9> {
+        self.0.process_noise()
+    }
+    fn gyro_bias_index(&self) -> Option<usize> {
+        Some(8)
+    }
+}
+
+#[test]
+fn gyro_updates_estimate_the_gyro_bias_from_the_heading() {
+    // A vehicle holding its heading; the gyro reads its 0.01 rad/s bias plus noise. With the
+    // bias state the heading splits the gyro reading into r = 0 and b_gz = 0.01; without it
+    // the gyro pins r to 0.01 and the heading fights the drift.
+    let mut f = SMatrix::<f64, 9, 9>::zeros();
+    f[(IX_YAW, IX_R)] = 1.0;
+    let mut qc = SMatrix::<f64, 9, 9>::zeros();
+    qc[(IX_YAW, IX_YAW)] = 1e-6;
+    qc[(IX_R, IX_R)] = 2.5e-3;
+    qc[(8, 8)] = 1.5e-9;
+    let mut cfg = EkfConfig::default();
+    cfg.gyro_updates = true;
+    let mut ekf = Ekf::new(GyroBiased(LinearModel::new(f, qc)), cfg).unwrap();
+    let sigma =
+        SVector::<f64, 9>::from_column_slice(&[1.0, 1.0, 1.0, 0.05, 0.1, 0.1, 0.1, 0.05, 0.01]);
+    ekf.initialise(SVector::zeros(), sigma, 0);
+    let mut rng = Lcg(3);
+    let bias = 0.01;
+    for k in 1..=30_000u64 {
+        let t = k * 20 * MS; // 600 s of 50 Hz IMU, 10 Hz heading
+        let out = ekf.set_imu(
+            t,
+            Vector3::new(0.0, 0.0, -9.81),
+            Vector3::new(0.0, 0.0, bias + 0.002 * rng.next()),
+        );
+        assert_eq!(out, UpdateOutcome::Accepted);
+        if k % 5 == 0 {
+            assert_eq!(
+                ekf.update_heading(t, 0.02 * rng.next(), 0.02),
+                UpdateOutcome::Accepted
+            );
+        }
+    }
+    let x = ekf.state();
+    let p = ekf.covariance();
+    assert!(
+        (x[8] - bias).abs() < 3.0 * p[(8, 8)].sqrt() + 1e-4,
+        "b_gz {} +- {}",
+        x[8],
+        p[(8, 8)].sqrt()
+    );
+    assert!((x[8] - bias).abs() < 1e-3, "b_gz {}", x[8]);
+    assert!(x[IX_R].abs() < 1e-3, "r {}", x[IX_R]);
+    assert!(x[IX_YAW].abs() < 0.02, "yaw {}", x[IX_YAW]);
+    assert_eq!(ekf.counters().yaw_rate.accepted, 30_000);
+}
+
+#[test]
+fn two_late_fixes_in_a_row_equal_in_order() {
+    // The second late fix rolls back past checkpoints that the first one's re-run re-made.
+    let fixes = [
+        (3 * S + 7 * MS, Vector3::new(12.0, -4.5, 20.2)),
+        (3 * S + 900 * MS, Vector3::new(12.6, -4.4, 20.1)),
+    ];
+    let cov = Matrix3::new(1.0, 0.2, 0.0, 0.2, 2.0, 0.1, 0.0, 0.1, 0.5);
+    let feed = |ekf: &mut Ekf<LinearModel<8>, 8>, lag_ns: u64| {
+        let mut rng = Lcg(9);
+        let mut pending: Vec<_> = fixes.iter().map(|&(s, z)| (s + lag_ns, s, z)).collect();
+        let mut t = S;
+        while t <= 6 * S {
+            pending.retain(|&(arrival, stamp, z)| {
+                if arrival < t {
+                    assert_eq!(ekf.update_position(stamp, z, cov), UpdateOutcome::Accepted);
+                    false
+                } else {
+                    true
+                }
+            });
+            ekf.set_imu(
+                t,
+                Vector3::new(0.0, 0.0, -9.81),
+                Vector3::new(0.0, 0.0, 0.01 + 0.002 * rng.next()),
+            );
+            if (t / (10 * MS)) % 14 == 3 {
+                ekf.update_dvl(t, Vector3::new(0.8, 0.1, 0.0), 0.02);
+            }
+            t += 20 * MS;
+        }
+    };
+    let mut in_order = filter(EkfConfig::default());
+    feed(&mut in_order, 0);
+    let mut late = filter(EkfConfig::default());
+    feed(&mut late, 1_500 * MS);
+    assert_eq!(in_order.counters().late_applied, 0);
+    assert_eq!(late.counters().late_applied, 2);
+    assert_eq!(late.counters().position.accepted, 2);
+    let dx = max_diff(in_order.state().as_slice(), late.state().as_slice());
+    let dp = max_diff(
+        in_order.covariance().as_slice(),
+        late.covariance().as_slice(),
+    );
+    assert!(dx < 1e-9 && dp < 1e-9, "dx {dx} dp {dp}");
+}

@@ -6,6 +6,7 @@ use std::f64::consts::{PI, TAU};
 use nalgebra::{Matrix2, Matrix3, SMatrix, SVector, Vector3};
 
 use super::config::EkfConfig;
+use super::fast::{Selector, all_finite, cholesky, joseph_update, solve_right};
 use crate::model::{IX_DOWN, IX_EAST, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW};
 
 /// The measurement kinds, each with its own gate and counters.
@@ -13,7 +14,7 @@ use crate::model::{IX_DOWN, IX_EAST, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW};
 pub enum MeasurementKind {
     /// DVL body velocity (u, v, w).
     Dvl,
-    /// Gyro z as a measurement of the yaw rate r.
+    /// Gyro z as a measurement of the yaw rate r (plus the gyro bias, where modelled).
     YawRate,
     /// Heading (yaw).
     Heading,
@@ -33,9 +34,10 @@ pub enum Measurement {
         /// One-sigma noise per axis (m/s).
         sigma_mps: f64,
     },
-    /// Yaw rate r (rad/s).
+    /// Gyro z (rad/s): a measurement of r + b_gz when the model carries the gyro bias
+    /// ([`ProcessModel::gyro_bias_index`](crate::ProcessModel::gyro_bias_index)), else of r.
     YawRate {
-        /// Measured r (rad/s).
+        /// Measured rate (rad/s).
         r_radps: f64,
         /// One-sigma noise (rad/s).
         sigma_radps: f64,
@@ -77,10 +79,11 @@ impl Measurement {
     }
 }
 
-/// Result of one Kalman update attempt.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub(crate) enum RawOutcome {
-    Accepted,
+/// Result of one Kalman update attempt: the candidate state, for the filter to check and
+/// commit, or why there is none (x and P are never touched here).
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) enum RawOutcome<const N: usize> {
+    Accepted(SVector<f64, N>, SMatrix<f64, N, N>),
     Gated,
     Invalid,
 }
@@ -124,26 +127,20 @@ pub fn discretise<const N: usize>(
     (phi, qd)
 }
 
-fn selector<const M: usize, const N: usize>(idx: [usize; M]) -> SMatrix<f64, M, N> {
-    let mut h = SMatrix::<f64, M, N>::zeros();
-    for (row, col) in idx.into_iter().enumerate() {
-        h[(row, col)] = 1.0;
-    }
-    h
-}
-
 fn valid_sigma(s: f64) -> bool {
     s.is_finite() && s > 0.0
 }
 
-/// Applies `m` to (x, P). Invalid input (non-finite values, non-positive sigmas, non-PD S)
-/// leaves x and P untouched.
+/// Applies `m` to (x, P) and returns the updated pair. Invalid input (non-finite values,
+/// non-positive sigmas, non-PD S) gives [`RawOutcome::Invalid`]. `gyro_bias_ix` is the
+/// model's gyro z-bias state, if any: the yaw-rate measurement is then r + b_gz.
 pub(crate) fn apply_measurement<const N: usize>(
-    x: &mut SVector<f64, N>,
-    p: &mut SMatrix<f64, N, N>,
+    x: &SVector<f64, N>,
+    p: &SMatrix<f64, N, N>,
     m: &Measurement,
     cfg: &EkfConfig,
-) -> RawOutcome {
+    gyro_bias_ix: Option<usize>,
+) -> RawOutcome<N> {
     let g = &cfg.gating;
     let gate = |t: f64| if g.enabled { t } else { f64::INFINITY };
     match *m {
@@ -154,19 +151,27 @@ pub(crate) fn apply_measurement<const N: usize>(
             if !valid_sigma(sigma_mps) {
                 return RawOutcome::Invalid;
             }
-            let idx = [IX_U, IX_V, IX_W];
+            let h = Selector::new([IX_U, IX_V, IX_W]);
             let r = Matrix3::identity() * (sigma_mps * sigma_mps);
-            linear_update(x, p, &velocity_body_mps, idx, &r, [false; 3], gate(g.dvl))
+            kalman_update(x, p, &velocity_body_mps, &h, &r, [false; 3], gate(g.dvl))
         }
         Measurement::YawRate {
             r_radps,
             sigma_radps,
-        } => scalar(x, p, r_radps, sigma_radps, IX_R, false, gate(g.yaw_rate)),
+        } => {
+            let h = Selector {
+                ix: [IX_R],
+                plus: [gyro_bias_ix],
+            };
+            scalar(x, p, r_radps, sigma_radps, &h, false, gate(g.yaw_rate))
+        }
         Measurement::Heading { yaw_rad, sigma_rad } => {
-            scalar(x, p, yaw_rad, sigma_rad, IX_YAW, true, gate(g.heading))
+            let h = Selector::new([IX_YAW]);
+            scalar(x, p, yaw_rad, sigma_rad, &h, true, gate(g.heading))
         }
         Measurement::Depth { depth_m, sigma_m } => {
-            scalar(x, p, depth_m, sigma_m, IX_DOWN, false, gate(g.depth))
+            let h = Selector::new([IX_DOWN]);
+            scalar(x, p, depth_m, sigma_m, &h, false, gate(g.depth))
         }
         Measurement::Position {
             ned_m,
@@ -177,106 +182,104 @@ pub(crate) fn apply_measurement<const N: usize>(
                 if (0..3).any(|i| c[(i, i)].is_nan() || c[(i, i)] <= 0.0) {
                     return RawOutcome::Invalid;
                 }
-                let idx = [IX_NORTH, IX_EAST, IX_DOWN];
-                linear_update(x, p, &ned_m, idx, &c, [false; 3], gate(g.position_3d))
+                let h = Selector::new([IX_NORTH, IX_EAST, IX_DOWN]);
+                kalman_update(x, p, &ned_m, &h, &c, [false; 3], gate(g.position_3d))
             } else {
                 let c2: Matrix2<f64> = c.fixed_view::<2, 2>(0, 0).into_owned();
                 if (0..2).any(|i| c2[(i, i)].is_nan() || c2[(i, i)] <= 0.0) {
                     return RawOutcome::Invalid;
                 }
                 let z = ned_m.xy();
-                let idx = [IX_NORTH, IX_EAST];
-                linear_update(x, p, &z, idx, &c2, [false; 2], gate(g.position_2d))
+                let h = Selector::new([IX_NORTH, IX_EAST]);
+                kalman_update(x, p, &z, &h, &c2, [false; 2], gate(g.position_2d))
             }
         }
     }
 }
 
 fn scalar<const N: usize>(
-    x: &mut SVector<f64, N>,
-    p: &mut SMatrix<f64, N, N>,
+    x: &SVector<f64, N>,
+    p: &SMatrix<f64, N, N>,
     z: f64,
     sigma: f64,
-    ix: usize,
+    h: &Selector<1>,
     angle: bool,
     gate: f64,
-) -> RawOutcome {
+) -> RawOutcome<N> {
     if !valid_sigma(sigma) {
         return RawOutcome::Invalid;
     }
     let z = SVector::<f64, 1>::new(z);
     let r = SMatrix::<f64, 1, 1>::new(sigma * sigma);
-    linear_update(x, p, &z, [ix], &r, [angle], gate)
+    kalman_update(x, p, &z, h, &r, [angle], gate)
 }
 
-fn linear_update<const N: usize, const M: usize>(
-    x: &mut SVector<f64, N>,
-    p: &mut SMatrix<f64, N, N>,
-    z: &SVector<f64, M>,
-    idx: [usize; M],
-    r: &SMatrix<f64, M, M>,
-    angle: [bool; M],
-    gate: f64,
-) -> RawOutcome {
-    let h = selector::<M, N>(idx);
-    let hx = h * *x;
-    kalman_update(x, p, z, &hx, &h, r, angle, gate)
-}
-
-/// The generic (extended) Kalman update for a measurement z = h(x) + noise(R), with
-/// `hx` = h(x) and `h` its Jacobian at x. Components flagged in `angle` have their
-/// innovation wrapped to (-pi, pi]. K comes from a Cholesky solve of
-/// S = H P H^T + R (no explicit inverse); the covariance uses the Joseph form
-/// (I - K H) P (I - K H)^T + K R K^T and is symmetrised. Measurements with
+/// The Kalman update for a linear measurement z = H x + noise(R) with a selector H
+/// ([`Selector`]): components flagged in `angle` have their innovation wrapped to
+/// (-pi, pi]. K comes from a Cholesky solve of S = H P H^T + R (no explicit inverse); the
+/// covariance uses the Joseph form (I - K H) P (I - K H)^T + K R K^T, evaluated as rank-m
+/// corrections ([`joseph_update`]), and is symmetrised. Measurements with
 /// d^2 = nu^T S^-1 nu above `gate` are rejected.
-#[allow(clippy::too_many_arguments)]
 pub(crate) fn kalman_update<const N: usize, const M: usize>(
-    x: &mut SVector<f64, N>,
-    p: &mut SMatrix<f64, N, N>,
+    x: &SVector<f64, N>,
+    p: &SMatrix<f64, N, N>,
     z: &SVector<f64, M>,
-    hx: &SVector<f64, M>,
-    h: &SMatrix<f64, M, N>,
+    h: &Selector<M>,
     r: &SMatrix<f64, M, M>,
     angle: [bool; M],
     gate: f64,
-) -> RawOutcome {
-    let finite = |s: &[f64]| s.iter().all(|v| v.is_finite());
-    if !(finite(z.as_slice())
-        && finite(hx.as_slice())
-        && finite(h.as_slice())
-        && finite(r.as_slice()))
-    {
+) -> RawOutcome<N> {
+    if !(all_finite(z.as_slice()) && all_finite(r.as_slice())) {
         return RawOutcome::Invalid;
     }
-    let mut nu = z - hx;
+    let mut nu = z - h.rows(x);
     for (i, is_angle) in angle.into_iter().enumerate() {
         if is_angle {
             nu[i] = wrap_angle(nu[i]);
         }
     }
-    let pht = *p * h.transpose();
-    let s = h * pht + r;
+    let c = h.p_ht(p);
+    let s = h.rows(&c) + r;
     let s = (s + s.transpose()) * 0.5;
-    let Some(chol) = s.cholesky() else {
+    let Some(l) = cholesky(&s) else {
         return RawOutcome::Invalid;
     };
-    let d2 = nu.dot(&chol.solve(&nu));
+    // d^2 = nu^T S^-1 nu = |L^-1 nu|^2; nu^T S^-1 comes from the same solve as K.
+    let nu_s = solve_right(&l, &nu.transpose());
+    let d2 = nu_s.dot(&nu.transpose());
     if !d2.is_finite() {
         return RawOutcome::Invalid;
     }
     if d2 > gate {
         return RawOutcome::Gated;
     }
-    // K = P H^T S^-1, i.e. K^T = S^-1 (H P) since S and P are symmetric.
-    let k: SMatrix<f64, N, M> = chol.solve(&pht.transpose()).transpose();
-    let x_new = *x + k * nu;
-    let i_kh = SMatrix::<f64, N, N>::identity() - k * h;
-    let p_new = i_kh * *p * i_kh.transpose() + k * r * k.transpose();
-    let p_new = (p_new + p_new.transpose()) * 0.5;
-    if !(finite(x_new.as_slice()) && finite(p_new.as_slice())) {
+    // K = P H^T S^-1 = C S^-1.
+    let k = solve_right(&l, &c);
+    let x_new = x + k * nu;
+    let p_new = joseph_update(p, &c, &s, &k);
+    if !(all_finite(x_new.as_slice()) && all_finite(p_new.as_slice())) {
         return RawOutcome::Invalid;
     }
-    *x = x_new;
-    *p = p_new;
-    RawOutcome::Accepted
+    RawOutcome::Accepted(x_new, p_new)
+}
+
+/// The plain textbook update with dense products (what [`kalman_update`] computes, before
+/// exploiting the structure of H), kept as the reference of the unit tests.
+#[cfg(test)]
+pub(crate) fn textbook_update<const N: usize, const M: usize>(
+    x: &SVector<f64, N>,
+    p: &SMatrix<f64, N, N>,
+    z: &SVector<f64, M>,
+    h: &SMatrix<f64, M, N>,
+    r: &SMatrix<f64, M, M>,
+) -> (SVector<f64, N>, SMatrix<f64, N, N>) {
+    let pht = p * h.transpose();
+    let s = h * pht + r;
+    let s = (s + s.transpose()) * 0.5;
+    let chol = s.cholesky().expect("S positive definite");
+    let k: SMatrix<f64, N, M> = chol.solve(&pht.transpose()).transpose();
+    let x_new = x + k * (z - h * x);
+    let i_kh = SMatrix::<f64, N, N>::identity() - k * h;
+    let p_new = i_kh * p * i_kh.transpose() + k * r * k.transpose();
+    (x_new, (p_new + p_new.transpose()) * 0.5)
 }

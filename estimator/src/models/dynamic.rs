@@ -40,6 +40,10 @@
 //! * `tau4 = tau_body[(0, 1, 2, 5)]` (X, Y, Z, N) when `Inputs::thrust_valid`, else zero.
 //!   [`generalized_thrust`](super::generalized_thrust) computes `tau_body` from rotor commands.
 //! * Current (only [`DynamicCurrentModel`]): `c_n_dot = c_e_dot = 0`, a random walk.
+//! * Gyro z bias `b_gz` (both models, index [`IX_GYRO_BIAS_Z`](crate::IX_GYRO_BIAS_Z)): a
+//!   random walk that does not enter the dynamics; the gyro, applied as a measurement of
+//!   `r + b_gz`, then complements the thrust-driven prediction of r instead of pinning it to
+//!   the biased gyro.
 //! * As in the simulator (and UUV Simulator), the inertia term uses `nu_dot` for the added
 //!   mass too; `M_A d(R^T v_c)/dt` of a vehicle turning in a current is neglected.
 //!
@@ -49,21 +53,24 @@
 //! # Process noise (diagonal Qc)
 //!
 //! position `position_psd`, yaw `yaw_psd`, u, v, w, r `accel_psd[0..4]` (the model error as
-//! a white acceleration), current `current_psd` on each axis. See [`DynamicConfig`].
+//! a white acceleration), current `current_psd` on each axis, gyro bias the IMU's bias random
+//! walk squared (from the description's sensor suite). See [`DynamicConfig`].
 
 use nalgebra::{Matrix3x4, Matrix4, SMatrix, SVector, UnitQuaternion, Vector4};
 use serde::{Deserialize, Serialize};
 use shoal_protocol::{HydroCoefficients, VehicleDescription};
 
-use super::{ModelError, check_psd, pose_kinematics};
+use super::{GyroBias, ModelError, check_psd, pose_kinematics};
 use crate::model::{
-    BASE_STATES, IX_DOWN, IX_EAST, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW, Inputs, ProcessModel,
+    IX_DOWN, IX_EAST, IX_GYRO_BIAS_Z, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW, Inputs,
+    ProcessModel,
 };
 
-/// Index of the north water current (m/s, NED) in [`DynamicCurrentModel`]'s state.
-pub const IX_CURRENT_N: usize = 8;
+/// Index of the north water current (m/s, NED) in [`DynamicCurrentModel`]'s state (after
+/// the gyro z bias at [`IX_GYRO_BIAS_Z`](crate::IX_GYRO_BIAS_Z)).
+pub const IX_CURRENT_N: usize = 9;
 /// Index of the east water current (m/s, NED) in [`DynamicCurrentModel`]'s state.
-pub const IX_CURRENT_E: usize = 9;
+pub const IX_CURRENT_E: usize = 10;
 
 /// The 6-DOF indices of the four retained DOF (u, v, w, r).
 const DOF4: [usize; 4] = [0, 1, 2, 5];
@@ -132,6 +139,8 @@ struct DynamicCore {
     d_quad: Vector4<f64>,
     /// `-g(eta)` rows (u, v, w, r) at level attitude (heave: W - B).
     restoring: Vector4<f64>,
+    /// The gyro z-bias state, from the description's IMU figures.
+    gyro_bias: GyroBias,
 }
 
 /// Rows 0..3, columns (u, v, w, r) of a 6x6 matrix.
@@ -176,6 +185,7 @@ impl DynamicCore {
             d_lin: Vector4::zeros(),
             d_quad: Vector4::zeros(),
             restoring: Vector4::from_fn(|i, _| -g[DOF4[i]]),
+            gyro_bias: GyroBias::new(&description.sensors.imu)?,
         };
         if !core
             .m_rb4
@@ -227,7 +237,8 @@ impl DynamicCore {
         Ok(())
     }
 
-    /// f and df/dx; the current is read at 8, 9 when `N == 10`.
+    /// f and df/dx; the current is read at 9, 10 when `N == 11` (the gyro bias at 8 has zero
+    /// f and Jacobian row).
     #[inline(always)]
     fn derivative<const N: usize>(
         &self,
@@ -269,7 +280,6 @@ impl DynamicCore {
             jf_r[(i, i)] += self.d_lin[i] + 2.0 * self.d_quad[i] * abs_r[i];
         }
         let ja_nu = self.m4_inv * (jf_r - jc_rb);
-        let ja_r = self.m4_inv * jf_r;
 
         const VEL: [usize; 4] = [IX_U, IX_V, IX_W, IX_R];
         for i in 0..4 {
@@ -280,6 +290,7 @@ impl DynamicCore {
         }
         if with_current {
             // d nu_r / d(yaw, c_n, c_e): only u_r and v_r depend on them.
+            let ja_r = self.m4_inv * jf_r;
             for i in 0..4 {
                 let (du, dv) = (ja_r[(i, 0)], ja_r[(i, 1)]);
                 j[(VEL[i], IX_YAW)] = -v_c * du + u_c * dv;
@@ -299,23 +310,24 @@ impl DynamicCore {
         for (k, i) in [IX_U, IX_V, IX_W, IX_R].into_iter().enumerate() {
             q[(i, i)] = config.accel_psd[k];
         }
-        for i in BASE_STATES..N {
+        q[(IX_GYRO_BIAS_Z, IX_GYRO_BIAS_Z)] = self.gyro_bias.psd;
+        for i in IX_GYRO_BIAS_Z + 1..N {
             q[(i, i)] = config.current_psd;
         }
         q
     }
 }
 
-/// Fossen 4-DOF dynamic model in still water, N = 8.
+/// Fossen 4-DOF dynamic model in still water, with the gyro z bias at index 8, N = 9.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DynamicModel {
     core: DynamicCore,
-    q: SMatrix<f64, 8, 8>,
+    q: SMatrix<f64, 9, 9>,
 }
 
 impl DynamicModel {
     /// State dimension.
-    pub const N: usize = 8;
+    pub const N: usize = 9;
 
     /// Builds the model from a vehicle description (rigid body, hydrodynamics, buoyancy) and
     /// the noise settings. Fails when the 4-DOF mass matrix is not positive definite.
@@ -325,7 +337,7 @@ impl DynamicModel {
     ) -> Result<Self, ModelError> {
         config.validate()?;
         let core = DynamicCore::new(description)?;
-        let q = core.process_noise::<8>(config);
+        let q = core.process_noise::<9>(config);
         Ok(Self { core, q })
     }
 
@@ -341,36 +353,46 @@ impl DynamicModel {
     }
 }
 
-impl ProcessModel<8> for DynamicModel {
+impl ProcessModel<9> for DynamicModel {
     fn name(&self) -> &str {
         "dynamic"
     }
 
     fn derivative(
         &self,
-        x: &SVector<f64, 8>,
+        x: &SVector<f64, 9>,
         inputs: &Inputs,
-    ) -> (SVector<f64, 8>, SMatrix<f64, 8, 8>) {
+    ) -> (SVector<f64, 9>, SMatrix<f64, 9, 9>) {
         self.core.derivative(x, inputs)
     }
 
-    fn process_noise(&self) -> SMatrix<f64, 8, 8> {
+    fn process_noise(&self) -> SMatrix<f64, 9, 9> {
         self.q
+    }
+
+    fn initial_extra_sigma(&self) -> SVector<f64, 9> {
+        let mut s = SVector::<f64, 9>::zeros();
+        s[IX_GYRO_BIAS_Z] = self.core.gyro_bias.sigma0_radps;
+        s
+    }
+
+    fn gyro_bias_index(&self) -> Option<usize> {
+        Some(IX_GYRO_BIAS_Z)
     }
 }
 
-/// Fossen 4-DOF dynamic model with the water current `c_n, c_e` (NED, m/s) at indices 8, 9
-/// as random-walk states, N = 10.
+/// Fossen 4-DOF dynamic model with the gyro z bias at index 8 and the water current
+/// `c_n, c_e` (NED, m/s) at indices 9, 10 as random-walk states, N = 11.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DynamicCurrentModel {
     core: DynamicCore,
-    q: SMatrix<f64, 10, 10>,
+    q: SMatrix<f64, 11, 11>,
     current_sigma0: f64,
 }
 
 impl DynamicCurrentModel {
     /// State dimension.
-    pub const N: usize = 10;
+    pub const N: usize = 11;
 
     /// Builds the model from a vehicle description and the noise settings. Fails when the
     /// 4-DOF mass matrix is not positive definite.
@@ -380,7 +402,7 @@ impl DynamicCurrentModel {
     ) -> Result<Self, ModelError> {
         config.validate()?;
         let core = DynamicCore::new(description)?;
-        let q = core.process_noise::<10>(config);
+        let q = core.process_noise::<11>(config);
         Ok(Self {
             core,
             q,
@@ -400,27 +422,32 @@ impl DynamicCurrentModel {
     }
 }
 
-impl ProcessModel<10> for DynamicCurrentModel {
+impl ProcessModel<11> for DynamicCurrentModel {
     fn name(&self) -> &str {
         "dynamic-current"
     }
 
     fn derivative(
         &self,
-        x: &SVector<f64, 10>,
+        x: &SVector<f64, 11>,
         inputs: &Inputs,
-    ) -> (SVector<f64, 10>, SMatrix<f64, 10, 10>) {
+    ) -> (SVector<f64, 11>, SMatrix<f64, 11, 11>) {
         self.core.derivative(x, inputs)
     }
 
-    fn process_noise(&self) -> SMatrix<f64, 10, 10> {
+    fn process_noise(&self) -> SMatrix<f64, 11, 11> {
         self.q
     }
 
-    fn initial_extra_sigma(&self) -> SVector<f64, 10> {
-        let mut s = SVector::<f64, 10>::zeros();
+    fn initial_extra_sigma(&self) -> SVector<f64, 11> {
+        let mut s = SVector::<f64, 11>::zeros();
+        s[IX_GYRO_BIAS_Z] = self.core.gyro_bias.sigma0_radps;
         s[IX_CURRENT_N] = self.current_sigma0;
         s[IX_CURRENT_E] = self.current_sigma0;
         s
+    }
+
+    fn gyro_bias_index(&self) -> Option<usize> {
+        Some(IX_GYRO_BIAS_Z)
     }
 }

@@ -21,7 +21,20 @@
 //! w_dot = f_z - b_z + g
 //! r_dot = 0                 (random walk, corrected by the gyro measurement)
 //! b_dot = -b / tau_b        (Gauss-Markov; tau_b = infinity gives a random walk, the default)
+//! b_gz_dot = 0              (gyro z bias, random walk; bias model only)
 //! ```
+//!
+//! # The gyro
+//!
+//! r has no dynamics of its own here, so what drives it (and through it yaw and the
+//! `omega x v` term) is the gyro, applied at its 50 Hz rate as the measurement
+//! `gyro_z = r + b_gz` (`EkfConfig::gyro_updates`): r follows the bias-corrected gyro to
+//! within its noise. This is the gyro drive of an INS written as a measurement update, which
+//! keeps one gyro path for every model and uses each sample once (driving yaw with the gyro
+//! *and* applying it as a measurement would count it twice). The heading makes `b_gz`
+//! observable: yaw integrates r, and the heading sees the integrated bias. The plain
+//! [`KinematicModel`] has no bias states at all (the thesis' baseline): its gyro updates, if
+//! enabled, pin r to the biased gyro.
 //!
 //! Without an IMU sample (`Inputs::imu_valid == false`) the specific force is taken as the
 //! level-at-rest value `(0, 0, -g) + b`, i.e. the model coasts at constant velocity (apart
@@ -34,24 +47,28 @@
 //!   [`ImuConfig::accel_noise_density_mps2_per_sqrt_hz`], the second the unmodelled tilt:
 //!   gravity leaks through roll and pitch as `g sin(pitch)` (about 0.34 m/s^2 at 2 deg);
 //! * r: `yaw_accel_psd` ((rad/s^2)^2/Hz), the yaw-rate random walk;
-//! * biases: `accel_bias_random_walk^2` ((m/s^3)^2/Hz) from
-//!   [`ImuConfig::accel_bias_random_walk_mps3_per_sqrt_hz`].
+//! * accelerometer biases: `accel_bias_random_walk^2` ((m/s^3)^2/Hz) from
+//!   [`ImuConfig::accel_bias_random_walk_mps3_per_sqrt_hz`];
+//! * gyro z bias: `gyro_bias_random_walk^2` ((rad/s^2)^2/Hz) from
+//!   [`ImuConfig::gyro_bias_random_walk_radps2_per_sqrt_hz`].
 
 use nalgebra::{SMatrix, SVector};
 use serde::{Deserialize, Serialize};
 use shoal_protocol::ImuConfig;
 
-use super::{ModelError, check_psd, pose_kinematics};
+use super::{GyroBias, ModelError, check_psd, pose_kinematics};
 use crate::model::{
-    BASE_STATES, IX_DOWN, IX_EAST, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW, Inputs, ProcessModel,
+    BASE_STATES, IX_DOWN, IX_EAST, IX_GYRO_BIAS_Z, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW,
+    Inputs, ProcessModel,
 };
 
-/// Index of the x accelerometer bias (m/s^2) in [`KinematicBiasModel`]'s state.
-pub const IX_BIAS_X: usize = 8;
+/// Index of the x accelerometer bias (m/s^2) in [`KinematicBiasModel`]'s state (after the
+/// gyro z bias at [`IX_GYRO_BIAS_Z`](crate::IX_GYRO_BIAS_Z)).
+pub const IX_BIAS_X: usize = 9;
 /// Index of the y accelerometer bias (m/s^2) in [`KinematicBiasModel`]'s state.
-pub const IX_BIAS_Y: usize = 9;
+pub const IX_BIAS_Y: usize = 10;
 /// Index of the z accelerometer bias (m/s^2) in [`KinematicBiasModel`]'s state.
-pub const IX_BIAS_Z: usize = 10;
+pub const IX_BIAS_Z: usize = 11;
 
 /// Noise and model settings of the kinematic models (the IMU's own figures come from
 /// [`ImuConfig`]).
@@ -122,10 +139,12 @@ struct KinematicCore {
     bias_decay: f64,
     /// Qc diagonal of the base states.
     q_base: SVector<f64, BASE_STATES>,
-    /// Qc of each bias state.
+    /// Qc of each accelerometer-bias state.
     q_bias: f64,
-    /// Initial sigma of each bias state.
+    /// Initial sigma of each accelerometer-bias state.
     bias_sigma0: f64,
+    /// The gyro z-bias state (bias model only).
+    gyro_bias: GyroBias,
 }
 
 impl KinematicCore {
@@ -158,7 +177,9 @@ impl KinematicCore {
             0.0
         };
         let bias_sigma0 = (imu.accel_turn_on_bias_sigma_mps2.powi(2) + gm_var).sqrt();
+        let gyro_bias = GyroBias::new(imu)?;
         Ok(Self {
+            gyro_bias,
             gravity: config.gravity_mps2,
             bias_decay: config.bias_correlation_time_s.map_or(0.0, |tau| -1.0 / tau),
             q_base,
@@ -167,7 +188,9 @@ impl KinematicCore {
         })
     }
 
-    /// f and df/dx; biases are read at 8..11 when `N == 11`.
+    /// f and df/dx; the accelerometer biases are read at 9..12 when `N == 12` (the gyro z
+    /// bias at 8 is a random walk: zero f and Jacobian row; it enters the yaw-rate
+    /// measurement only).
     #[inline(always)]
     fn derivative<const N: usize>(
         &self,
@@ -220,7 +243,10 @@ impl KinematicCore {
         for i in 0..BASE_STATES {
             q[(i, i)] = self.q_base[i];
         }
-        for i in BASE_STATES..N {
+        if N > BASE_STATES {
+            q[(IX_GYRO_BIAS_Z, IX_GYRO_BIAS_Z)] = self.gyro_bias.psd;
+        }
+        for i in IX_BIAS_X..N {
             q[(i, i)] = self.q_bias;
         }
         q
@@ -264,50 +290,55 @@ impl ProcessModel<8> for KinematicModel {
     }
 }
 
-/// Kinematic model with accelerometer biases `b_x, b_y, b_z` (m/s^2) at indices 8..11,
-/// N = 11.
+/// Kinematic model with the gyro z bias `b_gz` (rad/s) at index 8 and accelerometer biases
+/// `b_x, b_y, b_z` (m/s^2) at indices 9..12, N = 12.
 #[derive(Debug, Clone, PartialEq)]
 pub struct KinematicBiasModel {
     core: KinematicCore,
-    q: SMatrix<f64, 11, 11>,
+    q: SMatrix<f64, 12, 12>,
 }
 
 impl KinematicBiasModel {
     /// State dimension.
-    pub const N: usize = 11;
+    pub const N: usize = 12;
 
     /// Builds the model from the IMU's noise figures and the model settings. The initial
-    /// bias sigma is the IMU's turn-on sigma combined with the stationary sigma of its
-    /// Gauss-Markov bias.
+    /// bias sigmas are the IMU's turn-on sigmas combined with the stationary sigmas of its
+    /// Gauss-Markov biases.
     pub fn new(imu: &ImuConfig, config: &KinematicConfig) -> Result<Self, ModelError> {
         let core = KinematicCore::new(imu, config)?;
-        let q = core.process_noise::<11>();
+        let q = core.process_noise::<12>();
         Ok(Self { core, q })
     }
 }
 
-impl ProcessModel<11> for KinematicBiasModel {
+impl ProcessModel<12> for KinematicBiasModel {
     fn name(&self) -> &str {
         "kinematic-bias"
     }
 
     fn derivative(
         &self,
-        x: &SVector<f64, 11>,
+        x: &SVector<f64, 12>,
         inputs: &Inputs,
-    ) -> (SVector<f64, 11>, SMatrix<f64, 11, 11>) {
+    ) -> (SVector<f64, 12>, SMatrix<f64, 12, 12>) {
         self.core.derivative(x, inputs)
     }
 
-    fn process_noise(&self) -> SMatrix<f64, 11, 11> {
+    fn process_noise(&self) -> SMatrix<f64, 12, 12> {
         self.q
     }
 
-    fn initial_extra_sigma(&self) -> SVector<f64, 11> {
-        let mut s = SVector::<f64, 11>::zeros();
+    fn initial_extra_sigma(&self) -> SVector<f64, 12> {
+        let mut s = SVector::<f64, 12>::zeros();
+        s[IX_GYRO_BIAS_Z] = self.core.gyro_bias.sigma0_radps;
         for i in IX_BIAS_X..=IX_BIAS_Z {
             s[i] = self.core.bias_sigma0;
         }
         s
+    }
+
+    fn gyro_bias_index(&self) -> Option<usize> {
+        Some(IX_GYRO_BIAS_Z)
     }
 }

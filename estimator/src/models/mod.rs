@@ -38,8 +38,47 @@ pub use kinematic::{
 pub use thrust::generalized_thrust;
 
 use nalgebra::{SMatrix, SVector};
+use shoal_protocol::ImuConfig;
 
 use crate::model::{IX_DOWN, IX_EAST, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW};
+
+/// The gyro z-bias state (index [`IX_GYRO_BIAS_Z`](crate::IX_GYRO_BIAS_Z)) as the models carry
+/// it: a random walk (`b_gz_dot` = white noise, so f and the Jacobian row are zero) whose
+/// density is the IMU's bias random walk, and whose initial sigma covers the turn-on bias
+/// plus the stationary part of the simulator's Gauss-Markov bias. A random walk rather than
+/// the IMU's 1000 s Gauss-Markov process: over a run the turn-on bias dominates and does not
+/// decay.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct GyroBias {
+    /// Qc entry, (rad/s)^2/s.
+    pub psd: f64,
+    /// Initial sigma, rad/s.
+    pub sigma0_radps: f64,
+}
+
+impl GyroBias {
+    pub(crate) fn new(imu: &ImuConfig) -> Result<Self, ModelError> {
+        check_psd(
+            "imu.gyro_bias_random_walk_radps2_per_sqrt_hz",
+            imu.gyro_bias_random_walk_radps2_per_sqrt_hz,
+        )?;
+        check_psd(
+            "imu.gyro_turn_on_bias_sigma_radps",
+            imu.gyro_turn_on_bias_sigma_radps,
+        )?;
+        let rw = imu.gyro_bias_random_walk_radps2_per_sqrt_hz;
+        let tau = imu.gyro_bias_correlation_time_s;
+        let gm_var = if tau.is_finite() && tau > 0.0 {
+            rw * rw * tau / 2.0
+        } else {
+            0.0
+        };
+        Ok(Self {
+            psd: rw * rw,
+            sigma0_radps: (imu.gyro_turn_on_bias_sigma_radps.powi(2) + gm_var).sqrt(),
+        })
+    }
+}
 
 /// Why a process model could not be built or its coefficients replaced.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

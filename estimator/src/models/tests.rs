@@ -130,8 +130,9 @@ fn dynamic_jacobians_match_central_differences() {
 fn kinematic_bias_derivative_matches_hand_computation() {
     let model =
         KinematicBiasModel::new(&ImuConfig::default(), &KinematicConfig::default()).unwrap();
-    let x = SVector::<f64, 11>::from_column_slice(&[
-        1.0, 2.0, 3.0, 0.5, 1.0, 0.2, -0.1, 0.05, 0.01, -0.02, 0.03,
+    // The gyro bias (index 8) does not enter the derivative: r drives yaw.
+    let x = SVector::<f64, 12>::from_column_slice(&[
+        1.0, 2.0, 3.0, 0.5, 1.0, 0.2, -0.1, 0.05, 0.004, 0.01, -0.02, 0.03,
     ]);
     let inputs = Inputs {
         specific_force_body_mps2: Vector3::new(0.3, -0.1, -9.7),
@@ -148,6 +149,7 @@ fn kinematic_bias_derivative_matches_hand_computation() {
         0.3 - 0.01 + 0.05 * 0.2,
         -0.1 + 0.02 - 0.05 * 1.0,
         -9.7 - 0.03 + 9.81,
+        0.0,
         0.0,
         0.0,
         0.0,
@@ -172,7 +174,8 @@ fn dynamic_derivative_matches_hand_computation_on_the_diagonal_model() {
     let d = nominal();
     let model = DynamicCurrentModel::new(&d, &DynamicConfig::default()).unwrap();
     let (yaw, u, v, w, r, cn, ce) = (0.7, 1.2, -0.3, 0.2, 0.1, 0.25, -0.15);
-    let x = SVector::<f64, 10>::from_column_slice(&[0.0, 0.0, 10.0, yaw, u, v, w, r, cn, ce]);
+    let x =
+        SVector::<f64, 11>::from_column_slice(&[0.0, 0.0, 10.0, yaw, u, v, w, r, 0.003, cn, ce]);
     let tau = Vector6::new(800.0, -200.0, 150.0, 30.0, -40.0, 90.0);
     let inputs = Inputs {
         tau_body: tau,
@@ -204,6 +207,7 @@ fn dynamic_derivative_matches_hand_computation_on_the_diagonal_model() {
         r_dot,
         0.0,
         0.0,
+        0.0,
     ];
     for (i, e) in expected.iter().enumerate() {
         assert!(
@@ -221,13 +225,13 @@ fn dynamic_derivative_matches_six_dof_equations_on_the_full_model() {
     let model = DynamicCurrentModel::new(&d, &DynamicConfig::default()).unwrap();
     let mut rng = Lcg(99);
     for _ in 0..5 {
-        let x = random_state::<10>(&mut rng);
+        let x = random_state::<11>(&mut rng);
         let inputs = random_inputs(&mut rng);
         let (f, _) = model.derivative(&x, &inputs);
 
         let yaw = x[3];
         let rot = nalgebra::Rotation3::from_euler_angles(0.0, 0.0, yaw);
-        let current_body = rot.inverse() * Vector3::new(x[8], x[9], 0.0);
+        let current_body = rot.inverse() * Vector3::new(x[9], x[10], 0.0);
         let nu = Vector6::new(x[4], x[5], x[6], 0.0, 0.0, x[7]);
         let mut nu_r = nu;
         nu_r[0] -= current_body.x;
@@ -265,7 +269,7 @@ fn dynamic_derivative_matches_six_dof_equations_on_the_full_model() {
 fn at_rest_without_thrust_only_buoyancy_accelerates_upward() {
     let d = nominal();
     let model = DynamicModel::new(&d, &DynamicConfig::default()).unwrap();
-    let x = SVector::<f64, 8>::zeros();
+    let x = SVector::<f64, 9>::zeros();
     let (f, _) = model.derivative(&x, &Inputs::default());
     let net = d.net_buoyancy_n();
     assert!(net > 0.0, "RexROV floats slightly");
@@ -279,7 +283,7 @@ fn at_rest_without_thrust_only_buoyancy_accelerates_upward() {
         f[6] < 0.0,
         "positive buoyancy accelerates toward negative z (up)"
     );
-    for i in [0, 1, 2, 3, 4, 5, 7] {
+    for i in [0, 1, 2, 3, 4, 5, 7, 8] {
         assert!(f[i].abs() < 1e-12, "f[{i}] = {}", f[i]);
     }
     // Thrust is ignored when no thruster state was received.
@@ -297,7 +301,7 @@ fn steady_surge_at_the_root_of_the_damping_balance() {
     for thrust in [100.0, 800.0, 2500.0] {
         // -70 u - 700 u^2 + T = 0 for u > 0.
         let u = (-70.0 + (70.0f64 * 70.0 + 4.0 * 700.0 * thrust).sqrt()) / (2.0 * 700.0);
-        let mut x = SVector::<f64, 8>::zeros();
+        let mut x = SVector::<f64, 9>::zeros();
         x[3] = 1.0;
         x[4] = u;
         let inputs = Inputs {
@@ -324,7 +328,7 @@ fn set_hydrodynamics_matches_a_fresh_model_and_rejects_bad_inertia() {
     fresh_desc.hydrodynamics = t.hydrodynamics.clone();
     let fresh = DynamicCurrentModel::new(&fresh_desc, &config).unwrap();
     let mut rng = Lcg(5);
-    let x = random_state::<10>(&mut rng);
+    let x = random_state::<11>(&mut rng);
     let inputs = random_inputs(&mut rng);
     let (fa, ja) = model.derivative(&x, &inputs);
     let (fb, jb) = fresh.derivative(&x, &inputs);
@@ -415,16 +419,34 @@ fn process_noise_comes_from_the_sensor_figures() {
     let q = model.process_noise();
     let accel = 0.004f64.powi(2) + config.model_error_accel_psd;
     assert!((q[(4, 4)] - accel).abs() < 1e-15);
-    assert!((q[(8, 8)] - 0.006f64.powi(2)).abs() < 1e-15);
+    assert!((q[(IX_BIAS_X, IX_BIAS_X)] - 0.006f64.powi(2)).abs() < 1e-15);
     assert_eq!(q, q.transpose());
     let s0 = model.initial_extra_sigma();
-    assert!(s0[8] > 0.196 && s0[8] < 0.25 && s0[7] == 0.0);
+    assert!(s0[IX_BIAS_X] > 0.196 && s0[IX_BIAS_X] < 0.25 && s0[7] == 0.0);
+
+    // Gyro z bias: random walk 3.8785e-5 rad/s^2/sqrt(Hz); initial sigma from the 0.0087
+    // rad/s turn-on bias and the 1000 s Gauss-Markov part (3.8785e-5 * sqrt(500)).
+    let gyro_q = 3.8785e-5f64.powi(2);
+    let gyro_s0 = (0.0087f64.powi(2) + gyro_q * 500.0).sqrt();
+    let g = crate::IX_GYRO_BIAS_Z;
+    assert_eq!(model.gyro_bias_index(), Some(g));
+    assert!((q[(g, g)] - gyro_q).abs() < 1e-20);
+    assert!((s0[g] - gyro_s0).abs() < 1e-15);
 
     let dynamic = DynamicCurrentModel::new(&nominal(), &DynamicConfig::default()).unwrap();
     let q = dynamic.process_noise();
-    assert_eq!(q[(9, 9)], 1e-5);
+    assert_eq!(q[(IX_CURRENT_E, IX_CURRENT_E)], 1e-5);
     assert_eq!(q[(4, 4)], 5e-3);
-    assert_eq!(dynamic.initial_extra_sigma()[8], 0.3);
+    assert!((q[(g, g)] - gyro_q).abs() < 1e-20);
+    let s0 = dynamic.initial_extra_sigma();
+    assert_eq!(s0[IX_CURRENT_N], 0.3);
+    assert!((s0[g] - gyro_s0).abs() < 1e-15);
+    let still = DynamicModel::new(&nominal(), &DynamicConfig::default()).unwrap();
+    assert_eq!(still.gyro_bias_index(), Some(g));
+    assert!((still.initial_extra_sigma()[g] - gyro_s0).abs() < 1e-15);
+    // The plain kinematic model has no bias states: the gyro measures r alone there.
+    let plain = KinematicModel::new(&imu, &config).unwrap();
+    assert_eq!(plain.gyro_bias_index(), None);
 }
 
 #[test]

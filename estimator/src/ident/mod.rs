@@ -1,0 +1,1145 @@
+//! Online identification of the hydrodynamic coefficients (issue 6).
+//!
+//! Per vehicle, an [`Identifier`] turns telemetry into regression rows of the 4-DOF Fossen
+//! model (linear in added mass, linear and quadratic damping on surge, sway, heave and yaw,
+//! and the heave bias `Z_0`; the rigid body is known), keeps a sliding window of them, and
+//! about once a second re-solves a weighted least-squares problem with faer:
+//!
+//! 1. Rows: every `row_period_s` a local linear fit over `derivative_window_s` gives the
+//!    velocity and its derivative (DVL, or IMU specific force: [`AccelerationSource`]), the
+//!    yaw rate and its derivative (gyro, bias removed against the heading), and the
+//!    generalized thrust from the rotor commands ([`generalized_thrust`]). Rows are
+//!    excluded when a thruster is near saturation or the DVL (bottom lock), IMU or
+//!    thruster stream has a gap.
+//! 2. Weights: per-DOF residual sigma (median absolute deviation) and Huber weights from the
+//!    residuals of the previous fit (one reweighting step per refit, so the iteration
+//!    continues across refits), inflated for the residuals' lag-1 autocorrelation so the
+//!    standard deviations are not optimistic.
+//! 3. Solve ([`solve`]): one faer Householder QR of the window; on its 13 x 13 factor the
+//!    SVD gives each coefficient's data-only uncertainty (in units of its prior sigma).
+//!    Coefficients the data does not pin down are held (`NotExcited`); the rest are solved
+//!    with ridge rows toward the nominal values; a coefficient on the wrong side of its
+//!    sign bound (added mass >= 0, damping <= 0) is fixed at the bound (`Constrained`).
+//! 4. Hand-over: the newest `holdout_s` of rows are not fitted; a rate-limited step toward
+//!    the new estimate is adopted only if it predicts those held-out rows better (Huber
+//!    cost) than the coefficients in force, and not more often than
+//!    `min_adoption_interval_s`.
+//!
+//! Nothing here does I/O: the service calls [`Identifier::observe`] for every telemetry
+//! message, [`Identifier::refit_if_due`] about once a second, hands
+//! [`IdentUpdate::hydrodynamics`] to [`DynamicModel::set_hydrodynamics`](crate::DynamicModel::set_hydrodynamics)
+//! when [`IdentUpdate::adopted`], and publishes [`Identifier::report`]. The offline
+//! `shoal identify` runs the same identifier over a log with [`IdentConfig::offline`].
+//!
+//! Assumptions: still water (the velocity over ground is the water-relative velocity),
+//! small roll and pitch (the 4-DOF reduction), off-diagonal added mass held at the
+//! description's values. See `docs/identification.md`.
+
+// Index loops over parallel per-coefficient / per-DOF arrays read better than zips.
+#![allow(clippy::needless_range_loop)]
+
+mod regressor;
+mod signals;
+mod solve;
+
+#[cfg(test)]
+mod tests;
+
+use std::collections::VecDeque;
+
+use nalgebra::{UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+use shoal_protocol::{
+    CoefficientStatus, Coefficients, HydroCoefficients, MsgHeader, Telemetry, VehicleDescription,
+};
+
+pub use regressor::{IX_HEAVE_BIAS, N_PARAMS, PARAM_NAMES, PARAM_UNITS, Sample};
+
+use regressor::{Physics, hydro_with, params_of};
+use signals::{GyroBias, Stream};
+use solve::{Factor, QrWorkspace, SolveSettings};
+
+use crate::generalized_thrust;
+
+/// Where the acceleration of a row comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AccelerationSource {
+    /// Slope of a local linear fit of the DVL velocity (default: unbiased; see
+    /// `docs/identification.md` for the comparison).
+    Dvl,
+    /// IMU specific force plus gravity (from the IMU attitude when it reports one, else
+    /// level) minus `omega x v`; carries the accelerometer bias and, without attitude, the
+    /// gravity leak of roll and pitch.
+    Imu,
+}
+
+/// Where the velocity regressors of a row come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum VelocitySource {
+    /// Local fit of the DVL (u, v, w) and of the gyro r minus its bias against the heading
+    /// (default: independent of any filter, aligned in time with the derivative).
+    Sensors,
+    /// The `filtered_body_velocity` passed to [`Identifier::observe`] (the dynamic filter's
+    /// estimate), fitted over the same window; sensors when it is not supplied.
+    Filter,
+}
+
+/// Identification settings: the service's `[identification]` table. Every field has a
+/// default; unknown fields are errors.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IdentConfig {
+    /// Whether the service runs an identifier per vehicle (read by the service; the
+    /// identifier itself ignores it). Default true.
+    pub enabled: bool,
+    /// Length of the regression window, s. Default 180.
+    pub window_s: f64,
+    /// Newest stretch of rows kept out of the fit to validate a new set against, s.
+    /// Default 20; 0 disables adoption (offline use).
+    pub holdout_s: f64,
+    /// Time between refits, s. Default 1.
+    pub refit_period_s: f64,
+    /// Time between regression rows, s. Default 0.5.
+    pub row_period_s: f64,
+    /// Width of the local linear fit that gives each row's values and derivatives, s.
+    /// Default 1.0 (7 DVL samples: derivative noise about 0.02 m/s^2 at 0.015 m/s).
+    pub derivative_window_s: f64,
+    /// Longest gap allowed between samples of a stream inside a row's window, s (the DVL
+    /// without bottom lock is a gap). Default 0.4.
+    pub max_sample_gap_s: f64,
+    /// Rows are excluded while any thruster's thrust is at least this fraction of its
+    /// limit (the allocation then no longer delivers the commanded force). Default 0.95.
+    pub saturation_fraction: f64,
+    /// Source of the accelerations. Default `dvl`.
+    pub acceleration_source: AccelerationSource,
+    /// Source of the velocities. Default `sensors`.
+    pub velocity_source: VelocitySource,
+    /// Prior standard deviation of each coefficient as a fraction of its nominal value
+    /// (with a floor of 5 % of the rigid-body inertia in the same units). Default 0.5.
+    pub prior_relative_sigma: f64,
+    /// A coefficient is identified when the data alone fixes it to this fraction of its
+    /// prior sigma or better (i.e. 10 % of nominal with the defaults); otherwise it is
+    /// held. Default 0.2.
+    pub excitation_threshold: f64,
+    /// Huber threshold in residual sigmas. Default 1.345 (95 % efficiency on Gaussian data).
+    pub huber_k: f64,
+    /// Reweighting passes per refit (each one faer QR of the window). Default 1: the
+    /// iteration continues across refits because the window barely moves in a second.
+    pub irls_iterations: u32,
+    /// Fewest rows in the fit part of the window for a refit. Default 60.
+    pub min_fit_rows: usize,
+    /// Fewest held-out rows to validate a hand-over. Default 10.
+    pub min_holdout_rows: usize,
+    /// Shortest time between two adoptions, s. Default 5.
+    pub min_adoption_interval_s: f64,
+    /// Largest change of a coefficient per adoption, as a fraction of the larger of its
+    /// value in force and its prior sigma. Default 0.5.
+    pub max_step_fraction: f64,
+    /// Relative decrease of the held-out cost a new set must achieve. Default 0.
+    pub min_improvement: f64,
+    /// Window of the gyro-bias estimate against the heading, s. Default 120.
+    pub gyro_bias_window_s: f64,
+}
+
+impl Default for IdentConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            window_s: 180.0,
+            holdout_s: 20.0,
+            refit_period_s: 1.0,
+            row_period_s: 0.5,
+            derivative_window_s: 1.0,
+            max_sample_gap_s: 0.4,
+            saturation_fraction: 0.95,
+            acceleration_source: AccelerationSource::Dvl,
+            velocity_source: VelocitySource::Sensors,
+            prior_relative_sigma: 0.5,
+            excitation_threshold: 0.2,
+            huber_k: 1.345,
+            irls_iterations: 1,
+            min_fit_rows: 60,
+            min_holdout_rows: 10,
+            min_adoption_interval_s: 5.0,
+            max_step_fraction: 0.5,
+            min_improvement: 0.0,
+            gyro_bias_window_s: 120.0,
+        }
+    }
+}
+
+impl IdentConfig {
+    /// Settings for a batch fit over a whole log of `duration_s`: the window spans the log,
+    /// nothing is held out, and the final refit iterates the reweighting to convergence.
+    pub fn offline(duration_s: f64) -> Self {
+        Self {
+            window_s: duration_s.max(1.0) + 10.0,
+            holdout_s: 0.0,
+            irls_iterations: 5,
+            ..Self::default()
+        }
+    }
+
+    /// Checks ranges; the error names the field.
+    pub fn validate(&self) -> Result<(), IdentError> {
+        let positive = |field: &'static str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(IdentError::InvalidConfig {
+                    field,
+                    message: format!("must be finite and > 0, got {v}"),
+                })
+            }
+        };
+        let non_negative = |field: &'static str, v: f64| {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(IdentError::InvalidConfig {
+                    field,
+                    message: format!("must be finite and >= 0, got {v}"),
+                })
+            }
+        };
+        positive("window_s", self.window_s)?;
+        non_negative("holdout_s", self.holdout_s)?;
+        positive("refit_period_s", self.refit_period_s)?;
+        positive("row_period_s", self.row_period_s)?;
+        positive("derivative_window_s", self.derivative_window_s)?;
+        positive("max_sample_gap_s", self.max_sample_gap_s)?;
+        positive("prior_relative_sigma", self.prior_relative_sigma)?;
+        positive("excitation_threshold", self.excitation_threshold)?;
+        positive("huber_k", self.huber_k)?;
+        non_negative("min_adoption_interval_s", self.min_adoption_interval_s)?;
+        positive("max_step_fraction", self.max_step_fraction)?;
+        positive("gyro_bias_window_s", self.gyro_bias_window_s)?;
+        if !(self.saturation_fraction > 0.0 && self.saturation_fraction <= 1.0) {
+            return Err(IdentError::InvalidConfig {
+                field: "saturation_fraction",
+                message: format!("must be in (0, 1], got {}", self.saturation_fraction),
+            });
+        }
+        if !(0.0..1.0).contains(&self.min_improvement) {
+            return Err(IdentError::InvalidConfig {
+                field: "min_improvement",
+                message: format!("must be in [0, 1), got {}", self.min_improvement),
+            });
+        }
+        if self.irls_iterations == 0 {
+            return Err(IdentError::InvalidConfig {
+                field: "irls_iterations",
+                message: "must be >= 1".into(),
+            });
+        }
+        if self.min_fit_rows < N_PARAMS {
+            return Err(IdentError::InvalidConfig {
+                field: "min_fit_rows",
+                message: format!("must be >= {N_PARAMS} (the number of coefficients)"),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Why an identifier could not be built.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum IdentError {
+    /// A configuration value is out of range.
+    #[error("identification.{field} {message}")]
+    InvalidConfig {
+        /// The field, e.g. `window_s`.
+        field: &'static str,
+        /// What is wrong with it.
+        message: String,
+    },
+    /// The nominal description is unusable as a prior (non-finite or unphysical values).
+    #[error("nominal coefficient {name} = {value} is not a valid prior ({reason})")]
+    InvalidPrior {
+        /// Coefficient name.
+        name: &'static str,
+        /// Its value.
+        value: f64,
+        /// Why.
+        reason: &'static str,
+    },
+}
+
+/// What a refit decided about the hand-over.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Decision {
+    /// The new set predicts the held-out rows better: adopted.
+    Adopted {
+        /// Huber cost of the held-out rows with the new set.
+        candidate_cost: f64,
+        /// With the set that was in force.
+        in_force_cost: f64,
+    },
+    /// Not better on the held-out rows: the set in force stays.
+    NotBetter {
+        /// Huber cost of the held-out rows with the new set.
+        candidate_cost: f64,
+        /// With the set in force.
+        in_force_cost: f64,
+    },
+    /// Fewer fit rows than `min_fit_rows`: no fit.
+    TooFewRows,
+    /// Fewer held-out rows than `min_holdout_rows` (or `holdout_s = 0`): fitted, not adopted.
+    NoHoldout,
+    /// Every coefficient is held (no excitation): nothing to hand over.
+    NothingExcited,
+    /// The last adoption is younger than `min_adoption_interval_s`.
+    RateLimited,
+}
+
+/// The outcome of one refit.
+#[derive(Debug, Clone, PartialEq)]
+pub struct IdentUpdate {
+    /// Refit time, ns.
+    pub stamp_ns: u64,
+    /// Whether [`IdentUpdate::hydrodynamics`] changed and should be handed to the dynamic
+    /// model.
+    pub adopted: bool,
+    /// Why (or why not).
+    pub decision: Decision,
+    /// The coefficients in force after this refit (the description's hydrodynamics with
+    /// the identified entries replaced): argument of `DynamicModel::set_hydrodynamics`.
+    pub hydrodynamics: HydroCoefficients,
+    /// Heave bias `Z_0` in force, N (`W - B` of the description until identified). Not part
+    /// of [`HydroCoefficients`]; reported for the user to correct the ballast figures.
+    pub heave_bias_n: f64,
+    /// Rows fitted.
+    pub fit_rows: usize,
+    /// Rows held out for validation.
+    pub holdout_rows: usize,
+}
+
+/// One coefficient as the identifier sees it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CoefficientEstimate {
+    /// Name (`X_u`, `X_udot`, ...).
+    pub name: &'static str,
+    /// SI unit.
+    pub unit: &'static str,
+    /// Latest estimate (the held value when not excited).
+    pub value: f64,
+    /// One-sigma standard deviation of `value` (data and prior).
+    pub std_dev: f64,
+    /// Verdict of the latest refit.
+    pub status: CoefficientStatus,
+    /// Value in force in the dynamic model.
+    pub in_force: f64,
+    /// Nominal value (prior mean).
+    pub nominal: f64,
+    /// Data-only standard deviation over the prior sigma (infinite when the data says
+    /// nothing): identified when at most `excitation_threshold`.
+    pub excitation_ratio: f64,
+}
+
+/// Row and refit counters.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct IdentStats {
+    /// Rows added to the window.
+    pub rows: u64,
+    /// Rows skipped: DVL gap or no bottom lock.
+    pub excluded_dvl: u64,
+    /// Rows skipped: IMU gap.
+    pub excluded_imu: u64,
+    /// Rows skipped: thruster-state gap.
+    pub excluded_thrusters: u64,
+    /// Rows skipped: a thruster near saturation.
+    pub excluded_saturation: u64,
+    /// Refits run.
+    pub refits: u64,
+    /// Sets adopted.
+    pub adoptions: u64,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Row {
+    t_s: f64,
+    sample: Sample,
+    /// Noise variance of each acceleration (from the fit geometry and the sensor sigma),
+    /// for the errors-in-variables correction.
+    acc_var: [f64; 4],
+    /// Whether `sample.nu[3]` is the raw gyro (bias removed at refit time).
+    r_from_gyro: bool,
+}
+
+/// One row regressed: left-hand side, regressor rows, time, acceleration noise variances.
+#[derive(Debug, Clone, Copy)]
+struct Regressed {
+    y: [f64; 4],
+    phi: [[f64; N_PARAMS]; 4],
+    t_s: f64,
+    acc_var: [f64; 4],
+}
+
+/// Latest fit, per coefficient.
+#[derive(Debug, Clone)]
+struct FitState {
+    theta: [f64; N_PARAMS],
+    std_dev: [f64; N_PARAMS],
+    status: [CoefficientStatus; N_PARAMS],
+    excitation: [f64; N_PARAMS],
+    singular_values: Vec<f64>,
+}
+
+/// Per-vehicle online identifier. See the [module documentation](self).
+#[derive(Debug)]
+pub struct Identifier {
+    config: IdentConfig,
+    physics: Physics,
+    base_hydro: HydroCoefficients,
+    nominal: [f64; N_PARAMS],
+    scale: [f64; N_PARAMS],
+    in_force: [f64; N_PARAMS],
+    fit: FitState,
+    /// Residual sigma per DOF from the latest refit (N, N, N, N m).
+    sigma: [f64; 4],
+    gravity_mps2: f64,
+    /// Latest DVL sigma per axis (m/s) and the gyro's per-sample white sigma (rad/s).
+    dvl_sigma_mps: f64,
+    gyro_sigma_radps: f64,
+    desc: VehicleDescription,
+    sat_thrust_n: f64,
+    t0_ns: Option<u64>,
+    latest_t_s: f64,
+    next_row_t_s: Option<f64>,
+    imu: Stream<6>,
+    dvl: Stream<3>,
+    thrusters: Stream<5>,
+    filtered: Stream<4>,
+    gyro_bias: GyroBias,
+    rows: VecDeque<Row>,
+    last_refit_t_s: Option<f64>,
+    last_adoption_t_s: Option<f64>,
+    last_adopted: bool,
+    last_fit_rows: usize,
+    stats: IdentStats,
+    qr: QrWorkspace,
+    scratch: Vec<Regressed>,
+}
+
+/// Row weight below which a row is left out of the QR.
+const TINY_WEIGHT: f64 = 1e-12;
+/// Floor of the per-DOF residual sigma (noise-free data would otherwise divide by zero).
+const MIN_SIGMA: f64 = 1e-6;
+
+/// `identified`, `not-excited` or `constrained`.
+pub fn status_name(status: CoefficientStatus) -> &'static str {
+    match status {
+        CoefficientStatus::Identified => "identified",
+        CoefficientStatus::NotExcited => "not-excited",
+        CoefficientStatus::Constrained => "constrained",
+    }
+}
+
+fn huber_weight(x: f64, k: f64) -> f64 {
+    let a = x.abs();
+    if a <= k { 1.0 } else { k / a }
+}
+
+fn huber_loss(x: f64, k: f64) -> f64 {
+    let a = x.abs();
+    if a <= k {
+        0.5 * a * a
+    } else {
+        k * a - 0.5 * k * k
+    }
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    let mid = v.len() / 2;
+    let (_, m, _) = v.select_nth_unstable_by(mid, f64::total_cmp);
+    *m
+}
+
+impl Identifier {
+    /// An identifier for the vehicle `desc` (rigid body and thrusters taken as known, its
+    /// hydrodynamics as the nominal prior and the initial set in force).
+    pub fn new(desc: &VehicleDescription, config: IdentConfig) -> Result<Self, IdentError> {
+        config.validate()?;
+        let nominal = params_of(desc);
+        for (j, &v) in nominal.iter().enumerate() {
+            let reason = if !v.is_finite() {
+                Some("not finite")
+            } else {
+                match regressor::bound(j) {
+                    regressor::Bound::NonNegative if v < 0.0 => Some("added mass must be >= 0"),
+                    regressor::Bound::NonPositive if v > 0.0 => Some("damping must be <= 0"),
+                    _ => None,
+                }
+            };
+            if let Some(reason) = reason {
+                return Err(IdentError::InvalidPrior {
+                    name: PARAM_NAMES[j],
+                    value: v,
+                    reason,
+                });
+            }
+        }
+        // Prior sigma: a fraction of the nominal, floored at 5 % of the rigid-body inertia of
+        // the DOF in the coefficient's units (so a zero nominal is still free to move).
+        let m_rb = desc.mass_matrix_rigid_body();
+        let inertia = [m_rb[(0, 0)], m_rb[(1, 1)], m_rb[(2, 2)], m_rb[(5, 5)]];
+        let mut scale = [0.0; N_PARAMS];
+        for j in 0..N_PARAMS {
+            let floor = if j == IX_HEAVE_BIAS {
+                0.01 * desc.weight_n()
+            } else {
+                0.05 * inertia[j % 4]
+            };
+            scale[j] = (config.prior_relative_sigma * nominal[j].abs()).max(floor);
+        }
+        let sat_thrust_n = config.saturation_fraction * desc.thrusters.max_thrust_n;
+        Ok(Self {
+            physics: Physics::new(desc),
+            base_hydro: desc.hydrodynamics.clone(),
+            nominal,
+            scale,
+            in_force: nominal,
+            fit: FitState {
+                theta: nominal,
+                std_dev: scale,
+                status: [CoefficientStatus::NotExcited; N_PARAMS],
+                excitation: [f64::INFINITY; N_PARAMS],
+                singular_values: Vec::new(),
+            },
+            // Until the first refit: about 5 % of the inertia times 1 m/s^2.
+            sigma: inertia.map(|m| 0.05 * m),
+            gravity_mps2: desc.sensors.imu.gravity_mps2,
+            dvl_sigma_mps: desc.sensors.dvl.velocity_sigma_mps,
+            gyro_sigma_radps: desc.sensors.imu.gyro_white_sigma_radps(),
+            desc: desc.clone(),
+            sat_thrust_n,
+            config,
+            t0_ns: None,
+            latest_t_s: f64::NEG_INFINITY,
+            next_row_t_s: None,
+            imu: Stream::default(),
+            dvl: Stream::default(),
+            thrusters: Stream::default(),
+            filtered: Stream::default(),
+            gyro_bias: GyroBias::default(),
+            rows: VecDeque::new(),
+            last_refit_t_s: None,
+            last_adoption_t_s: None,
+            last_adopted: false,
+            last_fit_rows: 0,
+            stats: IdentStats::default(),
+            qr: QrWorkspace::default(),
+            scratch: Vec::new(),
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &IdentConfig {
+        &self.config
+    }
+
+    fn t_s(&mut self, stamp_ns: u64) -> f64 {
+        let t0 = *self.t0_ns.get_or_insert(stamp_ns);
+        (stamp_ns as i128 - t0 as i128) as f64 * 1e-9
+    }
+
+    /// Feeds one telemetry message (call for every message of the vehicle, in stamp order).
+    /// `filtered_body_velocity` is the dynamic filter's current (u, v, w, r) at the message
+    /// stamp, used with [`VelocitySource::Filter`] (pass `None` otherwise or when the
+    /// filter is not initialised). Depth and position fixes are ignored.
+    pub fn observe(&mut self, telemetry: &Telemetry, filtered_body_velocity: Option<[f64; 4]>) {
+        let t = self.t_s(telemetry.stamp_ns());
+        match telemetry {
+            Telemetry::Imu(m) => {
+                let f = &m.specific_force_body_mps2;
+                let w = &m.angular_rate_body_radps;
+                let g_ned = Vector3::new(0.0, 0.0, self.gravity_mps2);
+                let g_body = if m.has_orientation {
+                    let q = &m.ned_from_body;
+                    let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                        q.w, q.x, q.y, q.z,
+                    ));
+                    q.inverse_transform_vector(&g_ned)
+                } else {
+                    g_ned
+                };
+                let x = [
+                    f.x + g_body.x,
+                    f.y + g_body.y,
+                    f.z + g_body.z,
+                    w.x,
+                    w.y,
+                    w.z,
+                ];
+                if x.iter().all(|v| v.is_finite()) {
+                    self.imu.push(t, x);
+                    self.gyro_bias.imu(t, w.z);
+                }
+            }
+            Telemetry::Dvl(m) => {
+                let v = &m.velocity_body_mps;
+                let x = [v.x, v.y, v.z];
+                if m.bottom_lock && x.iter().all(|v| v.is_finite()) {
+                    self.dvl.push(t, x);
+                    if m.velocity_sigma_mps.is_finite() && m.velocity_sigma_mps > 0.0 {
+                        self.dvl_sigma_mps = m.velocity_sigma_mps;
+                    }
+                }
+            }
+            Telemetry::Heading(m) => {
+                if m.yaw_rad.is_finite() {
+                    self.gyro_bias
+                        .heading(t, m.yaw_rad, self.config.gyro_bias_window_s);
+                }
+            }
+            Telemetry::Thrusters(m) => {
+                let tau = generalized_thrust(&self.desc, &m.rotor_command);
+                let set = &self.desc.thrusters;
+                let saturated = m
+                    .rotor_command
+                    .iter()
+                    .any(|&c| set.thrust_from_command(c).abs() >= self.sat_thrust_n);
+                self.thrusters.push(
+                    t,
+                    [
+                        tau[0],
+                        tau[1],
+                        tau[2],
+                        tau[5],
+                        f64::from(u8::from(saturated)),
+                    ],
+                );
+            }
+            Telemetry::Depth(_) | Telemetry::Fix(_) => {}
+        }
+        if let Some(v) = filtered_body_velocity
+            && v.iter().all(|x| x.is_finite())
+        {
+            self.filtered.push(t, v);
+        }
+        if t > self.latest_t_s {
+            self.latest_t_s = t;
+        }
+        self.build_due_rows();
+    }
+
+    /// Adds a ready-made regression sample at `stamp_ns` (for callers with their own
+    /// velocity and acceleration estimates, and for tests with exact data). `sample.nu[3]`
+    /// is taken as bias-free.
+    pub fn observe_sample(&mut self, stamp_ns: u64, sample: &Sample) {
+        let t = self.t_s(stamp_ns);
+        let finite = sample
+            .nu
+            .iter()
+            .chain(&sample.acc)
+            .chain(&sample.tau)
+            .all(|v| v.is_finite());
+        if finite {
+            self.rows.push_back(Row {
+                t_s: t,
+                sample: *sample,
+                acc_var: [0.0; 4],
+                r_from_gyro: false,
+            });
+            self.stats.rows += 1;
+        }
+        if t > self.latest_t_s {
+            self.latest_t_s = t;
+        }
+        self.trim_rows();
+    }
+
+    fn half_window(&self) -> f64 {
+        0.5 * self.config.derivative_window_s
+    }
+
+    fn build_due_rows(&mut self) {
+        let h = self.half_window();
+        let period = self.config.row_period_s;
+        // Wait a little past the window so that every stream's samples up to its end are in.
+        let margin = 0.25;
+        let next = *self
+            .next_row_t_s
+            .get_or_insert(((self.latest_t_s + h) / period).ceil() * period);
+        let mut t_c = next;
+        while t_c + h + margin <= self.latest_t_s {
+            self.try_build_row(t_c);
+            t_c += period;
+        }
+        self.next_row_t_s = Some(t_c);
+        let keep_from = t_c - h - 1.0;
+        self.imu.trim_before(keep_from);
+        self.dvl.trim_before(keep_from);
+        self.thrusters.trim_before(keep_from);
+        self.filtered.trim_before(keep_from);
+        self.trim_rows();
+    }
+
+    fn trim_rows(&mut self) {
+        let oldest = self.latest_t_s - self.config.window_s - self.config.holdout_s;
+        while self.rows.front().is_some_and(|r| r.t_s < oldest) {
+            self.rows.pop_front();
+        }
+    }
+
+    fn try_build_row(&mut self, t_c: f64) {
+        let h = self.half_window();
+        let gap = self.config.max_sample_gap_s;
+        if !self.dvl.covers(t_c, h, gap) {
+            self.stats.excluded_dvl += 1;
+            return;
+        }
+        if !self.imu.covers(t_c, h, gap) {
+            self.stats.excluded_imu += 1;
+            return;
+        }
+        if !self.thrusters.covers(t_c, h, gap) {
+            self.stats.excluded_thrusters += 1;
+            return;
+        }
+        // The rotors lag their commands by a time constant: look a little further back.
+        let lag = self.desc.thrusters.rotor_time_constant_s.max(0.0) * 3.0;
+        if self
+            .thrusters
+            .any_in(t_c - h - lag, t_c + h, |x| x[4] > 0.5)
+        {
+            self.stats.excluded_saturation += 1;
+            return;
+        }
+        let (
+            Some(dvl),
+            Some(imu),
+            Some((dvl_k, dvl_stt)),
+            Some((imu_k, imu_stt)),
+            Some((thr_k, _)),
+        ) = (
+            self.dvl.fit(t_c, h),
+            self.imu.fit(t_c, h),
+            self.dvl.kernel_mean(t_c, h),
+            self.imu.kernel_mean(t_c, h),
+            self.thrusters.kernel_mean(t_c, h),
+        )
+        else {
+            self.stats.excluded_dvl += 1;
+            return;
+        };
+        // Values with the slope's kernel (see `Stream::kernel_mean`), slopes as derivatives.
+        let mut r_from_gyro = true;
+        let mut nu = [dvl_k[0], dvl_k[1], dvl_k[2], imu_k[5]];
+        if self.config.velocity_source == VelocitySource::Filter
+            && self.filtered.covers(t_c, h, gap)
+            && let Some((f, _)) = self.filtered.kernel_mean(t_c, h)
+        {
+            nu = f;
+            r_from_gyro = false;
+        }
+        let dvl_var = self.dvl_sigma_mps.powi(2) / dvl_stt.max(1e-9);
+        let (acc_lin, lin_var) = match self.config.acceleration_source {
+            AccelerationSource::Dvl => ([dvl.slope[0], dvl.slope[1], dvl.slope[2]], dvl_var),
+            AccelerationSource::Imu => {
+                // v_dot = f + g_body - omega x v (body frame, IMU at the body origin).
+                let f = Vector3::new(imu_k[0], imu_k[1], imu_k[2]);
+                let w = Vector3::new(imu_k[3], imu_k[4], imu_k[5]);
+                let v = Vector3::new(nu[0], nu[1], nu[2]);
+                let a = f - w.cross(&v);
+                // Its noise (white accelerometer noise averaged over the window) is small
+                // next to its bias, which no variance correction can remove.
+                ([a.x, a.y, a.z], 0.0)
+            }
+        };
+        let gyro_var = self.gyro_sigma_radps.powi(2) / imu_stt.max(1e-9);
+        let sample = Sample {
+            nu,
+            acc: [acc_lin[0], acc_lin[1], acc_lin[2], imu.slope[5]],
+            tau: [thr_k[0], thr_k[1], thr_k[2], thr_k[3]],
+        };
+        if sample
+            .nu
+            .iter()
+            .chain(&sample.acc)
+            .chain(&sample.tau)
+            .all(|v| v.is_finite())
+        {
+            self.rows.push_back(Row {
+                t_s: t_c,
+                sample,
+                acc_var: [lin_var, lin_var, lin_var, gyro_var],
+                r_from_gyro,
+            });
+            self.stats.rows += 1;
+        }
+    }
+
+    /// Refits when `refit_period_s` has passed since the last refit (the first call
+    /// always refits). `now_ns` is the latest telemetry stamp. `None` when not due.
+    pub fn refit_if_due(&mut self, now_ns: u64) -> Option<IdentUpdate> {
+        let now = self.t_s(now_ns);
+        if let Some(last) = self.last_refit_t_s
+            && now - last < self.config.refit_period_s - 1e-9
+        {
+            return None;
+        }
+        Some(self.refit(now_ns))
+    }
+
+    /// Refits now (see [`Identifier::refit_if_due`]).
+    pub fn refit(&mut self, now_ns: u64) -> IdentUpdate {
+        let now = self.t_s(now_ns);
+        self.last_refit_t_s = Some(now);
+        self.stats.refits += 1;
+        self.last_adopted = false;
+        let split = now - self.config.holdout_s;
+        let bias = self.gyro_bias.estimate_radps();
+
+        // Regress every row once (cheap, sparse) into the scratch buffer: (y, phi, t).
+        self.scratch.clear();
+        let mut n_fit = 0;
+        for row in &self.rows {
+            let mut s = row.sample;
+            if row.r_from_gyro {
+                s.nu[3] -= bias;
+            }
+            let (y, phi) = self.physics.regress(&s);
+            if row.t_s <= split {
+                n_fit += 1;
+            }
+            self.scratch.push(Regressed {
+                y,
+                phi,
+                t_s: row.t_s,
+                acc_var: row.acc_var,
+            });
+        }
+        let n_hold = self.scratch.len() - n_fit;
+        self.last_fit_rows = n_fit;
+        let mut update = IdentUpdate {
+            stamp_ns: now_ns,
+            adopted: false,
+            decision: Decision::TooFewRows,
+            hydrodynamics: hydro_with(&self.base_hydro, &self.in_force),
+            heave_bias_n: self.in_force[IX_HEAVE_BIAS],
+            fit_rows: n_fit,
+            holdout_rows: n_hold,
+        };
+        if n_fit < self.config.min_fit_rows {
+            return update;
+        }
+
+        let mut theta = self.fit.theta;
+        let mut solution = None;
+        for _ in 0..self.config.irls_iterations {
+            let (factor, hold) = self.factor_window(n_fit, &theta);
+            let sol = solve::solve(
+                &factor,
+                &self.nominal,
+                &self.scale,
+                &self.in_force,
+                &hold,
+                SolveSettings {
+                    excitation_threshold: self.config.excitation_threshold,
+                    prior_weight: 1.0,
+                },
+            );
+            theta = sol.theta;
+            solution = Some(sol);
+        }
+        let Some(sol) = solution else {
+            return update;
+        };
+        self.fit = FitState {
+            theta: sol.theta,
+            std_dev: sol.std_dev,
+            status: sol.status,
+            excitation: sol.data_std_prior_units,
+            singular_values: sol.singular_values,
+        };
+
+        // Rate-limited candidate: a bounded step from the set in force.
+        let mut candidate = self.in_force;
+        let mut any = false;
+        for j in 0..N_PARAMS {
+            if sol.status[j] != CoefficientStatus::NotExcited {
+                any = true;
+                let max_step =
+                    self.config.max_step_fraction * self.in_force[j].abs().max(self.scale[j]);
+                candidate[j] =
+                    self.in_force[j] + (sol.theta[j] - self.in_force[j]).clamp(-max_step, max_step);
+            }
+        }
+        update.decision = if !any {
+            Decision::NothingExcited
+        } else if self
+            .last_adoption_t_s
+            .is_some_and(|t| now - t < self.config.min_adoption_interval_s)
+        {
+            Decision::RateLimited
+        } else if n_hold < self.config.min_holdout_rows || self.config.holdout_s <= 0.0 {
+            Decision::NoHoldout
+        } else {
+            let candidate_cost = self.holdout_cost(n_fit, &candidate);
+            let in_force_cost = self.holdout_cost(n_fit, &self.in_force);
+            if candidate_cost < in_force_cost * (1.0 - self.config.min_improvement) {
+                Decision::Adopted {
+                    candidate_cost,
+                    in_force_cost,
+                }
+            } else {
+                Decision::NotBetter {
+                    candidate_cost,
+                    in_force_cost,
+                }
+            }
+        };
+        if matches!(update.decision, Decision::Adopted { .. }) {
+            self.in_force = candidate;
+            self.last_adoption_t_s = Some(now);
+            self.last_adopted = true;
+            self.stats.adoptions += 1;
+            update.adopted = true;
+            update.hydrodynamics = hydro_with(&self.base_hydro, &self.in_force);
+            update.heave_bias_n = self.in_force[IX_HEAVE_BIAS];
+        }
+        update
+    }
+
+    /// Residual sigmas, Huber weights and the autocorrelation inflation from the residuals
+    /// of `theta`, then the faer QR of the weighted, scaled fit rows, corrected for the
+    /// noise of the acceleration regressors. Returns the factor and the coefficients to
+    /// hold because their regressor is mostly noise.
+    fn factor_window(
+        &mut self,
+        n_fit: usize,
+        theta: &[f64; N_PARAMS],
+    ) -> (Factor, [bool; N_PARAMS]) {
+        let k = self.config.huber_k;
+        let rows = &self.scratch[..n_fit];
+        let resid = |r: &Regressed, d: usize| {
+            r.y[d] - (0..N_PARAMS).map(|j| r.phi[d][j] * theta[j]).sum::<f64>()
+        };
+        // Robust sigma per DOF (1.4826 MAD).
+        let mut abs_res = Vec::with_capacity(n_fit);
+        for d in 0..4 {
+            abs_res.clear();
+            abs_res.extend(rows.iter().map(|r| resid(r, d).abs()));
+            self.sigma[d] = (1.4826 * median(&mut abs_res)).max(MIN_SIGMA);
+        }
+        // Lag-1 autocorrelation of the normalised residuals of consecutive rows: rows closer
+        // than the model-error correlation time are not independent, and the variance of a
+        // mean of AR(1) data is (1 + rho) / (1 - rho) times the independent one.
+        let mut inflation = [1.0; 4];
+        for (d, infl) in inflation.iter_mut().enumerate() {
+            let (mut num, mut den) = (0.0, 0.0);
+            let mut prev: Option<(f64, f64)> = None;
+            for r in rows {
+                let e = (resid(r, d) / self.sigma[d]).clamp(-k, k);
+                den += e * e;
+                if let Some((tp, ep)) = prev
+                    && r.t_s - tp <= 1.5 * self.config.row_period_s
+                {
+                    num += e * ep;
+                }
+                prev = Some((r.t_s, e));
+            }
+            let rho = if den > 0.0 {
+                (num / den).clamp(0.0, 0.95)
+            } else {
+                0.0
+            };
+            *infl = (1.0 + rho) / (1.0 - rho);
+        }
+        // Errors in variables: the acceleration a_d of DOF d is a regressor (column d) and,
+        // times the known inertia m_d, part of the left-hand side, with the same noise n_d.
+        // Least squares would shrink the added mass by about (m_d + A_d) var(n) / var(a);
+        // the expected noise terms are removed from the normal equations instead.
+        let m_known = self.physics.known_inertia_diag();
+        let mut eiv_d = [0.0; N_PARAMS];
+        let mut eiv_c = [0.0; N_PARAMS];
+        let a = self.qr.matrix(4 * n_fit);
+        let mut i = 0;
+        for r in rows {
+            for d in 0..4 {
+                let e = resid(r, d) / self.sigma[d];
+                let w = huber_weight(e, k) / (self.sigma[d] * inflation[d].sqrt());
+                if w < TINY_WEIGHT {
+                    continue;
+                }
+                let mut b = r.y[d];
+                for j in 0..N_PARAMS {
+                    b -= r.phi[d][j] * self.nominal[j];
+                    a[(i, j)] = r.phi[d][j] * self.scale[j] * w;
+                }
+                a[(i, N_PARAMS)] = b * w;
+                let nv = w * w * r.acc_var[d];
+                eiv_d[d] += self.scale[d] * self.scale[d] * nv;
+                eiv_c[d] += self.scale[d] * (m_known[d] + self.nominal[d]) * nv;
+                i += 1;
+            }
+        }
+        for r in i..a.nrows() {
+            for j in 0..=N_PARAMS {
+                a[(r, j)] = 0.0;
+            }
+        }
+        let factor = self.qr.factor();
+        // Hold an added mass whose acceleration is more than half noise.
+        factor.corrected(&eiv_d, &eiv_c, 0.5)
+    }
+
+    /// Huber cost of the held-out rows (after the first `n_fit` of the scratch buffer)
+    /// with coefficients `theta`, in residual sigmas.
+    fn holdout_cost(&self, n_fit: usize, theta: &[f64; N_PARAMS]) -> f64 {
+        let k = self.config.huber_k;
+        self.scratch[n_fit..]
+            .iter()
+            .map(|r| {
+                (0..4)
+                    .map(|d| {
+                        let e = r.y[d] - (0..N_PARAMS).map(|j| r.phi[d][j] * theta[j]).sum::<f64>();
+                        huber_loss(e / self.sigma[d], k)
+                    })
+                    .sum::<f64>()
+            })
+            .sum()
+    }
+
+    /// Every coefficient: latest estimate, standard deviation, verdict, value in force and
+    /// nominal, in [`PARAM_NAMES`] order.
+    pub fn coefficients(&self) -> [CoefficientEstimate; N_PARAMS] {
+        std::array::from_fn(|j| CoefficientEstimate {
+            name: PARAM_NAMES[j],
+            unit: PARAM_UNITS[j],
+            value: self.fit.theta[j],
+            std_dev: self.fit.std_dev[j],
+            status: self.fit.status[j],
+            in_force: self.in_force[j],
+            nominal: self.nominal[j],
+            excitation_ratio: self.fit.excitation[j],
+        })
+    }
+
+    /// The coefficients in force (what the last adoption handed over, nominal before).
+    pub fn hydrodynamics_in_force(&self) -> HydroCoefficients {
+        hydro_with(&self.base_hydro, &self.in_force)
+    }
+
+    /// The latest estimate as hydrodynamic coefficients (held ones at their held value),
+    /// whether or not it was adopted: what the offline command writes.
+    pub fn hydrodynamics_estimate(&self) -> HydroCoefficients {
+        hydro_with(&self.base_hydro, &self.fit.theta)
+    }
+
+    /// Singular values of the latest refit's data factor in prior units (columns scaled
+    /// by the prior sigmas, rows by the residual sigmas), descending: 1 means the data
+    /// knows that direction as well as the prior.
+    pub fn singular_values(&self) -> &[f64] {
+        &self.fit.singular_values
+    }
+
+    /// The gyro z bias currently removed from the yaw rate, rad/s.
+    pub fn gyro_bias_radps(&self) -> f64 {
+        self.gyro_bias.estimate_radps()
+    }
+
+    /// Residual sigma per DOF (X, Y, Z in N, N in N m) of the latest refit.
+    pub fn residual_sigma(&self) -> [f64; 4] {
+        self.sigma
+    }
+
+    /// The window's regression samples with their stamps (ns), oldest first, the gyro bias
+    /// removed as at the next refit: for diagnostics and for comparing acceleration sources.
+    pub fn window_samples(&self) -> impl Iterator<Item = (u64, Sample)> + '_ {
+        let bias = self.gyro_bias.estimate_radps();
+        let t0 = self.t0_ns.unwrap_or(0) as f64;
+        self.rows.iter().map(move |row| {
+            let mut s = row.sample;
+            if row.r_from_gyro {
+                s.nu[3] -= bias;
+            }
+            ((t0 + row.t_s * 1e9).round().max(0.0) as u64, s)
+        })
+    }
+
+    /// A vehicle-description fragment with the latest estimate: a `[hydrodynamics]` table
+    /// that parses as [`HydroCoefficients`] (the description's off-diagonal added mass and
+    /// roll/pitch entries kept), preceded by comments giving every coefficient's value,
+    /// standard deviation and verdict, and the heave bias (which has no place in the
+    /// table). `source` names where the data came from.
+    pub fn description_fragment(&self, source: &str) -> String {
+        #[derive(Serialize)]
+        struct Fragment {
+            hydrodynamics: HydroCoefficients,
+        }
+        let mut out = format!(
+            "# Hydrodynamic coefficients identified by shoal from {source} ({} rows).\n",
+            self.last_fit_rows
+        );
+        for line in [
+            "# Paste the [hydrodynamics] table into the vehicle description.",
+            "# Verdicts: identified = from the data; not-excited = the data does not pin it",
+            "# down, held at the prior; constrained = the fit hit its sign bound.",
+            "#",
+        ] {
+            out.push_str(line);
+            out.push('\n');
+        }
+        out.push_str(&format!(
+            "# {:<7} {:>14} {:>12}  {:<14} {:<12}\n",
+            "name", "value", "std_dev", "unit", "verdict"
+        ));
+        for c in self.coefficients() {
+            out.push_str(&format!(
+                "# {:<7} {:>14.4} {:>12.4}  {:<14} {}\n",
+                c.name,
+                c.value,
+                c.std_dev,
+                c.unit,
+                status_name(c.status)
+            ));
+        }
+        out.push_str(&format!(
+            "#\n# Z_0 is the constant heave force W - B, N (the description's rigid body gives {:.1}).\n",
+            self.nominal[IX_HEAVE_BIAS]
+        ));
+        out.push_str(
+            "# It is not part of [hydrodynamics]: if it differs, correct rigid_body.mass_kg or\n",
+        );
+        out.push_str("# volume_m3 (ballast).\n\n");
+        let frag = Fragment {
+            hydrodynamics: self.hydrodynamics_estimate(),
+        };
+        // Serialising plain arrays of finite numbers cannot fail.
+        out.push_str(&toml::to_string(&frag).unwrap_or_default());
+        out
+    }
+
+    /// Rows in the window (fit and held-out).
+    pub fn window_rows(&self) -> usize {
+        self.rows.len()
+    }
+
+    /// Counters.
+    pub fn stats(&self) -> IdentStats {
+        self.stats
+    }
+
+    /// The `shoal_msgs/Coefficients` message of the latest refit: values, standard
+    /// deviations and verdicts per coefficient ([`PARAM_NAMES`] order), the number of fitted
+    /// rows, and whether that refit adopted a new set. The sequence number is the refit count.
+    pub fn report(&self, stamp_ns: u64) -> Coefficients {
+        let c = self.coefficients();
+        Coefficients {
+            header: MsgHeader::new(stamp_ns, self.stats.refits as u32),
+            names: c.iter().map(|e| e.name.to_string()).collect(),
+            values: c.iter().map(|e| e.value).collect(),
+            std_devs: c.iter().map(|e| e.std_dev).collect(),
+            status: c.iter().map(|e| e.status.to_wire()).collect(),
+            window_rows: u32::try_from(self.last_fit_rows).unwrap_or(u32::MAX),
+            adopted: self.last_adopted,
+        }
+    }
+}

@@ -1,0 +1,216 @@
+//! The 4-DOF Fossen model written as a regression linear in the hydrodynamic coefficients.
+//!
+//! With the rigid body known, the model of [`DynamicModel`](crate::DynamicModel) reads, per
+//! sample (velocity `nu = (u, v, w, r)`, acceleration `a = nu_dot`, thrust
+//! `tau4 = (X, Y, Z, N)`):
+//!
+//! ```text
+//! tau4 - M_RB4 a - c(M_RB, nu) - A_off4 a - c(A_off, nu) - g4_xyn = Phi(nu, a) theta
+//! ```
+//!
+//! where the left-hand side is known, `A_off` is the prior added mass with the four
+//! identified diagonal entries zeroed (held), and the rows of `Phi theta` are
+//!
+//! ```text
+//! X:  X_udot u_dot - Y_vdot r v                   - X_u u - X_uu |u| u
+//! Y:  Y_vdot v_dot + X_udot r u                   - Y_v v - Y_vv |v| v
+//! Z:  Z_wdot w_dot                                - Z_w w - Z_ww |w| w - Z_0
+//! N:  N_rdot r_dot + (Y_vdot - X_udot) u v        - N_r r - N_rr |r| r
+//! ```
+//!
+//! Values follow the vehicle description's conventions: added mass positive (the diagonal of
+//! `M_A`), damping negative, `Z_0` the constant heave force `W - B` (plus any ballast error)
+//! on the right-hand side of the model. See `docs/identification.md` for the derivation.
+
+// Index loops over parallel per-coefficient / per-DOF arrays read better than zips.
+#![allow(clippy::needless_range_loop)]
+
+use nalgebra::{Matrix3x4, Matrix4, Matrix6, UnitQuaternion, Vector4};
+use shoal_protocol::{HydroCoefficients, VehicleDescription};
+
+/// Number of identified coefficients.
+pub const N_PARAMS: usize = 13;
+
+/// Coefficient names, in parameter order (as published in `Coefficients.names`).
+pub const PARAM_NAMES: [&str; N_PARAMS] = [
+    "X_udot", "Y_vdot", "Z_wdot", "N_rdot", "X_u", "Y_v", "Z_w", "N_r", "X_uu", "Y_vv", "Z_ww",
+    "N_rr", "Z_0",
+];
+
+/// SI units of each coefficient, for tables.
+pub const PARAM_UNITS: [&str; N_PARAMS] = [
+    "kg",
+    "kg",
+    "kg",
+    "kg m^2",
+    "N s/m",
+    "N s/m",
+    "N s/m",
+    "N m s/rad",
+    "N s^2/m^2",
+    "N s^2/m^2",
+    "N s^2/m^2",
+    "N m s^2/rad^2",
+    "N",
+];
+
+/// Index of the heave bias `Z_0` (not part of [`HydroCoefficients`]).
+pub const IX_HEAVE_BIAS: usize = 12;
+
+/// The 6-DOF index of each of the four retained DOF (u, v, w, r).
+pub(crate) const DOF4: [usize; 4] = [0, 1, 2, 5];
+
+/// Physical sign constraint of a coefficient.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Bound {
+    /// Added mass: `>= 0`.
+    NonNegative,
+    /// Damping: `<= 0` (opposes motion).
+    NonPositive,
+    /// Heave bias: any sign.
+    Free,
+}
+
+pub(crate) fn bound(j: usize) -> Bound {
+    match j {
+        0..=3 => Bound::NonNegative,
+        4..=11 => Bound::NonPositive,
+        _ => Bound::Free,
+    }
+}
+
+/// Coefficient vector of a description: diagonal added mass, damping on (u, v, w, r), and
+/// `Z_0 = W - B` from the rigid body.
+pub(crate) fn params_of(desc: &VehicleDescription) -> [f64; N_PARAMS] {
+    let h = &desc.hydrodynamics;
+    let a = h.added_mass_matrix();
+    let g = desc.restoring_force(&UnitQuaternion::identity());
+    let mut p = [0.0; N_PARAMS];
+    for (k, &i) in DOF4.iter().enumerate() {
+        p[k] = a[(i, i)];
+        p[4 + k] = h.linear_damping[i];
+        p[8 + k] = h.quadratic_damping[i];
+    }
+    p[IX_HEAVE_BIAS] = -g[2];
+    p
+}
+
+/// `base` with the identified entries replaced by `params` (the heave bias is not part of
+/// the hydrodynamic coefficients and is left out). The added-mass matrix is written
+/// symmetrically, so `added_mass_matrix()` returns the identified diagonal exactly.
+pub(crate) fn hydro_with(base: &HydroCoefficients, params: &[f64; N_PARAMS]) -> HydroCoefficients {
+    let mut h = base.clone();
+    for (k, &i) in DOF4.iter().enumerate() {
+        h.added_mass[i][i] = params[k];
+        h.linear_damping[i] = params[4 + k];
+        h.quadratic_damping[i] = params[8 + k];
+    }
+    h
+}
+
+/// One regression sample: water-relative velocity (still water assumed), acceleration and
+/// generalized thrust on (u, v, w, r).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Sample {
+    /// (u, v, w) m/s, r rad/s.
+    pub nu: [f64; 4],
+    /// (u_dot, v_dot, w_dot) m/s^2, r_dot rad/s^2.
+    pub acc: [f64; 4],
+    /// (X, Y, Z) N, N N m.
+    pub tau: [f64; 4],
+}
+
+/// The known part of the model (rigid body, held off-diagonal added mass, level restoring).
+#[derive(Debug, Clone)]
+pub(crate) struct Physics {
+    m_rb4: Matrix4<f64>,
+    p_rb: Matrix3x4<f64>,
+    a_off4: Matrix4<f64>,
+    p_a_off: Matrix3x4<f64>,
+    /// Level restoring on (u, v, N); heave's is the identified `Z_0`.
+    restoring_xyn: [f64; 3],
+}
+
+fn block3x4(m: &Matrix6<f64>) -> Matrix3x4<f64> {
+    Matrix3x4::from_fn(|i, j| m[(i, DOF4[j])])
+}
+
+fn block4(m: &Matrix6<f64>) -> Matrix4<f64> {
+    Matrix4::from_fn(|i, j| m[(DOF4[i], DOF4[j])])
+}
+
+/// Coriolis rows `c(M, nu)` (left-hand side) of the momentum form, as in the dynamic model.
+fn coriolis(p: &Matrix3x4<f64>, nu: &Vector4<f64>) -> Vector4<f64> {
+    let b = p * nu;
+    let (u, v, r) = (nu[0], nu[1], nu[3]);
+    Vector4::new(-r * b.y, r * b.x, 0.0, u * b.y - v * b.x)
+}
+
+impl Physics {
+    pub(crate) fn new(desc: &VehicleDescription) -> Self {
+        let m_rb = desc.mass_matrix_rigid_body();
+        let mut a_off = desc.hydrodynamics.added_mass_matrix();
+        for i in DOF4 {
+            a_off[(i, i)] = 0.0;
+        }
+        let g = desc.restoring_force(&UnitQuaternion::identity());
+        Self {
+            m_rb4: block4(&m_rb),
+            p_rb: block3x4(&m_rb),
+            a_off4: block4(&a_off),
+            p_a_off: block3x4(&a_off),
+            restoring_xyn: [-g[0], -g[1], -g[5]],
+        }
+    }
+
+    /// The inertia that multiplies each DOF's own acceleration on the known side
+    /// (`M_RB4 + A_off4` diagonal): the errors-in-variables correction needs it.
+    pub(crate) fn known_inertia_diag(&self) -> [f64; 4] {
+        std::array::from_fn(|d| self.m_rb4[(d, d)] + self.a_off4[(d, d)])
+    }
+
+    /// Left-hand side `y` (4) and regressor rows `phi` (4 x 13) of one sample.
+    pub(crate) fn regress(&self, s: &Sample) -> ([f64; 4], [[f64; N_PARAMS]; 4]) {
+        let nu = Vector4::from(s.nu);
+        let a = Vector4::from(s.acc);
+        let known = self.m_rb4 * a
+            + coriolis(&self.p_rb, &nu)
+            + self.a_off4 * a
+            + coriolis(&self.p_a_off, &nu);
+        let rest = [
+            self.restoring_xyn[0],
+            self.restoring_xyn[1],
+            0.0,
+            self.restoring_xyn[2],
+        ];
+        let mut y = [0.0; 4];
+        for d in 0..4 {
+            y[d] = s.tau[d] - known[d] + rest[d];
+        }
+        let [u, v, w, r] = s.nu;
+        let [du, dv, dw, dr] = s.acc;
+        let mut phi = [[0.0; N_PARAMS]; 4];
+        // Surge.
+        phi[0][0] = du;
+        phi[0][1] = -r * v;
+        phi[0][4] = -u;
+        phi[0][8] = -u.abs() * u;
+        // Sway.
+        phi[1][0] = r * u;
+        phi[1][1] = dv;
+        phi[1][5] = -v;
+        phi[1][9] = -v.abs() * v;
+        // Heave.
+        phi[2][2] = dw;
+        phi[2][6] = -w;
+        phi[2][10] = -w.abs() * w;
+        phi[2][IX_HEAVE_BIAS] = -1.0;
+        // Yaw (Munk moment couples the surge and sway added masses).
+        phi[3][0] = -u * v;
+        phi[3][1] = u * v;
+        phi[3][3] = dr;
+        phi[3][7] = -r;
+        phi[3][11] = -r.abs() * r;
+        (y, phi)
+    }
+}

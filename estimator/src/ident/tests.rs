@@ -1,0 +1,235 @@
+//! Synthetic data with known coefficients: the accelerations come from the estimator's own
+//! `DynamicModel` (not from the regressor), so these tests also check the regression
+//! against the model the coefficients are handed to.
+
+use nalgebra::{SVector, Vector6};
+use shoal_protocol::{CoefficientStatus, VehicleDescription};
+
+use super::*;
+use crate::{DynamicConfig, DynamicModel, IX_R, IX_U, IX_V, IX_W, Inputs, ProcessModel};
+
+/// xorshift64*: deterministic numbers in [-1, 1] without a rand dependency.
+struct Rng(u64);
+impl Rng {
+    fn next(&mut self) -> f64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        let x = self.0.wrapping_mul(0x2545_f491_4f6c_dd1d);
+        (x >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+    }
+}
+
+fn truth() -> VehicleDescription {
+    VehicleDescription::builtin_or_file("rexrov").unwrap()
+}
+
+/// The truth with its identified diagonal entries scaled: same off-diagonals, so the held
+/// part of the model is exact.
+fn perturbed(desc: &VehicleDescription, factor: f64) -> VehicleDescription {
+    let mut d = desc.clone();
+    let h = &mut d.hydrodynamics;
+    for (k, i) in [0usize, 1, 2, 5].into_iter().enumerate() {
+        let f = if k % 2 == 0 { factor } else { 2.0 - factor };
+        h.added_mass[i][i] *= f;
+        h.linear_damping[i] *= 2.0 - f;
+        h.quadratic_damping[i] *= f;
+    }
+    d
+}
+
+/// Exact samples: random velocity and thrust, acceleration from `DynamicModel`.
+fn exact_sample(model: &DynamicModel, rng: &mut Rng, excite: bool) -> Sample {
+    let (nu, tau) = if excite {
+        (
+            [
+                0.3 + 0.7 * rng.next(),
+                0.4 * rng.next(),
+                0.25 * rng.next(),
+                0.25 * rng.next(),
+            ],
+            [
+                800.0 * rng.next(),
+                800.0 * rng.next(),
+                600.0 * rng.next(),
+                300.0 * rng.next(),
+            ],
+        )
+    } else {
+        ([0.0; 4], [0.0; 4])
+    };
+    let mut x = SVector::<f64, { DynamicModel::N }>::zeros();
+    x[IX_U] = nu[0];
+    x[IX_V] = nu[1];
+    x[IX_W] = nu[2];
+    x[IX_R] = nu[3];
+    let inputs = Inputs {
+        tau_body: Vector6::new(tau[0], tau[1], tau[2], 0.0, 0.0, tau[3]),
+        thrust_valid: true,
+        ..Inputs::default()
+    };
+    let (f, _) = model.derivative(&x, &inputs);
+    Sample {
+        nu,
+        acc: [f[IX_U], f[IX_V], f[IX_W], f[IX_R]],
+        tau,
+    }
+}
+
+fn feed(ident: &mut Identifier, model: &DynamicModel, seconds: u64, excite: bool) -> IdentUpdate {
+    let mut rng = Rng(0x9e37_79b9_7f4a_7c15);
+    let mut last = None;
+    for k in 0..seconds * 2 {
+        let stamp_ns = k * 500_000_000;
+        ident.observe_sample(stamp_ns, &exact_sample(model, &mut rng, excite));
+        if let Some(u) = ident.refit_if_due(stamp_ns) {
+            last = Some(u);
+        }
+    }
+    last.unwrap()
+}
+
+#[test]
+fn noise_free_data_recovers_the_true_coefficients_exactly() {
+    let truth = truth();
+    let model = DynamicModel::new(&truth, &DynamicConfig::default()).unwrap();
+    let prior = perturbed(&truth, 1.3);
+    let mut ident = Identifier::new(&prior, IdentConfig::default()).unwrap();
+    feed(&mut ident, &model, 200, true);
+    let want = regressor::params_of(&truth);
+    for (c, w) in ident.coefficients().iter().zip(want) {
+        assert_eq!(c.status, CoefficientStatus::Identified, "{}", c.name);
+        assert!(
+            (c.value - w).abs() <= 1e-7 * w.abs().max(1.0),
+            "{}: {} vs {}",
+            c.name,
+            c.value,
+            w
+        );
+    }
+    // Adopted step by step (rate limit), reaching the truth in force too.
+    assert!(ident.stats().adoptions >= 1);
+    let h = ident.hydrodynamics_in_force();
+    assert!(
+        (h.added_mass[0][0] - 779.79).abs() < 1e-4,
+        "{}",
+        h.added_mass[0][0]
+    );
+    assert!((h.quadratic_damping[5] - -523.27).abs() < 1e-4);
+    // Untouched entries stay those of the prior.
+    assert_eq!(h.added_mass[0][2], prior.hydrodynamics.added_mass[0][2]);
+    assert_eq!(h.linear_damping[3], prior.hydrodynamics.linear_damping[3]);
+}
+
+#[test]
+fn without_excitation_everything_but_the_heave_bias_is_held() {
+    let truth = truth();
+    let model = DynamicModel::new(&truth, &DynamicConfig::default()).unwrap();
+    let prior = perturbed(&truth, 1.3);
+    let mut ident = Identifier::new(&prior, IdentConfig::default()).unwrap();
+    // Zero velocity and thrust: the vehicle rises under its net buoyancy (w_dot != 0 but
+    // w = 0), which excites only the heave added mass and the heave bias.
+    let u = feed(&mut ident, &model, 100, false);
+    for (j, c) in ident.coefficients().iter().enumerate() {
+        if j == IX_HEAVE_BIAS || j == 2 {
+            continue;
+        }
+        assert_eq!(c.status, CoefficientStatus::NotExcited, "{}", c.name);
+        assert_eq!(c.value, c.nominal, "{} drifted", c.name);
+        assert_eq!(c.in_force, c.nominal, "{} drifted in force", c.name);
+    }
+    assert_eq!(
+        u.hydrodynamics.linear_damping,
+        prior.hydrodynamics.linear_damping
+    );
+}
+
+#[test]
+fn an_unphysical_truth_is_clamped_to_the_sign_bound() {
+    let mut truth = truth();
+    // Negative "damping" on surge (energy input): the fit must not cross zero.
+    truth.hydrodynamics.linear_damping[0] = 15.0;
+    let model = DynamicModel::new(&truth, &DynamicConfig::default()).unwrap();
+    let mut ident =
+        Identifier::new(&perturbed(&self::truth(), 1.0), IdentConfig::default()).unwrap();
+    feed(&mut ident, &model, 120, true);
+    let c = ident.coefficients();
+    assert_eq!(c[4].status, CoefficientStatus::Constrained, "{:?}", c[4]);
+    assert_eq!(c[4].value, 0.0);
+    assert!(
+        c.iter()
+            .all(|c| c.value.is_finite() && c.std_dev.is_finite())
+    );
+}
+
+#[test]
+fn gross_outliers_are_down_weighted() {
+    let truth = truth();
+    let model = DynamicModel::new(&truth, &DynamicConfig::default()).unwrap();
+    let mut ident = Identifier::new(&perturbed(&truth, 1.3), IdentConfig::default()).unwrap();
+    let mut rng = Rng(7);
+    // Small Gaussian-like noise everywhere and 3 % of rows with 2000 N thrust errors.
+    for k in 0..400u64 {
+        let mut s = exact_sample(&model, &mut rng, true);
+        for t in &mut s.tau {
+            *t += 5.0 * rng.next();
+        }
+        if k % 33 == 0 {
+            s.tau[0] += 2000.0;
+            s.tau[3] -= 800.0;
+        }
+        ident.observe_sample(k * 500_000_000, &s);
+        ident.refit_if_due(k * 500_000_000);
+    }
+    let want = regressor::params_of(&truth);
+    for (c, w) in ident.coefficients().iter().zip(want) {
+        // Within four standard deviations, and the standard deviations small: the outliers
+        // (4 % of the force rows, 2000 N) neither bias the fit nor blow up its spread.
+        let err = c.value - w;
+        println!(
+            "{:<7} {:>10.2} {:>10.2} {:>8.2} {:?}",
+            c.name, c.value, w, c.std_dev, c.status
+        );
+        assert!(
+            err.abs() < 4.0 * c.std_dev,
+            "{}: {} vs {} (sd {})",
+            c.name,
+            c.value,
+            w,
+            c.std_dev
+        );
+        assert!(c.std_dev < 0.1 * w.abs(), "{}: sd {}", c.name, c.std_dev);
+    }
+}
+
+#[test]
+fn config_defaults_and_unknown_fields() {
+    let c: IdentConfig = toml::from_str("").unwrap();
+    assert_eq!(c, IdentConfig::default());
+    let c: IdentConfig = toml::from_str("window_s = 60\nacceleration_source = \"imu\"").unwrap();
+    assert_eq!(c.window_s, 60.0);
+    assert_eq!(c.acceleration_source, AccelerationSource::Imu);
+    assert!(toml::from_str::<IdentConfig>("window = 60").is_err());
+    let bad = IdentConfig {
+        window_s: -1.0,
+        ..IdentConfig::default()
+    };
+    assert!(matches!(
+        Identifier::new(&truth(), bad),
+        Err(IdentError::InvalidConfig {
+            field: "window_s",
+            ..
+        })
+    ));
+}
+
+#[test]
+fn report_is_a_valid_coefficients_message() {
+    let truth = truth();
+    let ident = Identifier::new(&truth, IdentConfig::default()).unwrap();
+    let msg = ident.report(5);
+    assert_eq!(msg.names.len(), N_PARAMS);
+    assert_eq!(msg.values.len(), N_PARAMS);
+    shoal_protocol::encode(&msg).unwrap();
+    assert!(!msg.adopted);
+}

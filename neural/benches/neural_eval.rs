@@ -1,0 +1,52 @@
+//! EKF hot path of the neural model: one network evaluation plus its exact input Jacobian
+//! (the target: under 2 us for the default size, per-DOF 4 x [8, 32, 32, 1]), for both
+//! architectures, and the full `ProcessModel::derivative` (pose rows + network) that the
+//! filter calls per sub-step.
+
+// `criterion_group!` defines an undocumented public function.
+#![allow(missing_docs)]
+
+use std::hint::black_box;
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use nalgebra::{SVector, Vector6};
+use shoal_estimator::{Inputs, ProcessModel};
+use shoal_neural::{Architecture, Network, NetworkSpec, NeuralConfig, NeuralModel, Normalisation};
+
+fn network(arch: Architecture) -> Network {
+    let spec = NetworkSpec {
+        architecture: arch,
+        ..NetworkSpec::default()
+    };
+    let mut norm = Normalisation::identity(8);
+    norm.input_std[4..].iter_mut().for_each(|s| *s = 500.0);
+    Network::new(spec, norm, 1).expect("valid spec")
+}
+
+fn bench(c: &mut Criterion) {
+    let input = [0.8, 0.1, 0.05, 0.02, 600.0, 100.0, -50.0, 80.0];
+    for arch in Architecture::ALL {
+        let net = network(arch);
+        let mut jac = [0.0; 32];
+        c.bench_function(&format!("{arch} 2x32 predict"), |b| {
+            b.iter(|| black_box(net.predict(black_box(&input))))
+        });
+        c.bench_function(&format!("{arch} 2x32 predict+jacobian"), |b| {
+            b.iter(|| black_box(net.predict_with_jacobian(black_box(&input), &mut jac)))
+        });
+        let model = NeuralModel::new(net.clone(), &NeuralConfig::default()).expect("thrust model");
+        let x =
+            SVector::<f64, 8>::from_column_slice(&[3.0, -2.0, 20.0, 0.7, 0.8, -0.1, 0.05, 0.02]);
+        let inputs = Inputs {
+            tau_body: Vector6::new(600.0, 100.0, -50.0, 0.0, 0.0, 80.0),
+            thrust_valid: true,
+            ..Inputs::default()
+        };
+        c.bench_function(&format!("{arch} 2x32 ProcessModel::derivative"), |b| {
+            b.iter(|| black_box(model.derivative(black_box(&x), &inputs)))
+        });
+    }
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

@@ -1,0 +1,43 @@
+//! # shoal-service: the fleet estimator
+//!
+//! One process estimates a whole fleet live:
+//!
+//! - **Ingest**: one Zenoh subscriber on `shoal/<fleet>/vehicles/*/telemetry/*`. The callback
+//!   only parses the key, asks the [`OwnershipPolicy`] whether this instance owns the vehicle,
+//!   and queues the raw payload on the vehicle's **shard** (a worker thread chosen by a stable
+//!   hash of the vehicle id). Queues are bounded; a full queue either blocks (back-pressure,
+//!   the default: nothing is lost) or drops and counts ([`OverflowPolicy`]).
+//! - **Workers** own their vehicles outright (no lock shared between workers): they decode
+//!   (rejections counted by [`shoal_protocol::RejectReason`]), log the original bytes, and run
+//!   the vehicle's [`VehiclePipeline`]: every configured model's EKF fed the same messages,
+//!   estimates published on `.../estimate/<model>` at a fixed rate of the measurement clock.
+//!   A vehicle's pipeline is created on its first message, its description chosen by
+//!   [`VehicleSettings`], and forgotten after an idle timeout.
+//! - **Logging**: the [`Logger`] thread writes MCAP (one channel per key, ros2msg schemas,
+//!   zstd chunks), flushing at least every 2 s for crash safety, rotating by size or time.
+//! - **Statistics**: instance counters on `.../estimators/<instance>/stats`, per-vehicle
+//!   counters and latency on `.../vehicles/<v>/stats`; state queries on
+//!   `.../vehicles/<v>/state` are answered by the owning worker; a liveliness token
+//!   `.../estimators/<instance>/alive` announces the instance.
+//!
+//! [`VehiclePipeline`] has no networking: replay and the demo's summary drive the same code.
+//! Configuration is [`ServiceConfig`] (TOML, `deploy/estimator.toml`).
+
+mod config;
+mod logger;
+mod ownership;
+mod pipeline;
+mod service;
+mod stats;
+
+pub use config::{
+    ConfigError, DescriptionCache, EstimateSettings, LogSettings, OverflowPolicy, ServiceConfig,
+    VehiclePattern, VehicleSettings, ZenohSettings, glob_match,
+};
+pub use logger::{LogCounters, LogItem, LogReport, LogSender, Logger, LoggerError};
+pub use ownership::{OwnAll, OwnMatching, OwnershipPolicy};
+pub use pipeline::{
+    ModelKind, PipelineConfig, PipelineCounters, PipelineError, PipelineOutput, VehiclePipeline,
+};
+pub use service::{EstimatorService, ServiceError, ServiceReport, wall_clock_ns};
+pub use stats::{LatencyHistogram, StatsSnapshot};

@@ -1,0 +1,452 @@
+//! The MCAP logger: one thread owns the file, producers (Zenoh callbacks, workers) hand it
+//! encoded messages through a bounded queue.
+//!
+//! - Layout: [`shoal_protocol::McapLog`] (one channel per key, `ros2msg` schemas, zstd
+//!   chunks); a `shoal.config` metadata record at the start of every file.
+//! - Crash safety: the open chunk is closed and written at least every
+//!   `flush_interval_s` (<= 2 s), so after `kill -9` the file reads up to the last flush
+//!   ([`shoal_protocol::read_log`] reads such files and says they were cut short).
+//! - Rotation: by size (MiB of message payload) or by time; files are `fleet.mcap`,
+//!   `fleet.1.mcap`, `fleet.2.mcap`, ...
+//! - A full queue makes producers wait (nothing is lost); the waits are counted.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError, sync_channel};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use shoal_protocol::{LogError, LogOptions, McapLog};
+
+use crate::config::LogSettings;
+
+/// Why logging failed.
+#[derive(Debug, thiserror::Error)]
+pub enum LoggerError {
+    /// The log directory could not be created.
+    #[error("cannot create log directory {path}: {source}")]
+    Dir {
+        /// The directory.
+        path: PathBuf,
+        /// The operating-system error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// Writing a file failed.
+    #[error("MCAP log {path}: {source}")]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        #[source]
+        source: LogError,
+    },
+    /// The logger thread panicked.
+    #[error("the logger thread panicked")]
+    Panicked,
+}
+
+/// One message to log.
+#[derive(Debug, Clone)]
+pub struct LogItem {
+    /// The Zenoh key, used as topic.
+    pub topic: Arc<str>,
+    /// Message type (`shoal_msgs/Imu`).
+    pub msg_path: &'static str,
+    /// Receive time.
+    pub log_time_ns: u64,
+    /// Measurement stamp.
+    pub publish_time_ns: u64,
+    /// CDR payload exactly as on the wire.
+    pub payload: Vec<u8>,
+}
+
+/// Counters shared between the logger and its producers.
+#[derive(Debug, Default)]
+pub struct LogCounters {
+    /// Messages written.
+    pub written: AtomicU64,
+    /// Times a producer found the queue full and waited.
+    pub queue_full_waits: AtomicU64,
+    /// Messages that could not be written (after a write error).
+    pub lost: AtomicU64,
+    /// Chunk flushes.
+    pub flushes: AtomicU64,
+}
+
+/// A handle producers log through; cheap to clone.
+#[derive(Debug, Clone)]
+pub struct LogSender {
+    tx: SyncSender<LogItem>,
+    counters: Arc<LogCounters>,
+}
+
+impl LogSender {
+    /// Queues `item`, waiting for room if the queue is full. Returns false only when the
+    /// logger has stopped.
+    pub fn send(&self, item: LogItem) -> bool {
+        match self.tx.try_send(item) {
+            Ok(()) => true,
+            Err(TrySendError::Full(item)) => {
+                self.counters
+                    .queue_full_waits
+                    .fetch_add(1, Ordering::Relaxed);
+                self.tx.send(item).is_ok()
+            }
+            Err(TrySendError::Disconnected(_)) => {
+                self.counters.lost.fetch_add(1, Ordering::Relaxed);
+                false
+            }
+        }
+    }
+
+    /// Messages waiting in the queue are not visible; this is the written count so far.
+    pub fn counters(&self) -> &LogCounters {
+        &self.counters
+    }
+}
+
+/// What a finished logger wrote.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LogReport {
+    /// Files in the order written.
+    pub files: Vec<PathBuf>,
+    /// Messages written.
+    pub messages: u64,
+}
+
+/// The logger thread and the producer handle.
+#[derive(Debug)]
+pub struct Logger {
+    sender: Option<LogSender>,
+    thread: Option<JoinHandle<Result<LogReport, LoggerError>>>,
+    first_file: PathBuf,
+}
+
+impl Logger {
+    /// Creates the directory and first file and starts the thread. `metadata` records
+    /// (name -> key/value map) are written at the start of every file.
+    pub fn start(
+        settings: &LogSettings,
+        metadata: BTreeMap<String, BTreeMap<String, String>>,
+    ) -> Result<Self, LoggerError> {
+        std::fs::create_dir_all(&settings.dir).map_err(|source| LoggerError::Dir {
+            path: settings.dir.clone(),
+            source,
+        })?;
+        let mut writer = Writer {
+            settings: settings.clone(),
+            metadata,
+            segment: 0,
+            files: Vec::new(),
+            log: None,
+            bytes_in_file: 0,
+            opened: Instant::now(),
+            dirty: false,
+            messages: 0,
+        };
+        writer.open_next()?;
+        let first_file = writer.files[0].clone();
+        let (tx, rx) = sync_channel(settings.queue_capacity);
+        let counters = Arc::new(LogCounters::default());
+        let thread_counters = counters.clone();
+        let thread = std::thread::Builder::new()
+            .name("shoal-logger".into())
+            .spawn(move || writer.run(rx, &thread_counters))
+            .map_err(|source| LoggerError::Dir {
+                path: PathBuf::from("<logger thread>"),
+                source,
+            })?;
+        Ok(Self {
+            sender: Some(LogSender { tx, counters }),
+            thread: Some(thread),
+            first_file,
+        })
+    }
+
+    /// A producer handle.
+    pub fn sender(&self) -> LogSender {
+        self.sender.clone().expect("present until finish")
+    }
+
+    /// The first file's path.
+    pub fn first_file(&self) -> &Path {
+        &self.first_file
+    }
+
+    /// Stops accepting messages once every producer handle is dropped, writes what is
+    /// queued, and finishes the file (summary and footer).
+    pub fn finish(mut self) -> Result<LogReport, LoggerError> {
+        self.sender = None;
+        self.thread
+            .take()
+            .expect("present until finish")
+            .join()
+            .map_err(|_| LoggerError::Panicked)?
+    }
+}
+
+struct Writer {
+    settings: LogSettings,
+    metadata: BTreeMap<String, BTreeMap<String, String>>,
+    segment: u32,
+    files: Vec<PathBuf>,
+    log: Option<McapLog<BufWriter<File>>>,
+    bytes_in_file: u64,
+    opened: Instant,
+    dirty: bool,
+    messages: u64,
+}
+
+/// MCAP record overhead per message (opcode, length, channel, sequence, two times).
+const MESSAGE_RECORD_BYTES: u64 = 31;
+
+impl Writer {
+    fn path_of(&self, segment: u32) -> PathBuf {
+        let name = &self.settings.file_name;
+        let name = if segment == 0 {
+            name.clone()
+        } else {
+            let stem = name.strip_suffix(".mcap").unwrap_or(name);
+            format!("{stem}.{segment}.mcap")
+        };
+        self.settings.dir.join(name)
+    }
+
+    fn err(&self, source: LogError) -> LoggerError {
+        LoggerError::Write {
+            path: self.files.last().cloned().unwrap_or_default(),
+            source,
+        }
+    }
+
+    fn open_next(&mut self) -> Result<(), LoggerError> {
+        self.close()?;
+        let path = self.path_of(self.segment);
+        self.files.push(path.clone());
+        let options = LogOptions {
+            chunk_size_bytes: self.settings.chunk_size_kib * 1024,
+            zstd_level: self.settings.zstd_level,
+        };
+        let mut log = McapLog::create(&path, options).map_err(|e| self.err(e))?;
+        for (name, map) in &self.metadata {
+            log.write_metadata(name, map.clone())
+                .map_err(|e| self.err(e))?;
+        }
+        let mut segment = BTreeMap::new();
+        segment.insert("index".into(), self.segment.to_string());
+        if self.segment > 0 {
+            segment.insert(
+                "previous".into(),
+                self.path_of(self.segment - 1).display().to_string(),
+            );
+        }
+        log.write_metadata("shoal.segment", segment)
+            .map_err(|e| self.err(e))?;
+        // Make the header and metadata durable at once: an empty run is a readable file.
+        log.flush().map_err(|e| self.err(e))?;
+        self.log = Some(log);
+        self.segment += 1;
+        self.bytes_in_file = 0;
+        self.opened = Instant::now();
+        Ok(())
+    }
+
+    fn close(&mut self) -> Result<(), LoggerError> {
+        if let Some(log) = self.log.take() {
+            log.finish().map_err(|e| self.err(e))?;
+        }
+        Ok(())
+    }
+
+    fn write(&mut self, item: &LogItem) -> Result<(), LoggerError> {
+        let size_limit = self.settings.rotate_size_mib * 1024 * 1024;
+        let rotate_s = self.settings.rotate_interval_s;
+        if (size_limit > 0 && self.bytes_in_file >= size_limit)
+            || (rotate_s > 0.0 && self.opened.elapsed().as_secs_f64() >= rotate_s)
+        {
+            self.open_next()?;
+        }
+        let log = self.log.as_mut().expect("open while running");
+        let result = log.write_payload(
+            &item.topic,
+            item.msg_path,
+            item.log_time_ns,
+            item.publish_time_ns,
+            &item.payload,
+        );
+        result.map_err(|e| self.err(e))?;
+        self.bytes_in_file += item.payload.len() as u64 + MESSAGE_RECORD_BYTES;
+        self.dirty = true;
+        self.messages += 1;
+        Ok(())
+    }
+
+    fn flush(&mut self) -> Result<(), LoggerError> {
+        if self.dirty {
+            if let Some(log) = self.log.as_mut() {
+                let result = log.flush();
+                result.map_err(|e| self.err(e))?;
+            }
+            self.dirty = false;
+        }
+        Ok(())
+    }
+
+    fn run(
+        mut self,
+        rx: Receiver<LogItem>,
+        counters: &LogCounters,
+    ) -> Result<LogReport, LoggerError> {
+        let period = Duration::from_secs_f64(self.settings.flush_interval_s);
+        let mut next_flush = Instant::now() + period;
+        let mut failure: Option<LoggerError> = None;
+        loop {
+            let timeout = next_flush.saturating_duration_since(Instant::now());
+            let item = match rx.recv_timeout(timeout) {
+                Ok(item) => Some(item),
+                Err(RecvTimeoutError::Timeout) => None,
+                Err(RecvTimeoutError::Disconnected) => break,
+            };
+            if let Some(item) = item {
+                if failure.is_some() {
+                    counters.lost.fetch_add(1, Ordering::Relaxed);
+                } else if let Err(e) = self.write(&item) {
+                    // Reported once, at finish; everything after it is counted as lost.
+                    counters.lost.fetch_add(1, Ordering::Relaxed);
+                    failure = Some(e);
+                } else {
+                    counters.written.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+            if Instant::now() >= next_flush {
+                if failure.is_none() {
+                    match self.flush() {
+                        Ok(()) => {
+                            counters.flushes.fetch_add(1, Ordering::Relaxed);
+                        }
+                        Err(e) => failure = Some(e),
+                    }
+                }
+                next_flush = Instant::now() + period;
+            }
+        }
+        if let Some(e) = failure {
+            return Err(e);
+        }
+        self.close()?;
+        Ok(LogReport {
+            files: self.files,
+            messages: self.messages,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shoal_protocol::{Imu, MsgHeader, RunLog, encode};
+
+    fn temp_dir(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("shoal-logger-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        dir
+    }
+
+    fn imu_item(i: u64) -> LogItem {
+        let imu = Imu {
+            header: MsgHeader::new(i * 1000, i as u32),
+            ..Default::default()
+        };
+        LogItem {
+            topic: "shoal/f/vehicles/a/telemetry/imu".into(),
+            msg_path: "shoal_msgs/Imu",
+            log_time_ns: i * 1000 + 5,
+            publish_time_ns: i * 1000,
+            payload: encode(&imu).unwrap(),
+        }
+    }
+
+    #[test]
+    fn rotates_by_size_and_every_file_reads_back() {
+        let dir = temp_dir("rotate");
+        let settings = LogSettings {
+            dir: dir.clone(),
+            rotate_size_mib: 1,
+            chunk_size_kib: 64,
+            ..Default::default()
+        };
+        let logger = Logger::start(&settings, BTreeMap::new()).unwrap();
+        let tx = logger.sender();
+        let n = 20_000u64; // ~ 160 B each with record overhead: about 3 MiB
+        for i in 0..n {
+            assert!(tx.send(imu_item(i)));
+        }
+        drop(tx);
+        let report = logger.finish().unwrap();
+        assert_eq!(report.messages, n);
+        assert!(report.files.len() >= 3, "{:?}", report.files);
+        assert_eq!(report.files[1].file_name().unwrap(), "fleet.1.mcap");
+        let mut total = 0;
+        let mut next_seq = 0u32;
+        for f in &report.files {
+            let log = RunLog::read(f).unwrap();
+            assert_eq!(log.summary.truncated, None);
+            assert_eq!(log.summary.metadata["shoal.segment"].len() >= 1, true);
+            for r in &log.records {
+                assert_eq!(r.publish_time_ns, u64::from(next_seq) * 1000);
+                next_seq += 1;
+            }
+            total += log.records.len() as u64;
+        }
+        assert_eq!(total, n, "nothing lost across rotation");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn flushes_on_time_so_an_unfinished_file_is_readable() {
+        let dir = temp_dir("flush");
+        let settings = LogSettings {
+            dir: dir.clone(),
+            flush_interval_s: 0.1,
+            ..Default::default()
+        };
+        let metadata = BTreeMap::from([(
+            "shoal.config".to_string(),
+            BTreeMap::from([("k".to_string(), "v".to_string())]),
+        )]);
+        let logger = Logger::start(&settings, metadata).unwrap();
+        let tx = logger.sender();
+        for i in 0..500 {
+            tx.send(imu_item(i));
+        }
+        // Well past one flush period: the chunk is on disk although the file is unfinished.
+        let deadline = Instant::now() + Duration::from_secs(10);
+        let path = logger.first_file().to_path_buf();
+        loop {
+            let bytes = std::fs::read(&path).unwrap();
+            let summary = shoal_protocol::read_log_bytes(&bytes, |_| {}).unwrap();
+            if summary.records == 500 {
+                assert!(summary.truncated.is_some(), "no footer yet");
+                assert_eq!(summary.metadata["shoal.config"]["k"], "v");
+                break;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "not flushed: {}",
+                summary.records
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        drop(tx);
+        let report = logger.finish().unwrap();
+        let log = RunLog::read(&report.files[0]).unwrap();
+        assert_eq!(log.summary.truncated, None);
+        assert_eq!(log.records.len(), 500);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -1,0 +1,454 @@
+//! One vehicle's estimation pipeline, with no networking: the live service, replay and the
+//! demo drive the same [`VehiclePipeline`] message by message, so that a replay of a log
+//! reproduces the live estimates.
+
+use std::fmt;
+use std::str::FromStr;
+use std::sync::Arc;
+
+use nalgebra::SVector;
+use serde::{Deserialize, Serialize};
+use shoal_estimator::{
+    ConfigError, Counters, DynamicConfig, DynamicCurrentModel, DynamicModel, Ekf, EkfConfig,
+    IX_CURRENT_E, IX_CURRENT_N, IX_DOWN, IX_EAST, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW,
+    KinematicBiasModel, KinematicConfig, KinematicModel, ModelError, ProcessModel, UpdateOutcome,
+    generalized_thrust,
+};
+use shoal_protocol::{
+    Covariance6, Estimate, Header, Id, MsgHeader, Odometry, Point, Pose, PoseWithCovariance,
+    Quaternion, Telemetry, Time, Twist, TwistWithCovariance, Vector3, VehicleDescription,
+};
+
+/// A process model the service can run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ModelKind {
+    /// IMU-driven kinematic filter with accelerometer-bias states: the fair baseline.
+    Kinematic,
+    /// IMU-driven kinematic filter without bias states (the thesis' baseline).
+    KinematicNobias,
+    /// Fossen 4-DOF dynamic model driven by the reported rotor commands.
+    Dynamic,
+    /// The dynamic model with water-current states.
+    DynamicCurrent,
+}
+
+impl ModelKind {
+    /// Every model, in the order of the docs.
+    pub const ALL: [Self; 4] = [
+        Self::Kinematic,
+        Self::KinematicNobias,
+        Self::Dynamic,
+        Self::DynamicCurrent,
+    ];
+
+    /// The id used in keys (`estimate/<model>`) and logs.
+    pub const fn id(self) -> &'static str {
+        match self {
+            Self::Kinematic => "kinematic",
+            Self::KinematicNobias => "kinematic-nobias",
+            Self::Dynamic => "dynamic",
+            Self::DynamicCurrent => "dynamic-current",
+        }
+    }
+}
+
+impl fmt::Display for ModelKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.id())
+    }
+}
+
+impl FromStr for ModelKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Self::ALL.into_iter().find(|m| m.id() == s).ok_or_else(|| {
+            let names: Vec<_> = Self::ALL.iter().map(|m| m.id()).collect();
+            format!("unknown model {s:?} (known: {})", names.join(", "))
+        })
+    }
+}
+
+/// Why a pipeline could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum PipelineError {
+    /// The vehicle description does not suit a model.
+    #[error("model {model}: {source}")]
+    Model {
+        /// Which model.
+        model: ModelKind,
+        /// Why.
+        #[source]
+        source: ModelError,
+    },
+    /// The filter settings are invalid.
+    #[error("filter settings: {0}")]
+    Filter(#[from] ConfigError),
+}
+
+/// Settings of every pipeline of a service (or replay).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PipelineConfig {
+    /// Models run side by side.
+    pub models: Vec<ModelKind>,
+    /// Estimates per second per model, on the measurement clock.
+    pub rate_hz: f64,
+    /// EKF settings.
+    pub filter: EkfConfig,
+    /// Kinematic noise settings.
+    pub kinematic: KinematicConfig,
+    /// Dynamic noise settings.
+    pub dynamic: DynamicConfig,
+}
+
+impl Default for PipelineConfig {
+    fn default() -> Self {
+        Self {
+            models: vec![ModelKind::Kinematic, ModelKind::Dynamic],
+            rate_hz: 10.0,
+            filter: EkfConfig::default(),
+            kinematic: KinematicConfig::default(),
+            dynamic: DynamicConfig::default(),
+        }
+    }
+}
+
+/// What the pipeline asks its driver to publish.
+#[derive(Debug, Clone, PartialEq)]
+pub enum PipelineOutput {
+    /// A model's estimate, due on the publication grid.
+    Estimate {
+        /// Index into [`VehiclePipeline::models`].
+        model: usize,
+        /// The estimate.
+        estimate: Estimate,
+        /// Stamp of the measurement whose processing made it due (latency reference).
+        trigger_stamp_ns: u64,
+    },
+}
+
+/// One model's filter behind an object-safe interface, so that models with different
+/// state sizes sit side by side.
+trait VehicleFilter: Send {
+    fn apply(&mut self, msg: &Telemetry) -> UpdateOutcome;
+    fn is_initialised(&self) -> bool;
+    fn stamp_ns(&self) -> u64;
+    fn counters(&self) -> &Counters;
+    fn estimate(&self, vehicle: &str, model: &str, seq: u32, has_current: bool) -> Estimate;
+}
+
+impl<M: ProcessModel<N>, const N: usize> VehicleFilter for Ekf<M, N> {
+    fn apply(&mut self, msg: &Telemetry) -> UpdateOutcome {
+        self.apply_telemetry(msg)
+    }
+    fn is_initialised(&self) -> bool {
+        Ekf::is_initialised(self)
+    }
+    fn stamp_ns(&self) -> u64 {
+        Ekf::stamp_ns(self)
+    }
+    fn counters(&self) -> &Counters {
+        Ekf::counters(self)
+    }
+    fn estimate(&self, vehicle: &str, model: &str, seq: u32, has_current: bool) -> Estimate {
+        estimate_from(self, vehicle, model, seq, has_current)
+    }
+}
+
+/// Pose covariance order (x, y, z, roll, pitch, yaw) and twist order (u, v, w, p, q, r) as
+/// state indices; `None` = not estimated.
+const POSE_IX: [Option<usize>; 6] = [
+    Some(IX_NORTH),
+    Some(IX_EAST),
+    Some(IX_DOWN),
+    None,
+    None,
+    Some(IX_YAW),
+];
+const TWIST_IX: [Option<usize>; 6] = [Some(IX_U), Some(IX_V), Some(IX_W), None, None, Some(IX_R)];
+
+fn covariance6<const N: usize>(
+    p: &nalgebra::SMatrix<f64, N, N>,
+    ix: &[Option<usize>; 6],
+) -> Covariance6 {
+    let mut c = [0.0; 36];
+    for (row, ri) in ix.iter().enumerate() {
+        for (col, ci) in ix.iter().enumerate() {
+            c[row * 6 + col] = match (ri, ci) {
+                (Some(i), Some(j)) => p[(*i, *j)],
+                // The documented convention for states a filter does not estimate.
+                (None, None) if row == col => -1.0,
+                _ => 0.0,
+            };
+        }
+    }
+    Covariance6(c)
+}
+
+fn estimate_from<M: ProcessModel<N>, const N: usize>(
+    ekf: &Ekf<M, N>,
+    vehicle: &str,
+    model: &str,
+    seq: u32,
+    has_current: bool,
+) -> Estimate {
+    let x: &SVector<f64, N> = ekf.state();
+    let p = ekf.covariance();
+    let stamp = Time::from_ns(ekf.stamp_ns());
+    let (current_north_mps, current_east_mps) = if has_current {
+        (x[IX_CURRENT_N], x[IX_CURRENT_E])
+    } else {
+        (0.0, 0.0)
+    };
+    Estimate {
+        header: MsgHeader { stamp, seq },
+        model: model.to_owned(),
+        odometry: Odometry {
+            header: Header {
+                stamp,
+                frame_id: "ned".into(),
+            },
+            child_frame_id: format!("{vehicle}/base_link"),
+            pose: PoseWithCovariance {
+                pose: Pose {
+                    position: Point {
+                        x: x[IX_NORTH],
+                        y: x[IX_EAST],
+                        z: x[IX_DOWN],
+                    },
+                    orientation: Quaternion::from_yaw(x[IX_YAW]),
+                },
+                covariance: covariance6(p, &POSE_IX),
+            },
+            twist: TwistWithCovariance {
+                twist: Twist {
+                    linear: Vector3 {
+                        x: x[IX_U],
+                        y: x[IX_V],
+                        z: x[IX_W],
+                    },
+                    angular: Vector3 {
+                        x: 0.0,
+                        y: 0.0,
+                        z: x[IX_R],
+                    },
+                },
+                covariance: covariance6(p, &TWIST_IX),
+            },
+        },
+        has_current,
+        current_north_mps,
+        current_east_mps,
+    }
+}
+
+struct ModelSlot {
+    kind: ModelKind,
+    id: Id,
+    filter: Box<dyn VehicleFilter>,
+    next_publish_ns: u64,
+    seq: u32,
+}
+
+/// Counters of one vehicle's pipeline, summed over its models.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct PipelineCounters {
+    /// Telemetry messages handled.
+    pub messages: u64,
+    /// Measurement updates applied (all models).
+    pub accepted: u64,
+    /// Updates refused by the gate.
+    pub gated: u64,
+    /// Invalid measurements.
+    pub invalid: u64,
+    /// Late measurements older than the history (dropped).
+    pub late_dropped: u64,
+    /// Late measurements applied at their stamp.
+    pub late_applied: u64,
+    /// Filter resets by the divergence guard.
+    pub resets: u64,
+}
+
+/// One vehicle's filters, one per configured model, fed the same telemetry.
+pub struct VehiclePipeline {
+    vehicle: Id,
+    description: Arc<VehicleDescription>,
+    slots: Vec<ModelSlot>,
+    period_ns: u64,
+    messages: u64,
+}
+
+impl fmt::Debug for VehiclePipeline {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("VehiclePipeline")
+            .field("vehicle", &self.vehicle)
+            .field("models", &self.models())
+            .finish()
+    }
+}
+
+impl VehiclePipeline {
+    /// Builds the filters of `config.models` for a vehicle described by `description`.
+    pub fn new(
+        vehicle: Id,
+        description: Arc<VehicleDescription>,
+        config: &PipelineConfig,
+    ) -> Result<Self, PipelineError> {
+        let mut slots = Vec::with_capacity(config.models.len());
+        for &kind in &config.models {
+            let filter = build_filter(kind, &description, config)?;
+            slots.push(ModelSlot {
+                kind,
+                id: Id::new(kind.id()).expect("model ids are valid ids"),
+                filter,
+                next_publish_ns: 0,
+                seq: 0,
+            });
+        }
+        let period_ns = (1e9 / config.rate_hz).round().max(1.0) as u64;
+        Ok(Self {
+            vehicle,
+            description,
+            slots,
+            period_ns,
+            messages: 0,
+        })
+    }
+
+    /// The vehicle.
+    pub fn vehicle(&self) -> &Id {
+        &self.vehicle
+    }
+
+    /// The vehicle description in use.
+    pub fn description(&self) -> &Arc<VehicleDescription> {
+        &self.description
+    }
+
+    /// The models, in configuration order.
+    pub fn models(&self) -> Vec<ModelKind> {
+        self.slots.iter().map(|s| s.kind).collect()
+    }
+
+    /// The id of model `index` (for keys).
+    pub fn model_id(&self, index: usize) -> &Id {
+        &self.slots[index].id
+    }
+
+    /// Feeds one telemetry message to every model and appends the estimates that became due
+    /// (one per model and publication period of the measurement clock).
+    pub fn handle(&mut self, msg: &Telemetry, out: &mut Vec<PipelineOutput>) {
+        self.messages += 1;
+        let stamp_ns = msg.stamp_ns();
+        for (index, slot) in self.slots.iter_mut().enumerate() {
+            slot.filter.apply(msg);
+            if !slot.filter.is_initialised() {
+                continue;
+            }
+            let filter_ns = slot.filter.stamp_ns();
+            // Late messages re-run history but do not advance the clock: no publication.
+            if stamp_ns < filter_ns || filter_ns < slot.next_publish_ns {
+                continue;
+            }
+            let estimate = slot.filter.estimate(
+                self.vehicle.as_str(),
+                slot.id.as_str(),
+                slot.seq,
+                has_current(slot.kind),
+            );
+            slot.seq = slot.seq.wrapping_add(1);
+            slot.next_publish_ns = (filter_ns / self.period_ns + 1) * self.period_ns;
+            out.push(PipelineOutput::Estimate {
+                model: index,
+                estimate,
+                trigger_stamp_ns: stamp_ns,
+            });
+        }
+    }
+
+    /// The current estimate of every initialised model (for state queries).
+    pub fn current_estimates(&self) -> Vec<Estimate> {
+        self.slots
+            .iter()
+            .filter(|s| s.filter.is_initialised())
+            .map(|s| {
+                s.filter.estimate(
+                    self.vehicle.as_str(),
+                    s.id.as_str(),
+                    s.seq,
+                    has_current(s.kind),
+                )
+            })
+            .collect()
+    }
+
+    /// Counters summed over the models.
+    pub fn counters(&self) -> PipelineCounters {
+        let mut c = PipelineCounters {
+            messages: self.messages,
+            ..Default::default()
+        };
+        for slot in &self.slots {
+            let k = slot.filter.counters();
+            for kc in [&k.dvl, &k.yaw_rate, &k.heading, &k.depth, &k.position] {
+                c.accepted += kc.accepted;
+                c.gated += kc.gated;
+                c.invalid += kc.invalid;
+            }
+            c.late_dropped += k.late_dropped;
+            c.late_applied += k.late_applied;
+            c.resets += k.resets;
+        }
+        c
+    }
+}
+
+fn has_current(kind: ModelKind) -> bool {
+    kind == ModelKind::DynamicCurrent
+}
+
+fn build_filter(
+    kind: ModelKind,
+    desc: &Arc<VehicleDescription>,
+    config: &PipelineConfig,
+) -> Result<Box<dyn VehicleFilter>, PipelineError> {
+    let model_err = |source| PipelineError::Model {
+        model: kind,
+        source,
+    };
+    let imu = &desc.sensors.imu;
+    let thrust = {
+        let desc = desc.clone();
+        move || -> shoal_estimator::ThrustFn {
+            let desc = desc.clone();
+            Box::new(move |cmds: &[f64]| generalized_thrust(&desc, cmds))
+        }
+    };
+    let filter: Box<dyn VehicleFilter> = match kind {
+        ModelKind::Kinematic => Box::new(Ekf::new(
+            KinematicBiasModel::new(imu, &config.kinematic).map_err(model_err)?,
+            config.filter.clone(),
+        )?),
+        ModelKind::KinematicNobias => Box::new(Ekf::new(
+            KinematicModel::new(imu, &config.kinematic).map_err(model_err)?,
+            config.filter.clone(),
+        )?),
+        ModelKind::Dynamic => {
+            let mut ekf = Ekf::new(
+                DynamicModel::new(desc, &config.dynamic).map_err(model_err)?,
+                config.filter.clone(),
+            )?;
+            ekf.set_thrust_fn(thrust());
+            Box::new(ekf)
+        }
+        ModelKind::DynamicCurrent => {
+            let mut ekf = Ekf::new(
+                DynamicCurrentModel::new(desc, &config.dynamic).map_err(model_err)?,
+                config.filter.clone(),
+            )?;
+            ekf.set_thrust_fn(thrust());
+            Box::new(ekf)
+        }
+    };
+    Ok(filter)
+}

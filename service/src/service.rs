@@ -1,0 +1,860 @@
+//! The live fleet estimator: Zenoh ingest, sharded workers, publication, statistics.
+//!
+//! ```text
+//! Zenoh subscriber callback (telemetry of the fleet, by wildcard)
+//!   -> key parsed, ownership checked, shard = FNV(vehicle) % workers
+//!   -> bounded queue of that worker (overflow policy: block = back-pressure, or drop + count)
+//! worker thread (owns its vehicles' pipelines; no lock shared with other workers)
+//!   -> decode (rejects counted by reason) -> log the original bytes
+//!   -> VehiclePipeline::handle -> estimates put on .../estimate/<model> (Block) and logged
+//! statistics thread: instance counters every stats_period_s on .../estimators/<id>/stats
+//! queryable .../vehicles/*/state: routed to the owning worker, answered with every model's
+//!   current estimate
+//! liveliness token .../estimators/<id>/alive: announces the instance
+//! ```
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError, sync_channel};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use shoal_protocol::keys::{self, ParsedKey, VehicleStream};
+use shoal_protocol::{
+    EstimatorStatistics, Id, Message, MsgHeader, Telemetry, TelemetryKind, VehicleStatistics,
+    encode,
+};
+use tracing::{debug, info, warn};
+use zenoh::Wait;
+use zenoh::pubsub::Publisher;
+use zenoh::qos::CongestionControl;
+use zenoh::query::Query;
+use zenoh::sample::Sample;
+
+use crate::config::{ConfigError, DescriptionCache, OverflowPolicy, ServiceConfig};
+use crate::logger::{LogItem, LogReport, LogSender, Logger, LoggerError};
+use crate::ownership::OwnershipPolicy;
+use crate::pipeline::{PipelineConfig, PipelineOutput, VehiclePipeline};
+use crate::stats::{IngestCounters, LatencyHistogram, StatsSnapshot, WorkerCounters};
+
+/// Why the service could not start or stop cleanly.
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    /// Bad configuration.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// A Zenoh declaration failed.
+    #[error("zenoh: {what}: {message}")]
+    Zenoh {
+        /// What was being declared.
+        what: String,
+        /// Zenoh's error text.
+        message: String,
+    },
+    /// The MCAP logger failed.
+    #[error(transparent)]
+    Log(#[from] LoggerError),
+    /// A worker thread could not be started or panicked.
+    #[error("worker thread: {0}")]
+    Worker(String),
+}
+
+fn zerr(what: impl Into<String>) -> impl FnOnce(zenoh::Error) -> ServiceError {
+    let what = what.into();
+    move |e| ServiceError::Zenoh {
+        what,
+        message: e.to_string(),
+    }
+}
+
+/// Nanoseconds since the Unix epoch.
+pub fn wall_clock_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// Stamps within this distance of the wall clock are taken as synchronised with it, and
+/// latency is measured from the stamp; others (a simulation clock starting at 0) from the
+/// receive time.
+const SYNCED_CLOCK_WINDOW_NS: u64 = 86_400_000_000_000;
+
+enum WorkItem {
+    Telemetry {
+        key: String,
+        kind: TelemetryKind,
+        payload: Vec<u8>,
+        receive_ns: u64,
+    },
+    Query(Query),
+    Stop,
+}
+
+struct Shard {
+    tx: SyncSender<WorkItem>,
+    counters: Arc<WorkerCounters>,
+    latency: Arc<Mutex<LatencyHistogram>>,
+}
+
+/// What a stopped service reports.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ServiceReport {
+    /// Final counters.
+    pub stats: StatsSnapshot,
+    /// Latency from measurement (or receive) to estimate publication, all vehicles.
+    pub latency: LatencyHistogram,
+    /// MCAP files written.
+    pub log: Option<LogReport>,
+}
+
+/// A running fleet estimator.
+pub struct EstimatorService {
+    config: Arc<ServiceConfig>,
+    ingest: Arc<IngestCounters>,
+    shards: Arc<Vec<Shard>>,
+    workers: Vec<JoinHandle<()>>,
+    stats_thread: Option<JoinHandle<()>>,
+    stop_stats: Arc<AtomicBool>,
+    logger: Option<Logger>,
+    log_sender: Option<LogSender>,
+    session: zenoh::Session,
+    subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+    queryable: Option<zenoh::query::Queryable<()>>,
+    token: Option<zenoh::liveliness::LivelinessToken>,
+}
+
+impl std::fmt::Debug for EstimatorService {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("EstimatorService")
+            .field("fleet", &self.config.fleet)
+            .field("instance", &self.config.instance)
+            .field("workers", &self.workers.len())
+            .finish()
+    }
+}
+
+/// Stable shard of a vehicle (FNV-1a): the same vehicle always lands on the same worker.
+fn shard_of(vehicle: &str, shards: usize) -> usize {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in vehicle.bytes() {
+        h ^= u64::from(b);
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    (h % shards as u64) as usize
+}
+
+impl EstimatorService {
+    /// Validates `config`, opens the log, starts the workers and declares the subscribers,
+    /// the state queryable and the liveliness token on `session`.
+    pub async fn start(
+        session: zenoh::Session,
+        config: ServiceConfig,
+        ownership: Arc<dyn OwnershipPolicy>,
+    ) -> Result<Self, ServiceError> {
+        config.validate()?;
+        let config = Arc::new(config);
+        let fleet = Id::new(config.fleet.as_str()).expect("validated");
+        let instance = Id::new(config.instance.as_str()).expect("validated");
+
+        let logger = if config.log.enabled {
+            let mut meta = BTreeMap::new();
+            meta.insert(
+                "shoal.config".to_string(),
+                BTreeMap::from([
+                    ("toml".to_string(), config.to_toml()),
+                    ("version".to_string(), env!("CARGO_PKG_VERSION").to_string()),
+                    ("instance".to_string(), config.instance.clone()),
+                ]),
+            );
+            Some(Logger::start(&config.log, meta)?)
+        } else {
+            None
+        };
+        let log_sender = logger.as_ref().map(Logger::sender);
+
+        let pipeline_config = PipelineConfig {
+            models: config.estimates.models.clone(),
+            rate_hz: config.estimates.rate_hz,
+            filter: config.filter.clone(),
+            kinematic: config.kinematic.clone(),
+            dynamic: config.dynamic.clone(),
+        };
+        let n = config.worker_count();
+        let mut shards = Vec::with_capacity(n);
+        let mut workers = Vec::with_capacity(n);
+        for index in 0..n {
+            let (tx, rx) = sync_channel(config.queue_capacity);
+            let counters = Arc::new(WorkerCounters::default());
+            let latency = Arc::new(Mutex::new(LatencyHistogram::default()));
+            let worker = Worker {
+                index,
+                fleet: fleet.clone(),
+                config: config.clone(),
+                pipeline_config: pipeline_config.clone(),
+                session: session.clone(),
+                counters: counters.clone(),
+                latency: latency.clone(),
+                log: log_sender.clone(),
+                vehicles: HashMap::new(),
+                descriptions: DescriptionCache::default(),
+                evicted_late_dropped: 0,
+            };
+            let handle = std::thread::Builder::new()
+                .name(format!("shoal-worker-{index}"))
+                .spawn(move || worker.run(rx))
+                .map_err(|e| ServiceError::Worker(e.to_string()))?;
+            workers.push(handle);
+            shards.push(Shard {
+                tx,
+                counters,
+                latency,
+            });
+        }
+        let shards = Arc::new(shards);
+        let ingest = Arc::new(IngestCounters::default());
+
+        let mut subscribers = Vec::new();
+        {
+            let shards = shards.clone();
+            let ingest = ingest.clone();
+            let fleet = fleet.clone();
+            let overflow = config.overflow;
+            let ownership = ownership.clone();
+            let sub = session
+                .declare_subscriber(keys::select::fleet_telemetry(&fleet))
+                .callback(move |sample: Sample| {
+                    on_telemetry(&sample, &fleet, &shards, &ingest, overflow, &*ownership);
+                })
+                .await
+                .map_err(zerr("telemetry subscriber"))?;
+            subscribers.push(sub);
+        }
+        if let (true, Some(log)) = (config.log.truth, &log_sender) {
+            for (selector, msg_path) in [
+                (
+                    keys::select::fleet_truth(&fleet),
+                    shoal_protocol::GroundTruth::MSG_PATH,
+                ),
+                (
+                    keys::select::fleet_reference(&fleet),
+                    shoal_protocol::ReferencePath::MSG_PATH,
+                ),
+            ] {
+                let log = log.clone();
+                let sub = session
+                    .declare_subscriber(selector)
+                    .callback(move |sample: Sample| log_passthrough(&sample, msg_path, &log))
+                    .await
+                    .map_err(zerr("truth subscriber"))?;
+                subscribers.push(sub);
+            }
+        }
+        let queryable = {
+            let shards = shards.clone();
+            let fleet = fleet.clone();
+            session
+                .declare_queryable(keys::select::fleet_state(&fleet))
+                .callback(move |query: Query| route_query(query, &fleet, &shards))
+                .await
+                .map_err(zerr("state queryable"))?
+        };
+        let token = session
+            .liveliness()
+            .declare_token(keys::estimator_alive(&fleet, &instance))
+            .await
+            .map_err(zerr("liveliness token"))?;
+
+        let stop_stats = Arc::new(AtomicBool::new(false));
+        let stats_thread = {
+            let publisher = session
+                .declare_publisher(keys::estimator_stats(&fleet, &instance))
+                .congestion_control(CongestionControl::Block)
+                .await
+                .map_err(zerr("statistics publisher"))?;
+            let ingest = ingest.clone();
+            let shards = shards.clone();
+            let stop = stop_stats.clone();
+            let log = log_sender.clone();
+            let topic: Arc<str> = keys::estimator_stats(&fleet, &instance).into();
+            let period = Duration::from_secs_f64(config.stats_period_s);
+            let instance = config.instance.clone();
+            std::thread::Builder::new()
+                .name("shoal-stats".into())
+                .spawn(move || {
+                    let mut seq = 0u32;
+                    let mut next = Instant::now() + period;
+                    while !stop.load(Ordering::Relaxed) {
+                        std::thread::sleep(Duration::from_millis(50).min(period));
+                        if Instant::now() < next {
+                            continue;
+                        }
+                        next += period;
+                        let s = snapshot(&ingest, &shards, log.as_ref());
+                        let now = wall_clock_ns();
+                        let msg = EstimatorStatistics {
+                            header: MsgHeader::new(now, seq),
+                            instance: instance.clone(),
+                            vehicles: s.vehicles as u32,
+                            received: s.received,
+                            decoded: s.decoded,
+                            rejected_key: s.rejected_key,
+                            rejected_truncated: s.rejected_truncated,
+                            rejected_encapsulation: s.rejected_encapsulation,
+                            rejected_oversize: s.rejected_oversize,
+                            rejected_non_finite: s.rejected_non_finite,
+                            rejected_invalid: s.rejected_invalid,
+                            dropped_overflow: s.dropped_overflow,
+                            dropped_late: s.dropped_late,
+                            queue_depth: s.queue_depth as u32,
+                        };
+                        seq = seq.wrapping_add(1);
+                        let Ok(bytes) = encode(&msg) else { continue };
+                        if let Err(e) = publisher.put(bytes.clone()).wait() {
+                            warn!("publishing statistics: {e}");
+                        }
+                        if let Some(log) = &log {
+                            log.send(LogItem {
+                                topic: topic.clone(),
+                                msg_path: EstimatorStatistics::MSG_PATH,
+                                log_time_ns: now,
+                                publish_time_ns: now,
+                                payload: bytes,
+                            });
+                        }
+                    }
+                })
+                .map_err(|e| ServiceError::Worker(e.to_string()))?
+        };
+        info!(
+            fleet = %fleet,
+            instance = %instance,
+            workers = n,
+            models = ?config.estimates.models,
+            log = ?logger.as_ref().map(|l| l.first_file().to_path_buf()),
+            "estimator running"
+        );
+        Ok(Self {
+            config,
+            ingest,
+            shards,
+            workers,
+            stats_thread: Some(stats_thread),
+            stop_stats,
+            logger,
+            log_sender,
+            session,
+            subscribers,
+            queryable: Some(queryable),
+            token: Some(token),
+        })
+    }
+
+    /// The configuration in use.
+    pub fn config(&self) -> &ServiceConfig {
+        &self.config
+    }
+
+    /// The first MCAP file, when logging.
+    pub fn log_file(&self) -> Option<PathBuf> {
+        self.logger.as_ref().map(|l| l.first_file().to_path_buf())
+    }
+
+    /// Current counters.
+    pub fn stats(&self) -> StatsSnapshot {
+        snapshot(&self.ingest, &self.shards, self.log_sender.as_ref())
+    }
+
+    /// Latency histogram so far, all workers.
+    pub fn latency(&self) -> LatencyHistogram {
+        let mut h = LatencyHistogram::default();
+        for s in self.shards.iter() {
+            h.merge(&s.latency.lock().expect("worker never panics holding it"));
+        }
+        h
+    }
+
+    /// Resets the latency histograms (e.g. after a warm-up).
+    pub fn reset_latency(&self) {
+        for s in self.shards.iter() {
+            *s.latency.lock().expect("worker never panics holding it") =
+                LatencyHistogram::default();
+        }
+    }
+
+    /// Stops ingest, lets every worker finish its queue, finishes the MCAP file.
+    pub async fn shutdown(mut self) -> Result<ServiceReport, ServiceError> {
+        for sub in self.subscribers.drain(..) {
+            sub.undeclare()
+                .await
+                .map_err(zerr("undeclare subscriber"))?;
+        }
+        if let Some(q) = self.queryable.take() {
+            q.undeclare().await.map_err(zerr("undeclare queryable"))?;
+        }
+        if let Some(t) = self.token.take() {
+            t.undeclare().await.map_err(zerr("undeclare token"))?;
+        }
+        for shard in self.shards.iter() {
+            // Behind everything already queued: the queue drains first.
+            let _ = shard.tx.send(WorkItem::Stop);
+        }
+        let workers = std::mem::take(&mut self.workers);
+        let mut panicked = false;
+        for w in workers {
+            panicked |= w.join().is_err();
+        }
+        self.stop_stats.store(true, Ordering::Relaxed);
+        if let Some(t) = self.stats_thread.take() {
+            panicked |= t.join().is_err();
+        }
+        let stats = self.stats();
+        let latency = self.latency();
+        self.log_sender = None;
+        let log = match self.logger.take() {
+            Some(l) => Some(l.finish()?),
+            None => None,
+        };
+        if panicked {
+            return Err(ServiceError::Worker("a worker thread panicked".into()));
+        }
+        debug!(session = %self.session.zid(), "estimator stopped");
+        Ok(ServiceReport {
+            stats,
+            latency,
+            log,
+        })
+    }
+}
+
+fn snapshot(ingest: &IngestCounters, shards: &[Shard], log: Option<&LogSender>) -> StatsSnapshot {
+    let r = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed);
+    let mut s = StatsSnapshot {
+        received: r(&ingest.received),
+        rejected_key: r(&ingest.rejected_key),
+        dropped_overflow: r(&ingest.dropped_overflow),
+        queue_full_waits: r(&ingest.queue_full_waits),
+        ..Default::default()
+    };
+    for shard in shards {
+        let c = &shard.counters;
+        s.vehicles += r(&c.vehicles);
+        s.decoded += r(&c.decoded);
+        s.rejected_truncated += r(&c.rejected_truncated);
+        s.rejected_encapsulation += r(&c.rejected_encapsulation);
+        s.rejected_oversize += r(&c.rejected_oversize);
+        s.rejected_non_finite += r(&c.rejected_non_finite);
+        s.rejected_invalid += r(&c.rejected_invalid);
+        s.dropped_late += r(&c.dropped_late);
+        s.estimates += r(&c.estimates);
+        s.unusable_vehicle_messages += r(&c.unusable_vehicle_messages);
+        s.queue_depth += c.queue_depth.load(Ordering::Relaxed).max(0) as u64;
+    }
+    if let Some(log) = log {
+        s.logged = r(&log.counters().written);
+        s.log_lost = r(&log.counters().lost);
+    }
+    s
+}
+
+/// The telemetry subscriber callback: runs on Zenoh's threads, so it only routes.
+fn on_telemetry(
+    sample: &Sample,
+    fleet: &Id,
+    shards: &[Shard],
+    ingest: &IngestCounters,
+    overflow: OverflowPolicy,
+    ownership: &dyn OwnershipPolicy,
+) {
+    ingest.received.fetch_add(1, Ordering::Relaxed);
+    let key = sample.key_expr().as_str();
+    let (vehicle, kind) = match keys::parse(key) {
+        Ok(ParsedKey::Vehicle {
+            fleet: f,
+            vehicle,
+            stream: VehicleStream::Telemetry(kind),
+        }) if f == fleet.as_str() => (vehicle, kind),
+        _ => {
+            ingest.rejected_key.fetch_add(1, Ordering::Relaxed);
+            return;
+        }
+    };
+    if !ownership.owns(fleet.as_str(), vehicle) {
+        ingest.not_owned.fetch_add(1, Ordering::Relaxed);
+        return;
+    }
+    let shard = &shards[shard_of(vehicle, shards.len())];
+    let item = WorkItem::Telemetry {
+        key: key.to_owned(),
+        kind,
+        payload: sample.payload().to_bytes().into_owned(),
+        receive_ns: wall_clock_ns(),
+    };
+    shard.counters.queue_depth.fetch_add(1, Ordering::Relaxed);
+    match shard.tx.try_send(item) {
+        Ok(()) => {}
+        Err(TrySendError::Full(item)) => match overflow {
+            OverflowPolicy::Block => {
+                ingest.queue_full_waits.fetch_add(1, Ordering::Relaxed);
+                if shard.tx.send(item).is_err() {
+                    shard.counters.queue_depth.fetch_sub(1, Ordering::Relaxed);
+                }
+            }
+            OverflowPolicy::Drop => {
+                shard.counters.queue_depth.fetch_sub(1, Ordering::Relaxed);
+                ingest.dropped_overflow.fetch_add(1, Ordering::Relaxed);
+            }
+        },
+        Err(TrySendError::Disconnected(_)) => {
+            // Only during shutdown, after the worker stopped.
+            shard.counters.queue_depth.fetch_sub(1, Ordering::Relaxed);
+        }
+    }
+}
+
+/// Truth and reference paths are only logged (when they decode: a foreign payload would
+/// make the channel unreadable for ros2 decoders).
+fn log_passthrough(sample: &Sample, msg_path: &'static str, log: &LogSender) {
+    let payload = sample.payload().to_bytes().into_owned();
+    let stamp_ns = match msg_path {
+        p if p == shoal_protocol::GroundTruth::MSG_PATH => {
+            shoal_protocol::decode::<shoal_protocol::GroundTruth>(&payload)
+                .map(|m| m.header.stamp.as_ns())
+        }
+        _ => shoal_protocol::decode::<shoal_protocol::ReferencePath>(&payload)
+            .map(|m| m.header.stamp.as_ns()),
+    };
+    let Ok(stamp_ns) = stamp_ns else { return };
+    log.send(LogItem {
+        topic: sample.key_expr().as_str().into(),
+        msg_path,
+        log_time_ns: wall_clock_ns(),
+        publish_time_ns: stamp_ns,
+        payload,
+    });
+}
+
+/// A state query for one vehicle goes to its worker; a wildcard query to every worker
+/// (the query completes when the last worker drops its copy).
+fn route_query(query: Query, fleet: &Id, shards: &[Shard]) {
+    match keys::parse(query.key_expr().as_str()) {
+        Ok(ParsedKey::Vehicle {
+            fleet: f, vehicle, ..
+        }) if f == fleet.as_str() => {
+            let shard = &shards[shard_of(vehicle, shards.len())];
+            let _ = shard.tx.try_send(WorkItem::Query(query));
+        }
+        _ => {
+            for shard in shards {
+                let _ = shard.tx.try_send(WorkItem::Query(query.clone()));
+            }
+        }
+    }
+}
+
+struct VehicleState {
+    pipeline: VehiclePipeline,
+    telemetry_topics: Vec<Arc<str>>,
+    estimate_topics: Vec<Arc<str>>,
+    publishers: Vec<Publisher<'static>>,
+    stats_topic: Arc<str>,
+    state_key: String,
+    latency: LatencyHistogram,
+    last_seen: Instant,
+    stats_seq: u32,
+}
+
+enum Slot {
+    Running(Box<VehicleState>),
+    /// The pipeline could not be built (reported once); messages are counted and dropped.
+    Unusable,
+}
+
+struct Worker {
+    index: usize,
+    fleet: Id,
+    config: Arc<ServiceConfig>,
+    pipeline_config: PipelineConfig,
+    session: zenoh::Session,
+    counters: Arc<WorkerCounters>,
+    latency: Arc<Mutex<LatencyHistogram>>,
+    log: Option<LogSender>,
+    vehicles: HashMap<String, Slot>,
+    descriptions: DescriptionCache,
+    evicted_late_dropped: u64,
+}
+
+impl Worker {
+    fn run(mut self, rx: Receiver<WorkItem>) {
+        let period = Duration::from_secs_f64(self.config.stats_period_s);
+        let mut next_housekeeping = Instant::now() + period;
+        let mut outputs = Vec::new();
+        loop {
+            let timeout = next_housekeeping.saturating_duration_since(Instant::now());
+            match rx.recv_timeout(timeout) {
+                Ok(WorkItem::Telemetry {
+                    key,
+                    kind,
+                    payload,
+                    receive_ns,
+                }) => {
+                    self.counters.queue_depth.fetch_sub(1, Ordering::Relaxed);
+                    self.handle(&key, kind, payload, receive_ns, &mut outputs);
+                }
+                Ok(WorkItem::Query(query)) => self.answer(&query),
+                Ok(WorkItem::Stop) | Err(RecvTimeoutError::Disconnected) => break,
+                Err(RecvTimeoutError::Timeout) => {}
+            }
+            if Instant::now() >= next_housekeeping {
+                self.housekeeping();
+                next_housekeeping = Instant::now() + period;
+            }
+        }
+        self.housekeeping();
+        debug!(worker = self.index, "worker stopped");
+    }
+
+    fn handle(
+        &mut self,
+        key: &str,
+        kind: TelemetryKind,
+        payload: Vec<u8>,
+        receive_ns: u64,
+        outputs: &mut Vec<PipelineOutput>,
+    ) {
+        let Ok(ParsedKey::Vehicle { vehicle, .. }) = keys::parse(key) else {
+            unreachable!("the callback only queues valid telemetry keys");
+        };
+        let msg = match Telemetry::decode(kind, &payload) {
+            Ok(m) => m,
+            Err(e) => {
+                self.counters.reject(e.reason());
+                debug!(vehicle, %kind, "rejected: {e}");
+                return;
+            }
+        };
+        self.counters.decoded.fetch_add(1, Ordering::Relaxed);
+        if !self.vehicles.contains_key(vehicle) {
+            let slot = self.create(vehicle);
+            self.vehicles.insert(vehicle.to_owned(), slot);
+        }
+        let Some(Slot::Running(state)) = self.vehicles.get_mut(vehicle) else {
+            self.counters
+                .unusable_vehicle_messages
+                .fetch_add(1, Ordering::Relaxed);
+            return;
+        };
+        state.last_seen = Instant::now();
+        let stamp_ns = msg.stamp_ns();
+        if let Some(log) = &self.log {
+            let k = TelemetryKind::ALL
+                .iter()
+                .position(|x| *x == kind)
+                .expect("ALL lists every kind");
+            log.send(LogItem {
+                topic: state.telemetry_topics[k].clone(),
+                msg_path: Telemetry::msg_path(kind),
+                log_time_ns: receive_ns,
+                publish_time_ns: stamp_ns,
+                payload,
+            });
+        }
+        outputs.clear();
+        state.pipeline.handle(&msg, outputs);
+        for out in outputs.drain(..) {
+            match out {
+                PipelineOutput::Estimate {
+                    model,
+                    estimate,
+                    trigger_stamp_ns,
+                } => {
+                    let Ok(bytes) = encode(&estimate) else {
+                        continue;
+                    };
+                    if let Err(e) = state.publishers[model].put(bytes.clone()).wait() {
+                        warn!(vehicle, "publishing estimate: {e}");
+                    }
+                    let now = wall_clock_ns();
+                    let since = if now.abs_diff(trigger_stamp_ns) < SYNCED_CLOCK_WINDOW_NS {
+                        trigger_stamp_ns
+                    } else {
+                        receive_ns
+                    };
+                    let latency_ns = now.saturating_sub(since);
+                    state.latency.record(latency_ns);
+                    self.latency
+                        .lock()
+                        .expect("never poisoned: no panics while held")
+                        .record(latency_ns);
+                    self.counters.estimates.fetch_add(1, Ordering::Relaxed);
+                    if let Some(log) = &self.log {
+                        log.send(LogItem {
+                            topic: state.estimate_topics[model].clone(),
+                            msg_path: shoal_protocol::Estimate::MSG_PATH,
+                            log_time_ns: now,
+                            publish_time_ns: estimate.header.stamp.as_ns(),
+                            payload: bytes,
+                        });
+                    }
+                }
+            }
+        }
+    }
+
+    fn create(&mut self, vehicle: &str) -> Slot {
+        let span = tracing::info_span!("vehicle", id = vehicle);
+        let _enter = span.enter();
+        let id = Id::new(vehicle).expect("parsed keys hold valid ids");
+        let description = match self.descriptions.get(&self.config.vehicles, vehicle) {
+            Ok(d) => d,
+            Err(e) => {
+                warn!("vehicle ignored: {e}");
+                return Slot::Unusable;
+            }
+        };
+        let pipeline = match VehiclePipeline::new(id.clone(), description, &self.pipeline_config) {
+            Ok(p) => p,
+            Err(e) => {
+                warn!("vehicle ignored: {e}");
+                return Slot::Unusable;
+            }
+        };
+        let mut publishers = Vec::new();
+        let mut estimate_topics = Vec::new();
+        for i in 0..pipeline.models().len() {
+            let key = keys::estimate(&self.fleet, &id, pipeline.model_id(i));
+            match self
+                .session
+                .declare_publisher(key.clone())
+                .congestion_control(CongestionControl::Block)
+                .wait()
+            {
+                Ok(p) => publishers.push(p),
+                Err(e) => {
+                    warn!("vehicle ignored: declaring {key}: {e}");
+                    return Slot::Unusable;
+                }
+            }
+            estimate_topics.push(key.into());
+        }
+        info!(models = ?pipeline.models(), worker = self.index, "new vehicle");
+        self.counters.vehicles.fetch_add(1, Ordering::Relaxed);
+        Slot::Running(Box::new(VehicleState {
+            telemetry_topics: TelemetryKind::ALL
+                .iter()
+                .map(|k| keys::telemetry(&self.fleet, &id, *k).into())
+                .collect(),
+            estimate_topics,
+            publishers,
+            stats_topic: keys::vehicle_stats(&self.fleet, &id).into(),
+            state_key: keys::vehicle_state(&self.fleet, &id),
+            latency: LatencyHistogram::default(),
+            last_seen: Instant::now(),
+            stats_seq: 0,
+            pipeline,
+        }))
+    }
+
+    fn answer(&self, query: &Query) {
+        let selector = query.key_expr();
+        let mut answered = false;
+        for slot in self.vehicles.values() {
+            let Slot::Running(state) = slot else { continue };
+            let Ok(key) = zenoh::key_expr::KeyExpr::try_from(state.state_key.as_str()) else {
+                continue;
+            };
+            if !selector.intersects(&key) {
+                continue;
+            }
+            for estimate in state.pipeline.current_estimates() {
+                if let Ok(bytes) = encode(&estimate) {
+                    answered |= query.reply(key.clone(), bytes).wait().is_ok();
+                }
+            }
+        }
+        if !answered && is_single_vehicle(selector.as_str()) {
+            // Only the owning worker sees a single-vehicle query: tell the client why.
+            let _ = query
+                .reply_err("no estimate: vehicle unknown or not initialised")
+                .wait();
+        }
+    }
+
+    fn housekeeping(&mut self) {
+        let idle = Duration::from_secs_f64(self.config.idle_timeout_s);
+        let now = wall_clock_ns();
+        let mut late_dropped = self.evicted_late_dropped;
+        let mut evict = Vec::new();
+        for (vehicle, slot) in &mut self.vehicles {
+            let Slot::Running(state) = slot else { continue };
+            let c = state.pipeline.counters();
+            late_dropped += c.late_dropped;
+            if state.last_seen.elapsed() >= idle {
+                evict.push(vehicle.clone());
+                continue;
+            }
+            let msg = VehicleStatistics {
+                header: MsgHeader::new(now, state.stats_seq),
+                messages: c.messages,
+                accepted: c.accepted,
+                gated: c.gated,
+                invalid: c.invalid,
+                late_dropped: c.late_dropped,
+                late_applied: c.late_applied,
+                latency_p50_ms: state.latency.quantile_ms(0.5),
+                latency_p99_ms: state.latency.quantile_ms(0.99),
+            };
+            state.stats_seq = state.stats_seq.wrapping_add(1);
+            let Ok(bytes) = encode(&msg) else { continue };
+            if let Err(e) = self
+                .session
+                .put(state.stats_topic.as_ref(), bytes.clone())
+                .congestion_control(CongestionControl::Block)
+                .wait()
+            {
+                warn!(vehicle, "publishing vehicle statistics: {e}");
+            }
+            if let Some(log) = &self.log {
+                log.send(LogItem {
+                    topic: state.stats_topic.clone(),
+                    msg_path: VehicleStatistics::MSG_PATH,
+                    log_time_ns: now,
+                    publish_time_ns: now,
+                    payload: bytes,
+                });
+            }
+        }
+        for vehicle in evict {
+            if let Some(Slot::Running(state)) = self.vehicles.remove(&vehicle) {
+                self.evicted_late_dropped += state.pipeline.counters().late_dropped;
+                self.counters.vehicles.fetch_sub(1, Ordering::Relaxed);
+                info!(vehicle, "vehicle idle: filters forgotten");
+            }
+        }
+        self.counters
+            .dropped_late
+            .store(late_dropped, Ordering::Relaxed);
+    }
+}
+
+fn is_single_vehicle(selector: &str) -> bool {
+    !selector.contains('*')
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shards_are_stable_and_spread() {
+        let mut counts = [0usize; 2];
+        for i in 0..1000 {
+            let v = format!("v{i}");
+            let s = shard_of(&v, 2);
+            assert_eq!(s, shard_of(&v, 2));
+            counts[s] += 1;
+        }
+        assert!(counts.iter().all(|c| *c > 400), "{counts:?}");
+    }
+}

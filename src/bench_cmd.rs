@@ -1,0 +1,542 @@
+//! `shoal bench`: a load generator (a child process, `shoal bench-load`) against the fleet
+//! estimator (in this process), over Zenoh on loopback TCP, in two phases:
+//!
+//! 1. **Realistic**: N synthetic vehicles at realistic rates (IMU 50 Hz, DVL 7, depth 10,
+//!    heading 10, thrusters 10, fix 0.1), MCAP logging on: sustained ingest, loss, latency
+//!    from measurement stamp to estimate publication, CPU and memory of the estimator.
+//! 2. **Saturation**: the same vehicles publish as fast as they can, first to a bare Zenoh
+//!    subscriber that only counts (the ceiling), then to the estimator.
+//!
+//! Stamps are wall-clock time, so latency is measured from the stamp (docs/performance.md).
+
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, anyhow, bail};
+use serde_json::json;
+use shoal_protocol::{
+    Depth, Dvl, FixSource, Heading, Id, Imu, MsgHeader, Point, PositionFix, Telemetry,
+    TelemetryKind, ThrusterState, Vector3, keys,
+};
+use shoal_service::{EstimatorService, OwnAll, ServiceConfig, ZenohSettings, wall_clock_ns};
+use tracing::info;
+use zenoh::qos::CongestionControl;
+
+/// Arguments of `shoal bench`.
+#[derive(clap::Args, Debug)]
+pub struct BenchArgs {
+    /// Synthetic vehicles.
+    #[arg(long, default_value_t = 1000)]
+    vehicles: usize,
+
+    /// Seconds of the realistic phase (after a warm-up of 3 s that is not measured).
+    #[arg(long, default_value_t = 20.0)]
+    duration: f64,
+
+    /// Seconds of each saturation run (bare subscriber, then estimator).
+    #[arg(long, default_value_t = 10.0)]
+    saturation_duration: f64,
+
+    /// Results file.
+    #[arg(long, default_value = "bench.json")]
+    out: PathBuf,
+
+    /// Directory of the benchmark's MCAP logs (removed afterwards unless --keep-logs).
+    #[arg(long, default_value = "runs/bench")]
+    log_dir: PathBuf,
+
+    /// Keep the MCAP logs.
+    #[arg(long)]
+    keep_logs: bool,
+
+    /// Run the estimator without MCAP logging.
+    #[arg(long)]
+    no_log: bool,
+}
+
+/// Arguments of the hidden `shoal bench-load` load generator.
+#[derive(clap::Args, Debug)]
+pub struct LoadArgs {
+    /// Endpoint of the receiving side.
+    #[arg(long)]
+    connect: String,
+    /// Synthetic vehicles.
+    #[arg(long)]
+    vehicles: usize,
+    /// Seconds to publish.
+    #[arg(long)]
+    duration: f64,
+    /// Publish as fast as possible instead of at the realistic rates.
+    #[arg(long)]
+    saturate: bool,
+    /// Fleet id.
+    #[arg(long, default_value = "bench")]
+    fleet: String,
+}
+
+const FLEET: &str = "bench";
+const WARMUP_S: f64 = 3.0;
+
+/// CPU seconds (user + system) of this process, from /proc.
+fn cpu_seconds() -> f64 {
+    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else {
+        return f64::NAN;
+    };
+    // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
+    let after = stat.rsplit_once(')').map_or("", |(_, rest)| rest);
+    let fields: Vec<&str> = after.split_whitespace().collect();
+    let ticks = |i: usize| {
+        fields
+            .get(i)
+            .and_then(|v| v.parse::<f64>().ok())
+            .unwrap_or(f64::NAN)
+    };
+    // After ')' the state is field 3, so utime (14) is index 11 and stime (15) index 12.
+    (ticks(11) + ticks(12)) / 100.0
+}
+
+/// Resident set size and its peak, MiB, from /proc.
+fn rss_mib() -> (f64, f64) {
+    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
+    let field = |name: &str| {
+        status
+            .lines()
+            .find(|l| l.starts_with(name))
+            .and_then(|l| l.split_whitespace().nth(1))
+            .and_then(|v| v.parse::<f64>().ok())
+            .map_or(f64::NAN, |kib| kib / 1024.0)
+    };
+    (field("VmRSS:"), field("VmHWM:"))
+}
+
+fn spawn_load(
+    endpoint: &str,
+    vehicles: usize,
+    duration_s: f64,
+    saturate: bool,
+) -> Result<std::process::Child> {
+    let exe = std::env::current_exe().context("locating the shoal executable")?;
+    let mut cmd = Command::new(exe);
+    cmd.args(["bench-load", "--connect", endpoint])
+        .args(["--vehicles", &vehicles.to_string()])
+        .args(["--duration", &duration_s.to_string()])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit());
+    if saturate {
+        cmd.arg("--saturate");
+    }
+    cmd.spawn().context("starting the load generator")
+}
+
+/// Waits for the generator and parses its report (`{"published": n, "seconds": s}`).
+fn finish_load(child: std::process::Child) -> Result<(u64, f64)> {
+    let out = child.wait_with_output()?;
+    if !out.status.success() {
+        bail!("load generator failed: {}", out.status);
+    }
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout)
+        .with_context(|| format!("load report {:?}", String::from_utf8_lossy(&out.stdout)))?;
+    Ok((
+        v["published"].as_u64().unwrap_or(0),
+        v["publish_seconds"].as_f64().unwrap_or(f64::NAN),
+    ))
+}
+
+fn session_config(listen: &str) -> Result<zenoh::Config> {
+    let settings = ZenohSettings {
+        listen: vec![listen.to_owned()],
+        multicast_scouting: false,
+        ..ZenohSettings::default()
+    };
+    Ok(settings.zenoh_config()?)
+}
+
+fn free_port() -> Result<u16> {
+    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port())
+}
+
+pub fn run(args: &BenchArgs) -> Result<()> {
+    if args.vehicles == 0 || !(args.duration > 0.0) || !(args.saturation_duration > 0.0) {
+        bail!("--vehicles, --duration and --saturation-duration must be positive");
+    }
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?
+        .block_on(run_async(args))
+}
+
+fn service_config(args: &BenchArgs, phase: &str) -> ServiceConfig {
+    let mut config = ServiceConfig {
+        fleet: FLEET.into(),
+        instance: "bench".into(),
+        ..ServiceConfig::default()
+    };
+    config.log.enabled = !args.no_log;
+    config.log.dir = args.log_dir.join(phase);
+    config
+}
+
+async fn wait_received(service: &EstimatorService, published: u64) -> u64 {
+    // Drained when nothing is queued and the count stops moving.
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let mut last = u64::MAX;
+    loop {
+        let s = service.stats();
+        if (s.received >= published && s.queue_depth == 0) || Instant::now() > deadline {
+            return s.received;
+        }
+        if s.received == last && s.queue_depth == 0 {
+            tokio::time::sleep(Duration::from_millis(500)).await;
+            if service.stats().received == last {
+                return last;
+            }
+        }
+        last = s.received;
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+async fn run_async(args: &BenchArgs) -> Result<()> {
+    // ---- phase 1: realistic ----
+    let port = free_port()?;
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let session = zenoh::open(session_config(&endpoint)?)
+        .await
+        .map_err(|e| anyhow!("{e}"))?;
+    let service = EstimatorService::start(
+        session.clone(),
+        service_config(args, "realistic"),
+        Arc::new(OwnAll),
+    )
+    .await?;
+    info!(
+        vehicles = args.vehicles,
+        seconds = args.duration,
+        "realistic phase"
+    );
+    let load = spawn_load(&endpoint, args.vehicles, WARMUP_S + args.duration, false)?;
+    tokio::time::sleep(Duration::from_secs_f64(WARMUP_S + 1.0)).await;
+    service.reset_latency();
+    let (cpu0, wall0, recv0) = (cpu_seconds(), Instant::now(), service.stats().received);
+    let (published, _) = tokio::task::spawn_blocking(move || finish_load(load)).await??;
+    let (cpu1, wall1) = (cpu_seconds(), Instant::now());
+    let received = wait_received(&service, published).await;
+    let recv1 = service.stats().received;
+    let latency = service.latency();
+    let (rss, rss_peak) = rss_mib();
+    let measured_s = (wall1 - wall0).as_secs_f64();
+    let ingest = (recv1.min(received) - recv0) as f64 / measured_s;
+    let cpu_percent = 100.0 * (cpu1 - cpu0) / measured_s;
+    let report = service.shutdown().await?;
+    let lost = published.saturating_sub(report.stats.received);
+    session.close().await.map_err(|e| anyhow!("{e}"))?;
+
+    // ---- phase 2a: saturation against a bare subscriber ----
+    let port = free_port()?;
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let session = zenoh::open(session_config(&endpoint)?)
+        .await
+        .map_err(|e| anyhow!("{e}"))?;
+    let count = Arc::new(AtomicU64::new(0));
+    let c = count.clone();
+    let sub = session
+        .declare_subscriber(keys::select::fleet_telemetry(
+            &Id::new(FLEET).expect("valid"),
+        ))
+        .callback(move |_| {
+            c.fetch_add(1, Ordering::Relaxed);
+        })
+        .await
+        .map_err(|e| anyhow!("{e}"))?;
+    info!("saturation phase: bare subscriber");
+    let load = spawn_load(&endpoint, args.vehicles, args.saturation_duration, true)?;
+    let (bare_published, bare_s) = tokio::task::spawn_blocking(move || finish_load(load)).await??;
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let bare_received = count.load(Ordering::Relaxed);
+    sub.undeclare().await.map_err(|e| anyhow!("{e}"))?;
+    session.close().await.map_err(|e| anyhow!("{e}"))?;
+    let bare_rate = bare_received as f64 / bare_s;
+
+    // ---- phase 2b: saturation against the estimator ----
+    let port = free_port()?;
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let session = zenoh::open(session_config(&endpoint)?)
+        .await
+        .map_err(|e| anyhow!("{e}"))?;
+    let service = EstimatorService::start(
+        session.clone(),
+        service_config(args, "saturation"),
+        Arc::new(OwnAll),
+    )
+    .await?;
+    info!("saturation phase: estimator");
+    let load = spawn_load(&endpoint, args.vehicles, args.saturation_duration, true)?;
+    let (sat_published, sat_s) = tokio::task::spawn_blocking(move || finish_load(load)).await??;
+    let sat_received = wait_received(&service, sat_published).await;
+    let sat_report = service.shutdown().await?;
+    session.close().await.map_err(|e| anyhow!("{e}"))?;
+    let sat_rate = sat_received as f64 / sat_s;
+
+    let results = json!({
+        "vehicles": args.vehicles,
+        "mcap_logging": !args.no_log,
+        "realistic_seconds": measured_s,
+        "ingest_msgs_per_s": ingest,
+        "published": published,
+        "received": report.stats.received,
+        "lost": lost,
+        "rejected": report.stats.rejected(),
+        "dropped_overflow": report.stats.dropped_overflow,
+        "estimates": report.stats.estimates,
+        "logged": report.stats.logged,
+        "latency_p50_ms": latency.quantile_ms(0.5),
+        "latency_p99_ms": latency.quantile_ms(0.99),
+        "latency_samples": latency.count(),
+        "cpu_percent": cpu_percent,
+        "rss_mib": rss,
+        "rss_peak_mib": rss_peak,
+        "saturation_seconds": sat_s,
+        "saturation_published": sat_published,
+        "saturation_received": sat_received,
+        "saturation_lost": sat_published.saturating_sub(sat_report.stats.received),
+        "saturation_ingest_msgs_per_s": sat_rate,
+        "saturation_bare_published": bare_published,
+        "saturation_bare_received": bare_received,
+        "saturation_bare_msgs_per_s": bare_rate,
+        "saturation_ratio": sat_rate / bare_rate,
+        "cores": std::thread::available_parallelism().map_or(0, |n| n.get()),
+    });
+    std::fs::write(&args.out, serde_json::to_string_pretty(&results)? + "\n")
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    if !args.keep_logs {
+        let _ = std::fs::remove_dir_all(&args.log_dir);
+    }
+    println!("{:<34} {:>14}", "metric", "value");
+    for (k, v) in results.as_object().expect("object") {
+        let v = v
+            .as_f64()
+            .filter(|_| !v.is_u64())
+            .map_or_else(|| v.to_string(), |x| format!("{x:.3}"));
+        println!("{k:<34} {v:>14}");
+    }
+    println!("written: {}", args.out.display());
+    Ok(())
+}
+
+/// One synthetic vehicle: a straight line at 1 m/s, 10 m deep, heading by index.
+struct Synthetic {
+    id: Id,
+    keys: Vec<zenoh::pubsub::Publisher<'static>>,
+    yaw_rad: f64,
+    start: (f64, f64),
+    seq: [u32; 6],
+}
+
+impl Synthetic {
+    fn message(&mut self, kind: TelemetryKind, stamp_ns: u64, t_s: f64) -> Telemetry {
+        let k = TelemetryKind::ALL
+            .iter()
+            .position(|x| *x == kind)
+            .expect("ALL lists every kind");
+        let header = MsgHeader::new(stamp_ns, self.seq[k]);
+        self.seq[k] = self.seq[k].wrapping_add(1);
+        let (s, c) = self.yaw_rad.sin_cos();
+        match kind {
+            TelemetryKind::Imu => Telemetry::Imu(Imu {
+                header,
+                specific_force_body_mps2: Vector3 {
+                    x: 0.0,
+                    y: 0.0,
+                    z: -9.81,
+                },
+                ..Default::default()
+            }),
+            TelemetryKind::Dvl => Telemetry::Dvl(Dvl {
+                header,
+                velocity_body_mps: Vector3 {
+                    x: 1.0,
+                    y: 0.0,
+                    z: 0.0,
+                },
+                bottom_lock: true,
+                velocity_sigma_mps: 0.015,
+            }),
+            TelemetryKind::Depth => Telemetry::Depth(Depth {
+                header,
+                pressure_pa: 101_325.0 + 1025.0 * 9.80665 * 10.0,
+                depth_m: 10.0,
+                depth_sigma_m: 0.05,
+            }),
+            TelemetryKind::Heading => Telemetry::Heading(Heading {
+                header,
+                yaw_rad: self.yaw_rad,
+                yaw_sigma_rad: 0.01,
+            }),
+            TelemetryKind::Thrusters => Telemetry::Thrusters(ThrusterState {
+                header,
+                rotor_command: vec![0.0; 8],
+                thrust_n: Vec::new(),
+            }),
+            TelemetryKind::Fix => Telemetry::Fix(PositionFix {
+                header,
+                source: FixSource::Acoustic.to_wire(),
+                position_ned_m: Point {
+                    x: self.start.0 + c * t_s,
+                    y: self.start.1 + s * t_s,
+                    z: 10.0,
+                },
+                covariance_ned_m2: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            }),
+        }
+    }
+}
+
+/// Messages per vehicle in one 100 ms frame: IMU 5 (50 Hz), DVL 0.7, depth 1, heading 1,
+/// thrusters 1, fix 0.01 (0.1 Hz); the fractional ones by frame counters.
+fn frame_kinds(frame: u64) -> impl Iterator<Item = TelemetryKind> {
+    let dvl = (frame * 7 / 10) != ((frame + 1) * 7 / 10);
+    let fix = frame.is_multiple_of(100);
+    std::iter::repeat_n(TelemetryKind::Imu, 5)
+        .chain([
+            TelemetryKind::Depth,
+            TelemetryKind::Heading,
+            TelemetryKind::Thrusters,
+        ])
+        .chain(dvl.then_some(TelemetryKind::Dvl))
+        .chain(fix.then_some(TelemetryKind::Fix))
+}
+
+pub fn run_load(args: &LoadArgs) -> Result<()> {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?
+        .block_on(load_async(args))
+}
+
+async fn load_async(args: &LoadArgs) -> Result<()> {
+    let settings = ZenohSettings {
+        connect: vec![args.connect.clone()],
+        multicast_scouting: false,
+        ..ZenohSettings::default()
+    };
+    let mut config = settings.zenoh_config()?;
+    config
+        .insert_json5("listen/endpoints", "[]")
+        .map_err(|e| anyhow!("{e}"))?;
+    let session = zenoh::open(config).await.map_err(|e| anyhow!("{e}"))?;
+    let fleet = Id::new(args.fleet.as_str())?;
+    let mut vehicles = Vec::with_capacity(args.vehicles);
+    for i in 0..args.vehicles {
+        let id = Id::new(format!("v{i}"))?;
+        let mut pubs = Vec::new();
+        for kind in TelemetryKind::ALL {
+            pubs.push(
+                session
+                    .declare_publisher(keys::telemetry(&fleet, &id, kind))
+                    .congestion_control(CongestionControl::Block)
+                    .await
+                    .map_err(|e| anyhow!("{e}"))?,
+            );
+        }
+        vehicles.push(Synthetic {
+            id,
+            keys: pubs,
+            yaw_rad: (i as f64 * 0.618_034).rem_euclid(1.0) * std::f64::consts::TAU
+                - std::f64::consts::PI,
+            start: ((i / 32) as f64 * 100.0, (i % 32) as f64 * 100.0),
+            seq: [0; 6],
+        });
+    }
+    // Let the subscriber's interest reach us before the first message.
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    let start = Instant::now();
+    let t0_ns = wall_clock_ns();
+    let mut published = 0u64;
+    let mut buf = Vec::with_capacity(256);
+    let frame_ns = 100_000_000u64;
+    let end = Duration::from_secs_f64(args.duration);
+    let mut frame = 0u64;
+    let kind_index = |kind: TelemetryKind| {
+        TelemetryKind::ALL
+            .iter()
+            .position(|x| *x == kind)
+            .expect("ALL lists every kind")
+    };
+    while start.elapsed() < end {
+        let kinds: Vec<TelemetryKind> = frame_kinds(frame).collect();
+        let n = vehicles.len();
+        for (i, v) in vehicles.iter_mut().enumerate() {
+            for kind in &kinds {
+                // Realistic: vehicles spread evenly over the frame; saturated: now.
+                let stamp_ns = if args.saturate {
+                    wall_clock_ns()
+                } else {
+                    t0_ns + frame * frame_ns + (i as u64 * frame_ns) / n as u64
+                };
+                let t_s = (stamp_ns - t0_ns) as f64 * 1e-9;
+                let msg = v.message(*kind, stamp_ns, t_s);
+                msg.encode_into(&mut buf)?;
+                v.keys[kind_index(*kind)]
+                    .put(buf.clone())
+                    .await
+                    .map_err(|e| anyhow!("{}: {e}", v.id))?;
+                published += 1;
+            }
+            if !args.saturate && i % 64 == 63 {
+                // Pace: this vehicle's slot in the frame.
+                let due_ns = frame * frame_ns + ((i as u64 + 1) * frame_ns) / n as u64;
+                let due = start + Duration::from_nanos(due_ns);
+                tokio::time::sleep_until(due.into()).await;
+            }
+        }
+        frame += 1;
+        if !args.saturate {
+            tokio::time::sleep_until((start + Duration::from_nanos(frame * frame_ns)).into()).await;
+        }
+    }
+    let publish_seconds = start.elapsed().as_secs_f64();
+    // Give the last messages time to leave before closing the session.
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    session.close().await.map_err(|e| anyhow!("{e}"))?;
+    println!(
+        "{}",
+        json!({ "published": published, "publish_seconds": publish_seconds })
+    );
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frame_mix_matches_the_realistic_rates() {
+        let mut counts = std::collections::BTreeMap::new();
+        for frame in 0..1000 {
+            for k in frame_kinds(frame) {
+                *counts.entry(k.as_str()).or_insert(0u32) += 1;
+            }
+        }
+        // 1000 frames = 100 s.
+        assert_eq!(counts["imu"], 5000);
+        assert_eq!(counts["dvl"], 700);
+        assert_eq!(counts["depth"], 1000);
+        assert_eq!(counts["heading"], 1000);
+        assert_eq!(counts["thrusters"], 1000);
+        assert_eq!(counts["fix"], 10);
+    }
+
+    #[test]
+    fn proc_readings_are_numbers() {
+        assert!(cpu_seconds() >= 0.0);
+        let (rss, peak) = rss_mib();
+        assert!(rss > 0.0 && peak >= rss);
+    }
+}

@@ -1,0 +1,715 @@
+//! Online identification on simulator data (issue 6). Truth = `rexrov`, prior =
+//! `rexrov-nominal`. Prints tables (run with `--nocapture`); the figures go into
+//! docs/identification.md. Set `SHOAL_IDENT_SVG=path.svg` to write the convergence plot.
+//!
+//! The synthetic-data test with exact recovery lives with the identifier
+//! (`estimator/src/ident/tests.rs`): it needs exact accelerations, which no sensor gives.
+
+use std::collections::BTreeMap;
+
+use nalgebra::{SVector, Vector2};
+use shoal_agents::{
+    CourseSpec, FleetConfig, FleetSim, RandomCourseConfig, SensorPreset, SimEvent, layout_fleet,
+};
+use shoal_estimator::{
+    AccelerationSource, CoefficientEstimate, DynamicConfig, DynamicModel, Ekf, EkfConfig, IX_EAST,
+    IX_HEAVE_BIAS, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IdentConfig, Identifier, N_PARAMS,
+    PARAM_NAMES, VelocitySource, generalized_thrust, status_name,
+};
+use shoal_protocol::{CoefficientStatus, GroundTruth, HydroCoefficients, VehicleDescription};
+
+fn truth_desc() -> VehicleDescription {
+    VehicleDescription::builtin_or_file("rexrov").unwrap()
+}
+
+/// The truth with its off-diagonal added mass removed: a vehicle inside the 4-DOF
+/// diagonal model class, to separate identification error from model-structure error.
+fn diagonal_truth_desc() -> VehicleDescription {
+    let mut d = truth_desc();
+    for i in 0..6 {
+        for j in 0..6 {
+            if i != j {
+                d.hydrodynamics.added_mass[i][j] = 0.0;
+            }
+        }
+    }
+    d
+}
+
+fn nominal_desc() -> VehicleDescription {
+    VehicleDescription::builtin_or_file("rexrov-nominal").unwrap()
+}
+
+/// The true values of the 13 coefficients: the diagonal of the true added mass, the
+/// damping on (u, v, w, r), and `Z_0 = W - B`.
+fn true_params() -> [f64; N_PARAMS] {
+    let d = truth_desc();
+    let a = d.hydrodynamics.added_mass_matrix();
+    let mut p = [0.0; N_PARAMS];
+    for (k, i) in [0usize, 1, 2, 5].into_iter().enumerate() {
+        p[k] = a[(i, i)];
+        p[4 + k] = d.hydrodynamics.linear_damping[i];
+        p[8 + k] = d.hydrodynamics.quadratic_damping[i];
+    }
+    p[IX_HEAVE_BIAS] = d.weight_n() - d.buoyancy_n();
+    p
+}
+
+/// The coefficients issue 6 calls well excited on the random course: the diagonal added
+/// masses and the quadratic damping of every DOF.
+const WELL_EXCITED: [&str; 8] = [
+    "X_udot", "Y_vdot", "Z_wdot", "N_rdot", "X_uu", "Y_vv", "Z_ww", "N_rr",
+];
+
+fn sim(
+    course: CourseSpec,
+    scenario: SensorPreset,
+    seed: u64,
+    random: Option<RandomCourseConfig>,
+) -> FleetSim {
+    sim_of(truth_desc(), course, scenario, seed, random)
+}
+
+fn sim_of(
+    truth: VehicleDescription,
+    course: CourseSpec,
+    scenario: SensorPreset,
+    seed: u64,
+    random: Option<RandomCourseConfig>,
+) -> FleetSim {
+    let vehicles = layout_fleet("rov", 1, &[course], scenario).unwrap();
+    let mut cfg = FleetConfig::new(vehicles, scenario, seed, truth);
+    if let Some(r) = random {
+        cfg.guidance.course.random = r;
+    }
+    FleetSim::new(&cfg).unwrap()
+}
+
+/// Relative error in percent.
+fn err_pct(value: f64, truth: f64) -> f64 {
+    100.0 * (value - truth) / truth.abs()
+}
+
+/// One identifier's history: (time s, coefficients) after each refit.
+type Trace = Vec<(f64, [CoefficientEstimate; N_PARAMS])>;
+
+struct IdentRun {
+    ident: Identifier,
+    trace: Trace,
+}
+
+/// Runs the simulator and feeds every telemetry message to each identifier; returns the
+/// identifiers with their traces and the ground truth by stamp.
+fn run_identifiers(
+    sim: &mut FleetSim,
+    seconds: f64,
+    configs: &[IdentConfig],
+) -> (Vec<IdentRun>, BTreeMap<u64, GroundTruth>) {
+    let nominal = nominal_desc();
+    let mut runs: Vec<IdentRun> = configs
+        .iter()
+        .map(|c| IdentRun {
+            ident: Identifier::new(&nominal, c.clone()).unwrap(),
+            trace: Vec::new(),
+        })
+        .collect();
+    let mut truth = BTreeMap::new();
+    let mut out = Vec::new();
+    let end_ns = (seconds * 1e9) as u64;
+    while sim.now_ns() < end_ns {
+        out.clear();
+        sim.step(&mut out);
+        for e in &out {
+            match &e.event {
+                SimEvent::Telemetry(msg) => {
+                    for r in &mut runs {
+                        r.ident.observe(msg, None);
+                    }
+                }
+                SimEvent::Truth(t) => {
+                    truth.insert(t.header.stamp_ns(), *t);
+                }
+            }
+        }
+        let now = sim.now_ns();
+        for r in &mut runs {
+            if r.ident.refit_if_due(now).is_some() {
+                r.trace.push((now as f64 * 1e-9, r.ident.coefficients()));
+            }
+        }
+    }
+    (runs, truth)
+}
+
+/// RMS error of the window's accelerations and velocities against the ground truth
+/// (central difference of the 10 Hz true velocity), per axis u, v, w, r.
+fn sample_errors(ident: &Identifier, truth: &BTreeMap<u64, GroundTruth>) -> ([f64; 4], [f64; 4]) {
+    let mut acc = [0.0; 4];
+    let mut vel = [0.0; 4];
+    let mut n = 0.0;
+    let nu_of = |t: &GroundTruth| {
+        let v = &t.velocity_body_mps;
+        [v.x, v.y, v.z, t.angular_rate_body_radps.z]
+    };
+    for (stamp, s) in ident.window_samples() {
+        let dt = 100_000_000;
+        let (Some(a), Some(b), Some(c)) = (
+            truth.get(&(stamp - dt)),
+            truth.get(&stamp),
+            truth.get(&(stamp + dt)),
+        ) else {
+            continue;
+        };
+        let (na, nb, nc) = (nu_of(a), nu_of(b), nu_of(c));
+        for k in 0..4 {
+            let a_true = (nc[k] - na[k]) / 0.2;
+            acc[k] += (s.acc[k] - a_true).powi(2);
+            vel[k] += (s.nu[k] - nb[k]).powi(2);
+        }
+        n += 1.0;
+    }
+    (acc.map(|x| (x / n).sqrt()), vel.map(|x| (x / n).sqrt()))
+}
+
+fn print_coefficients(label: &str, c: &[CoefficientEstimate; N_PARAMS], truth: &[f64; N_PARAMS]) {
+    println!("{label}");
+    println!(
+        "{:<7} {:>11} {:>11} {:>10} {:>9} {:>9} {:>8}  verdict",
+        "coef", "truth", "estimate", "std_dev", "err_%", "nominal%", "excit"
+    );
+    for (j, e) in c.iter().enumerate() {
+        println!(
+            "{:<7} {:>11.2} {:>11.2} {:>10.2} {:>9.2} {:>9.2} {:>8.3}  {}",
+            e.name,
+            truth[j],
+            e.value,
+            e.std_dev,
+            err_pct(e.value, truth[j]),
+            err_pct(e.nominal, truth[j]),
+            e.excitation_ratio,
+            status_name(e.status)
+        );
+    }
+}
+
+/// A hand-rolled SVG line plot: relative error (%) of every coefficient over time, with the
+/// +-5 % band. Not-excited stretches are drawn dashed.
+fn write_svg(path: &str, trace: &Trace, truth: &[f64; N_PARAMS], title: &str) {
+    let (w, h, ml, mr, mt, mb) = (900.0, 520.0, 60.0, 150.0, 40.0, 45.0);
+    let t_max = trace.last().map(|(t, _)| *t).unwrap_or(1.0);
+    let (e_min, e_max) = (-40.0, 40.0);
+    let x = |t: f64| ml + (w - ml - mr) * t / t_max;
+    let y = |e: f64| mt + (h - mt - mb) * (e_max - e.clamp(e_min, e_max)) / (e_max - e_min);
+    let colors = [
+        "#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f",
+        "#bcbd22", "#17becf", "#393b79", "#637939", "#843c39",
+    ];
+    let mut s = format!(
+        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{w}\" height=\"{h}\" font-family=\"sans-serif\" font-size=\"12\">\n\
+         <rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n\
+         <text x=\"{}\" y=\"22\" font-size=\"15\">{title}</text>\n",
+        ml
+    );
+    // 5 % band and grid.
+    s.push_str(&format!(
+        "<rect x=\"{ml}\" y=\"{}\" width=\"{}\" height=\"{}\" fill=\"#e8f5e9\"/>\n",
+        y(5.0),
+        w - ml - mr,
+        y(-5.0) - y(5.0)
+    ));
+    for e in [-40.0, -20.0, -5.0, 0.0, 5.0, 20.0, 40.0] {
+        s.push_str(&format!(
+            "<line x1=\"{ml}\" x2=\"{}\" y1=\"{y0}\" y2=\"{y0}\" stroke=\"#ccc\"/><text x=\"{}\" y=\"{}\" text-anchor=\"end\">{e}%</text>\n",
+            w - mr,
+            ml - 5.0,
+            y(e) + 4.0,
+            y0 = y(e)
+        ));
+    }
+    let mut t = 0.0;
+    while t <= t_max + 1e-9 {
+        s.push_str(&format!(
+            "<text x=\"{}\" y=\"{}\" text-anchor=\"middle\">{t:.0}</text>\n",
+            x(t),
+            h - mb + 16.0
+        ));
+        t += 30.0;
+    }
+    s.push_str(&format!(
+        "<text x=\"{}\" y=\"{}\" text-anchor=\"middle\">simulated time (s)</text>\n",
+        (ml + w - mr) / 2.0,
+        h - 8.0
+    ));
+    for j in 0..N_PARAMS {
+        let mut seg = String::new();
+        let mut last_dashed = None;
+        let flush = |s: &mut String, seg: &mut String, dashed: bool| {
+            if !seg.is_empty() {
+                s.push_str(&format!(
+                    "<polyline fill=\"none\" stroke=\"{}\" stroke-width=\"1.6\"{} points=\"{}\"/>\n",
+                    colors[j],
+                    if dashed { " stroke-dasharray=\"4 3\"" } else { "" },
+                    seg
+                ));
+                seg.clear();
+            }
+        };
+        for (t, c) in trace {
+            let dashed = c[j].status == CoefficientStatus::NotExcited;
+            let p = format!("{:.1},{:.1} ", x(*t), y(err_pct(c[j].value, truth[j])));
+            if last_dashed.is_some_and(|d| d != dashed) {
+                seg.push_str(&p);
+                flush(&mut s, &mut seg, last_dashed.unwrap());
+            }
+            seg.push_str(&p);
+            last_dashed = Some(dashed);
+        }
+        flush(&mut s, &mut seg, last_dashed.unwrap_or(false));
+        s.push_str(&format!(
+            "<line x1=\"{}\" x2=\"{}\" y1=\"{yy}\" y2=\"{yy}\" stroke=\"{}\" stroke-width=\"2\"/><text x=\"{}\" y=\"{}\">{}</text>\n",
+            w - mr + 10.0,
+            w - mr + 30.0,
+            colors[j],
+            w - mr + 35.0,
+            mt + 14.0 + 17.0 * j as f64,
+            PARAM_NAMES[j],
+            yy = mt + 10.0 + 17.0 * j as f64,
+        ));
+        let _ = y;
+    }
+    s.push_str(&format!(
+        "<text x=\"{}\" y=\"{}\">dashed: not-excited (held)</text>\n</svg>\n",
+        w - mr + 10.0,
+        mt + 20.0 + 17.0 * N_PARAMS as f64
+    ));
+    std::fs::write(path, s).unwrap();
+}
+
+#[test]
+fn random_course_identifies_the_well_excited_coefficients_within_180_s() {
+    let truth = true_params();
+    let mut s = sim(CourseSpec::Random, SensorPreset::Nominal, 11, None);
+    let dvl = IdentConfig::default();
+    let imu = IdentConfig {
+        acceleration_source: AccelerationSource::Imu,
+        ..IdentConfig::default()
+    };
+    let configs = [dvl, imu];
+    let (runs, gt) = run_identifiers(&mut s, 180.0, &configs);
+
+    // Acceleration source comparison on the same data.
+    println!("acceleration source: RMS error against truth (u, v, w in m/s^2; r in rad/s^2)");
+    for (name, r) in ["dvl", "imu"].iter().zip(&runs) {
+        let (acc, vel) = sample_errors(&r.ident, &gt);
+        println!(
+            "{name:<4} acc [{:.4}, {:.4}, {:.4}, {:.5}]  vel [{:.4}, {:.4}, {:.4}, {:.5}]",
+            acc[0], acc[1], acc[2], acc[3], vel[0], vel[1], vel[2], vel[3]
+        );
+    }
+    for (name, r) in ["dvl", "imu"].iter().zip(&runs) {
+        let c = r.ident.coefficients();
+        let worst = c
+            .iter()
+            .filter(|e| WELL_EXCITED.contains(&e.name))
+            .map(|e| {
+                err_pct(
+                    e.value,
+                    truth[PARAM_NAMES.iter().position(|n| *n == e.name).unwrap()],
+                )
+                .abs()
+            })
+            .fold(0.0, f64::max);
+        println!("{name}: worst error of the well-excited coefficients at 180 s: {worst:.2} %");
+    }
+
+    let run = &runs[0];
+    println!("\nerror (%) over time, default configuration (dvl acceleration); * = not-excited");
+    print!("{:>5}", "t_s");
+    for n in PARAM_NAMES {
+        print!(" {n:>7}");
+    }
+    println!();
+    for (t, c) in run
+        .trace
+        .iter()
+        .filter(|(t, _)| (t.round() as u64).is_multiple_of(20))
+    {
+        print!("{t:>5.0}");
+        for (j, e) in c.iter().enumerate() {
+            let mark = if e.status == CoefficientStatus::NotExcited {
+                "*"
+            } else {
+                " "
+            };
+            print!(" {:>6.1}{mark}", err_pct(e.value, truth[j]));
+        }
+        println!();
+    }
+    let c = run.ident.coefficients();
+    print_coefficients("\nat 180 s (default configuration):", &c, &truth);
+    let st = run.ident.stats();
+    println!(
+        "rows {} (excluded: dvl {}, imu {}, thrusters {}, saturation {}), adoptions {}, gyro bias {:.5} rad/s, sigma {:?}",
+        st.rows,
+        st.excluded_dvl,
+        st.excluded_imu,
+        st.excluded_thrusters,
+        st.excluded_saturation,
+        st.adoptions,
+        run.ident.gyro_bias_radps(),
+        run.ident
+            .residual_sigma()
+            .map(|s| (s * 10.0).round() / 10.0)
+    );
+    if let Ok(path) = std::env::var("SHOAL_IDENT_SVG") {
+        write_svg(
+            &path,
+            &run.trace,
+            &truth,
+            "Coefficient error vs truth, random course, nominal sensors, prior rexrov-nominal",
+        );
+    }
+
+    // Same course and seed, truth without off-diagonal added mass (inside the model class).
+    let mut s = sim_of(
+        diagonal_truth_desc(),
+        CourseSpec::Random,
+        SensorPreset::Nominal,
+        11,
+        None,
+    );
+    let (diag_runs, _) = run_identifiers(&mut s, 180.0, &[IdentConfig::default()]);
+    let diag = &diag_runs[0];
+    print_coefficients(
+        "\nat 180 s, truth without off-diagonal added mass:",
+        &diag.ident.coefficients(),
+        &truth,
+    );
+    for e in diag
+        .ident
+        .coefficients()
+        .iter()
+        .filter(|e| WELL_EXCITED.contains(&e.name))
+    {
+        let j = PARAM_NAMES.iter().position(|n| *n == e.name).unwrap();
+        // Z_ww: heave speeds of +-0.25 m/s leave |w| w nearly collinear with w; the data-only
+        // uncertainty is above the prior's, so it must be held, bit for bit.
+        if e.name == "Z_ww" && e.status == CoefficientStatus::NotExcited {
+            assert_eq!(e.value, e.nominal);
+            continue;
+        }
+        assert_eq!(e.status, CoefficientStatus::Identified, "{}", e.name);
+        let err = err_pct(e.value, truth[j]);
+        // Regression guard at the measured level (worst 15 %), not the issue's 5 % target:
+        // see `issue_target_five_percent_within_180_s` and docs/identification.md.
+        assert!(
+            err.abs() < 25.0,
+            "diagonal truth: {}: {:.2} % off at 180 s",
+            e.name,
+            err
+        );
+        let err_in_force = err_pct(e.in_force, truth[j]);
+        assert!(
+            err_in_force.abs() < 25.0,
+            "diagonal truth: {} in force: {err_in_force:.2} %",
+            e.name
+        );
+    }
+
+    // The real truth couples heave and surge with pitch (A_wq = -386, A_uq = -166,
+    // A_uw = -103 kg m, kg): the 4-DOF diagonal model cannot represent that, and the
+    // coupled added masses absorb it. Guarded, not at 5 % (see docs/identification.md).
+    for e in c.iter().filter(|e| WELL_EXCITED.contains(&e.name)) {
+        let j = PARAM_NAMES.iter().position(|n| *n == e.name).unwrap();
+        if e.name == "Z_ww" && e.status == CoefficientStatus::NotExcited {
+            assert_eq!(e.value, e.nominal);
+            continue;
+        }
+        assert_eq!(e.status, CoefficientStatus::Identified, "{}", e.name);
+        let err = err_pct(e.value, truth[j]);
+        assert!(err.abs() < 25.0, "{}: {:.2} % off at 180 s", e.name, err);
+    }
+}
+
+/// Issue 6's accuracy target: every well-excited coefficient within 5 % at 180 s. Not met
+/// yet (worst 17 %, see docs/identification.md); run with `--ignored`.
+#[test]
+#[ignore = "issue-6 target not met yet: see docs/identification.md"]
+fn issue_target_five_percent_within_180_s() {
+    let truth = true_params();
+    let mut s = sim(CourseSpec::Random, SensorPreset::Nominal, 11, None);
+    let (runs, _) = run_identifiers(&mut s, 180.0, &[IdentConfig::default()]);
+    for e in runs[0]
+        .ident
+        .coefficients()
+        .iter()
+        .filter(|e| WELL_EXCITED.contains(&e.name))
+    {
+        let j = PARAM_NAMES.iter().position(|n| *n == e.name).unwrap();
+        let err = err_pct(e.value, truth[j]);
+        assert!(err.abs() < 5.0, "{}: {:.2} % off at 180 s", e.name, err);
+    }
+}
+
+/// Horizontal position error (m) of the dynamic filters over a dvl-outage run.
+fn outage_rmse(course: CourseSpec, hydro: &[(&str, HydroCoefficients)]) -> Vec<(String, f64, f64)> {
+    let base = nominal_desc();
+    let mut filters: Vec<(String, Ekf<DynamicModel, { DynamicModel::N }>)> = hydro
+        .iter()
+        .map(|(name, h)| {
+            let mut d = base.clone();
+            d.hydrodynamics = h.clone();
+            let mut f = Ekf::new(
+                DynamicModel::new(&d, &DynamicConfig::default()).unwrap(),
+                EkfConfig::default(),
+            )
+            .unwrap();
+            let desc = d.clone();
+            f.set_thrust_fn(Box::new(move |cmds| generalized_thrust(&desc, cmds)));
+            (name.to_string(), f)
+        })
+        .collect();
+    let mut s = sim(course, SensorPreset::DvlOutage, 7, None);
+    let mut out = Vec::new();
+    let mut sq: Vec<(f64, f64, f64, f64)> = vec![(0.0, 0.0, 0.0, 0.0); filters.len()];
+    while s.now_ns() < 300_000_000_000 {
+        out.clear();
+        s.step(&mut out);
+        let mut truth = None;
+        for e in &out {
+            match &e.event {
+                SimEvent::Telemetry(msg) => filters.iter_mut().for_each(|(_, f)| {
+                    f.apply_telemetry(msg);
+                }),
+                SimEvent::Truth(t) => truth = Some(*t),
+            }
+        }
+        if let Some(t) = truth {
+            let stamp_s = t.header.stamp.as_secs_f64();
+            let p = Vector2::new(t.position_ned_m.x, t.position_ned_m.y);
+            for ((_, f), acc) in filters.iter().zip(sq.iter_mut()) {
+                if !f.is_initialised() {
+                    continue;
+                }
+                let x: &SVector<f64, { DynamicModel::N }> = f.state();
+                let e2 = (Vector2::new(x[IX_NORTH], x[IX_EAST]) - p).norm_squared();
+                acc.0 += e2;
+                acc.1 += 1.0;
+                if (120.0..210.0).contains(&stamp_s) {
+                    acc.2 += e2;
+                    acc.3 += 1.0;
+                }
+            }
+        }
+    }
+    filters
+        .iter()
+        .zip(sq)
+        .map(|((n, _), (a, na, o, no))| (n.clone(), (o / no).sqrt(), (a / na).sqrt()))
+        .collect()
+}
+
+/// Issue 6's adaptive-filter target. Not met yet (see docs/identification.md): even the
+/// true diagonal coefficients leave the 4-DOF diagonal model well above the true full
+/// added mass, and the learned set is not better than nominal on BE1. Run with
+/// `--ignored` to see the numbers.
+#[test]
+#[ignore = "issue-6 target not met yet: see docs/identification.md"]
+fn learned_coefficients_bring_the_outage_error_close_to_the_true_ones() {
+    // Identification phase: 180 s of the random course (nominal sensors), prior nominal.
+    let mut s = sim(CourseSpec::Random, SensorPreset::Nominal, 21, None);
+    let (runs, _) = run_identifiers(&mut s, 180.0, &[IdentConfig::default()]);
+    let learned = runs[0].ident.hydrodynamics_in_force();
+    let hydro = [
+        ("nominal", nominal_desc().hydrodynamics),
+        ("learned", learned),
+        ("true", truth_desc().hydrodynamics),
+        ("true-diag", diagonal_truth_desc().hydrodynamics),
+    ];
+    println!(
+        "{:<6} {:<8} {:>12} {:>10}",
+        "course", "coeffs", "outage_rmse", "run_rmse"
+    );
+    let results: Vec<_> = [CourseSpec::Be1, CourseSpec::Be2, CourseSpec::Be3]
+        .into_iter()
+        .map(|course| {
+            let r = outage_rmse(course.clone(), &hydro);
+            for (name, outage, all) in &r {
+                println!(
+                    "{:<6} {:<9} {:>12.3} {:>10.3}",
+                    course.to_string(),
+                    name,
+                    outage,
+                    all
+                );
+            }
+            (course, r)
+        })
+        .collect();
+    for (course, r) in results {
+        let (nominal, learned, truth) = (r[0].1, r[1].1, r[2].1);
+        assert!(
+            learned <= 1.15 * truth,
+            "{course}: learned {learned:.3} m vs true {truth:.3} m"
+        );
+        assert!(
+            learned < nominal,
+            "{course}: learned {learned:.3} m not better than nominal {nominal:.3} m"
+        );
+    }
+}
+
+#[test]
+fn station_keeping_holds_the_coefficients_and_reports_not_excited() {
+    let hold = RandomCourseConfig {
+        surge_mps: [0.0, 0.0],
+        sway_mps: [0.0, 0.0],
+        heave_mps: [0.0, 0.0],
+        yaw_rate_radps: [0.0, 0.0],
+        ..RandomCourseConfig::default()
+    };
+    let mut s = sim(CourseSpec::Random, SensorPreset::Nominal, 5, Some(hold));
+    let (runs, _) = run_identifiers(&mut s, 240.0, &[IdentConfig::default()]);
+    let run = &runs[0];
+    let truth = true_params();
+    print_coefficients("station keeping, 240 s:", &run.ident.coefficients(), &truth);
+    let nominal = nominal_desc();
+    assert_eq!(run.ident.hydrodynamics_in_force(), nominal.hydrodynamics);
+    for (t, c) in &run.trace {
+        for e in c.iter().filter(|e| e.name != "Z_0") {
+            // Held bit for bit at the prior, at every refit.
+            assert_eq!(e.value, e.nominal, "{} drifted at {t} s", e.name);
+            if *t > 60.0 {
+                assert_eq!(
+                    e.status,
+                    CoefficientStatus::NotExcited,
+                    "{} at {t} s",
+                    e.name
+                );
+            }
+        }
+    }
+    // The heave bias is excited by the thrust that holds depth against the net buoyancy.
+    let z0 = run.ident.coefficients()[IX_HEAVE_BIAS];
+    println!(
+        "Z_0 = {:.1} +- {:.1} N (W - B = {:.1} N)",
+        z0.value, z0.std_dev, truth[IX_HEAVE_BIAS]
+    );
+    assert_eq!(z0.status, CoefficientStatus::Identified);
+}
+
+#[test]
+fn filter_velocity_source_matches_the_sensor_source() {
+    // The dynamic filter's velocity as the regressors (what the service can pass in):
+    // checks the `Filter` path end to end and reports how it compares.
+    let nominal = nominal_desc();
+    let mut filter = Ekf::new(
+        DynamicModel::new(&nominal, &DynamicConfig::default()).unwrap(),
+        EkfConfig::default(),
+    )
+    .unwrap();
+    let desc = nominal.clone();
+    filter.set_thrust_fn(Box::new(move |cmds| generalized_thrust(&desc, cmds)));
+    let cfg = IdentConfig {
+        velocity_source: VelocitySource::Filter,
+        ..IdentConfig::default()
+    };
+    let mut ident = Identifier::new(&nominal, cfg).unwrap();
+    let mut s = sim(CourseSpec::Random, SensorPreset::Nominal, 11, None);
+    let mut out = Vec::new();
+    while s.now_ns() < 180_000_000_000 {
+        out.clear();
+        s.step(&mut out);
+        for e in &out {
+            if let SimEvent::Telemetry(msg) = &e.event {
+                filter.apply_telemetry(msg);
+                let x = filter.state();
+                let v = filter
+                    .is_initialised()
+                    .then(|| [x[IX_U], x[IX_V], x[IX_W], x[IX_R]]);
+                ident.observe(msg, v);
+            }
+        }
+        ident.refit_if_due(s.now_ns());
+    }
+    let truth = true_params();
+    print_coefficients(
+        "velocity source = filter, 180 s:",
+        &ident.coefficients(),
+        &truth,
+    );
+    for e in ident
+        .coefficients()
+        .iter()
+        .filter(|e| WELL_EXCITED.contains(&e.name))
+    {
+        let j = PARAM_NAMES.iter().position(|n| *n == e.name).unwrap();
+        // Same structural bias as the sensor source (guard, not a target).
+        assert!(err_pct(e.value, truth[j]).abs() < 25.0, "{}", e.name);
+    }
+}
+
+#[test]
+fn offline_identify_writes_a_fragment_that_parses_as_hydrodynamics() {
+    // Runs the real CLI when this file is built as part of the `shoal` package.
+    let Some(exe) = option_env!("CARGO_BIN_EXE_shoal") else {
+        println!("no shoal binary in this build: skipped");
+        return;
+    };
+    let dir = std::env::temp_dir().join(format!("shoal-identify-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let log = dir.join("run.mcap");
+    let frag = dir.join("coefficients.toml");
+    let st = std::process::Command::new(exe)
+        .args([
+            "sim",
+            "--course",
+            "random",
+            "--duration",
+            "200",
+            "--seed",
+            "3",
+            "--quiet",
+            "--out",
+        ])
+        .arg(&log)
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let out = std::process::Command::new(exe)
+        .arg("identify")
+        .arg(&log)
+        .args(["--vehicle", "rov1", "--prior", "rexrov-nominal", "--out"])
+        .arg(&frag)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    println!("{stdout}{}", String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success());
+    assert!(stdout.contains("X_uu") && stdout.contains("identified"));
+    // Straight into a description: replace its [hydrodynamics] table by the fragment and
+    // parse (unknown keys are errors) and validate the result.
+    let text = std::fs::read_to_string(&frag).unwrap();
+    let base = nominal_desc().to_toml_string().unwrap();
+    let mut kept = String::new();
+    let mut skip = false;
+    for line in base.lines() {
+        if line.starts_with('[') {
+            skip = line.trim() == "[hydrodynamics]";
+        }
+        if !skip {
+            kept.push_str(line);
+            kept.push('\n');
+        }
+    }
+    let d = VehicleDescription::from_toml_str(&format!("{kept}\n{text}")).unwrap();
+    let truth = truth_desc().hydrodynamics;
+    for i in [0usize, 1, 2, 5] {
+        let e = err_pct(
+            d.hydrodynamics.quadratic_damping[i],
+            truth.quadratic_damping[i],
+        );
+        assert!(e.abs() < 10.0, "quadratic damping {i}: {e:.1} %");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -1,0 +1,336 @@
+//! The neural process model end to end: `shoal sim` -> `shoal train` (bit-reproducible
+//! weights) -> `NeuralModel::load` -> `Ekf<NeuralModel, 8>` on simulated telemetry, and the
+//! full evaluation against the dynamic and kinematic filters (ignored: it takes trained
+//! models; docs/neural.md has the commands and the figures).
+
+mod support;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use nalgebra::{SVector, Vector2};
+use shoal_agents::{CourseSpec, FleetConfig, FleetSim, SensorPreset, SimEvent, layout_fleet};
+use shoal_estimator::{
+    DynamicConfig, DynamicModel, Ekf, EkfConfig, IX_EAST, IX_NORTH, KinematicBiasModel,
+    KinematicConfig, KinematicModel, ProcessModel, generalized_thrust,
+};
+use shoal_neural::{FeatureConfig, Network, NeuralModel, SeriesBuilder};
+use shoal_protocol::{Telemetry, VehicleDescription};
+
+fn shoal(args: &[&str]) -> String {
+    let out = Command::new(env!("CARGO_BIN_EXE_shoal"))
+        .args(args)
+        .output()
+        .expect("run shoal");
+    assert!(
+        out.status.success(),
+        "shoal {args:?} failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).expect("utf-8")
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().expect("utf-8 path")
+}
+
+/// Horizontal errors of one filter over one run (all, and within the DVL outage).
+#[derive(Default)]
+struct Errors {
+    all: Vec<f64>,
+    outage: Vec<f64>,
+}
+
+fn rmse(v: &[f64]) -> f64 {
+    (v.iter().map(|e| e * e).sum::<f64>() / v.len().max(1) as f64).sqrt()
+}
+
+trait Filter {
+    fn apply(&mut self, msg: &Telemetry);
+    fn position(&self) -> Option<Vector2<f64>>;
+}
+
+impl<M: ProcessModel<N>, const N: usize> Filter for Ekf<M, N> {
+    fn apply(&mut self, msg: &Telemetry) {
+        self.apply_telemetry(msg);
+    }
+    fn position(&self) -> Option<Vector2<f64>> {
+        let x: &SVector<f64, N> = self.state();
+        self.is_initialised()
+            .then(|| Vector2::new(x[IX_NORTH], x[IX_EAST]))
+    }
+}
+
+fn with_thrust<M: ProcessModel<8> + 'static>(
+    model: M,
+    desc: &VehicleDescription,
+) -> Box<dyn Filter> {
+    let mut ekf = Ekf::new(model, EkfConfig::default()).unwrap();
+    let desc = desc.clone();
+    ekf.set_thrust_fn(Box::new(move |cmds| generalized_thrust(&desc, cmds)));
+    Box::new(ekf)
+}
+
+/// Runs the filters on one simulated vehicle; the outage window is t = 120-210 s.
+fn run(
+    course: CourseSpec,
+    scenario: SensorPreset,
+    seed: u64,
+    seconds: u64,
+    mut filters: Vec<(String, Box<dyn Filter>)>,
+) -> Vec<(String, Errors)> {
+    let desc = VehicleDescription::builtin_or_file("rexrov").unwrap();
+    let vehicles = layout_fleet("rov", 1, &[course], scenario).unwrap();
+    let mut sim = FleetSim::new(&FleetConfig::new(vehicles, scenario, seed, desc)).unwrap();
+    let mut errors: Vec<Errors> = filters.iter().map(|_| Errors::default()).collect();
+    let mut out = Vec::new();
+    while sim.now_ns() < seconds * 1_000_000_000 {
+        out.clear();
+        sim.step(&mut out);
+        let mut truth = None;
+        for e in &out {
+            match &e.event {
+                SimEvent::Telemetry(msg) => filters.iter_mut().for_each(|(_, f)| f.apply(msg)),
+                SimEvent::Truth(t) => truth = Some(*t),
+            }
+        }
+        if let Some(t) = truth {
+            let stamp_s = t.header.stamp.as_secs_f64();
+            let p = Vector2::new(t.position_ned_m.x, t.position_ned_m.y);
+            for ((_, f), errs) in filters.iter().zip(errors.iter_mut()) {
+                if let Some(est) = f.position() {
+                    let e = (est - p).norm();
+                    errs.all.push(e);
+                    if scenario == SensorPreset::DvlOutage && (120.0..210.0).contains(&stamp_s) {
+                        errs.outage.push(e);
+                    }
+                }
+            }
+        }
+    }
+    filters.into_iter().map(|(n, _)| n).zip(errors).collect()
+}
+
+#[test]
+fn train_cli_is_reproducible_and_the_model_drives_a_filter() {
+    let dir = support::temp_dir("neural-cli");
+    let log = dir.join("random.mcap");
+    shoal(&[
+        "sim",
+        "--course",
+        "random",
+        "--duration",
+        "90",
+        "--seed",
+        "5",
+        "--quiet",
+        "--out",
+        s(&log),
+    ]);
+    let train = |out: &PathBuf, seed: &str| {
+        shoal(&[
+            "train",
+            s(&log),
+            "--epochs",
+            "6",
+            "--hidden",
+            "8",
+            "--seed",
+            seed,
+            "--quiet",
+            "--out",
+            s(out),
+        ]);
+        std::fs::read(out).unwrap()
+    };
+    let (a, b, c) = (
+        dir.join("a.safetensors"),
+        dir.join("b.safetensors"),
+        dir.join("c.safetensors"),
+    );
+    let (a_bytes, b_bytes, c_bytes) = (train(&a, "3"), train(&b, "3"), train(&c, "4"));
+    assert!(
+        a_bytes == b_bytes,
+        "same seed and data must give the same file, byte for byte"
+    );
+    assert!(a_bytes != c_bytes, "another seed gives other weights");
+
+    // The report names every DOF, on validation and on the test log.
+    let report = shoal(&[
+        "train",
+        s(&log),
+        "--epochs",
+        "3",
+        "--hidden",
+        "8",
+        "--test",
+        s(&log),
+        "--out",
+        s(&c),
+    ]);
+    for needle in [
+        "u_dot",
+        "r_dot",
+        "validation, vs dvl target",
+        "test, vs true acceleration",
+    ] {
+        assert!(
+            report.contains(needle),
+            "report lacks {needle:?}:\n{report}"
+        );
+    }
+
+    // The trained file is a working process model: with the DVL on, a filter tracks BE1.
+    let net = Network::load(&a).unwrap();
+    assert_eq!(net.spec().hidden, vec![8]);
+    let desc = VehicleDescription::builtin_or_file("rexrov").unwrap();
+    let results = run(
+        CourseSpec::Be1,
+        SensorPreset::Nominal,
+        11,
+        60,
+        vec![(
+            "neural".into(),
+            with_thrust(NeuralModel::load(&a).unwrap(), &desc),
+        )],
+    );
+    let e = &results[0].1;
+    assert!(e.all.len() > 550, "not tracking: {} samples", e.all.len());
+    assert!(
+        rmse(&e.all) < 1.0,
+        "neural filter with DVL: {} m",
+        rmse(&e.all)
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The evaluation of docs/neural.md: the dynamic filter with true coefficients, the two
+/// kinematic filters and one neural filter per model named in `SHOAL_NEURAL_MODELS`
+/// (comma-separated safetensors paths) on BE1-BE3 `dvl-outage`, seed 7, 300 s, as in
+/// docs/accuracy.md. Prints the outage and whole-run RMSE.
+#[test]
+#[ignore = "needs trained models: SHOAL_NEURAL_MODELS=a.safetensors,b.safetensors"]
+fn neural_ekf_against_dynamic_and_kinematic_on_dvl_outage() {
+    let models: Vec<String> = std::env::var("SHOAL_NEURAL_MODELS")
+        .expect("SHOAL_NEURAL_MODELS=path,path")
+        .split(',')
+        .map(str::to_owned)
+        .collect();
+    let desc = VehicleDescription::builtin_or_file("rexrov").unwrap();
+    println!(
+        "{:<6} {:<40} {:>10} {:>10} {:>12}",
+        "course", "model", "outage_m", "run_m", "vs_dynamic"
+    );
+    for course in [CourseSpec::Be1, CourseSpec::Be2, CourseSpec::Be3] {
+        let imu = &desc.sensors.imu;
+        let mut filters: Vec<(String, Box<dyn Filter>)> = vec![
+            (
+                "kinematic".into(),
+                Box::new(
+                    Ekf::new(
+                        KinematicModel::new(imu, &KinematicConfig::default()).unwrap(),
+                        EkfConfig::default(),
+                    )
+                    .unwrap(),
+                ),
+            ),
+            (
+                "kinematic-bias".into(),
+                Box::new(
+                    Ekf::new(
+                        KinematicBiasModel::new(imu, &KinematicConfig::default()).unwrap(),
+                        EkfConfig::default(),
+                    )
+                    .unwrap(),
+                ),
+            ),
+            (
+                "dynamic".into(),
+                with_thrust(
+                    DynamicModel::new(&desc, &DynamicConfig::default()).unwrap(),
+                    &desc,
+                ),
+            ),
+        ];
+        for m in &models {
+            let model = NeuralModel::load(m).unwrap_or_else(|e| panic!("{m}: {e}"));
+            filters.push((m.clone(), with_thrust(model, &desc)));
+        }
+        let results = run(course.clone(), SensorPreset::DvlOutage, 7, 300, filters);
+        acceleration_errors(course.clone(), &desc, &models);
+        let dyn_outage = rmse(&results[2].1.outage);
+        for (name, e) in &results {
+            assert!(
+                e.all.iter().all(|v| v.is_finite()),
+                "{name}: non-finite error"
+            );
+            println!(
+                "{:<6} {:<40} {:>10.3} {:>10.3} {:>12.2}",
+                String::from(course.clone()),
+                name,
+                rmse(&e.outage),
+                rmse(&e.all),
+                rmse(&e.outage) / dyn_outage
+            );
+        }
+    }
+}
+
+/// Why the filters differ: per-DOF MSE against the true acceleration of the dynamic model
+/// (true coefficients) and of each network, on the same samples (the course, nominal sensors,
+/// seed 7; inputs from DVL, gyro and thrust as in training).
+fn acceleration_errors(course: CourseSpec, desc: &VehicleDescription, models: &[String]) {
+    let vehicles = layout_fleet("rov", 1, &[course], SensorPreset::Nominal).unwrap();
+    let mut sim = FleetSim::new(&FleetConfig::new(
+        vehicles,
+        SensorPreset::Nominal,
+        7,
+        desc.clone(),
+    ))
+    .unwrap();
+    let mut builder = SeriesBuilder::default();
+    sim.run_until(300 * 1_000_000_000, |e| match &e.event {
+        SimEvent::Telemetry(msg) => builder.push(msg),
+        SimEvent::Truth(t) => builder.push_truth(t),
+    });
+    let data = builder.build(desc, &FeatureConfig::default());
+    let dynamic = DynamicModel::new(desc, &DynamicConfig::default()).unwrap();
+    let mse = |predict: &dyn Fn(&[f64]) -> [f64; 4]| {
+        let mut sum = [0.0; 4];
+        let mut n = 0.0;
+        for i in 0..data.len() {
+            if !data.truth[i].iter().all(|v| v.is_finite()) {
+                continue;
+            }
+            let p = predict(data.input(i));
+            for k in 0..4 {
+                sum[k] += (p[k] - data.truth[i][k]).powi(2);
+            }
+            n += 1.0;
+        }
+        sum.map(|v| v / n)
+    };
+    let fossen = |x: &[f64]| {
+        let mut state = SVector::<f64, 8>::zeros();
+        state.fixed_rows_mut::<4>(4).copy_from_slice(&x[..4]);
+        let inputs = shoal_estimator::Inputs {
+            tau_body: nalgebra::Vector6::new(x[4], x[5], x[6], 0.0, 0.0, x[7]),
+            thrust_valid: true,
+            ..Default::default()
+        };
+        let (f, _) = dynamic.derivative(&state, &inputs);
+        [f[4], f[5], f[6], f[7]]
+    };
+    let row = |name: &str, m: [f64; 4]| {
+        println!(
+            "  accel MSE vs truth {:<40} {}",
+            name,
+            m.map(|v| format!("{v:>10.3e}")).join(" ")
+        );
+    };
+    row("dynamic (true coefficients)", mse(&fossen));
+    for m in models {
+        let net = Network::load(m).unwrap();
+        row(m, mse(&|x: &[f64]| net.predict(x)));
+    }
+}
