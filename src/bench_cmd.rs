@@ -161,7 +161,12 @@ fn free_port() -> Result<u16> {
 }
 
 pub fn run(args: &BenchArgs) -> Result<()> {
-    if args.vehicles == 0 || !(args.duration > 0.0) || !(args.saturation_duration > 0.0) {
+    if args.vehicles == 0
+        || args.duration.is_nan()
+        || args.duration <= 0.0
+        || args.saturation_duration.is_nan()
+        || args.saturation_duration <= 0.0
+    {
         bail!("--vehicles, --duration and --saturation-duration must be positive");
     }
     tokio::runtime::Builder::new_multi_thread()

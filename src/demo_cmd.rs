@@ -45,9 +45,24 @@ pub struct DemoArgs {
     #[arg(long, default_value = "runs")]
     out: PathBuf,
 
-    /// Models, comma separated: kinematic, kinematic-nobias, dynamic, dynamic-current.
+    /// Models, comma separated: kinematic, kinematic-nobias, dynamic, dynamic-current,
+    /// neural (needs --neural-model).
     #[arg(long, value_delimiter = ',', default_value = "kinematic,dynamic")]
     models: Vec<ModelKind>,
+
+    /// Weights of the `neural` model, from `shoal train`.
+    #[arg(long)]
+    neural_model: Option<PathBuf>,
+
+    /// Identify each vehicle's hydrodynamic coefficients online and hand them to the dynamic
+    /// filter (see docs/identification.md); pair with `--estimator-vehicle rexrov-nominal`.
+    #[arg(long)]
+    identify: bool,
+
+    /// The description the estimator believes (its coefficients): built-in name or file.
+    /// The simulated vehicles are always `rexrov`.
+    #[arg(long, default_value = "rexrov")]
+    estimator_vehicle: String,
 
     /// Pace the simulation at real time instead of as fast as possible.
     #[arg(long)]
@@ -150,6 +165,9 @@ async fn run_async(args: &DemoArgs, dir: &Path) -> Result<()> {
         ..ServiceConfig::default()
     };
     config.estimates.models = args.models.clone();
+    config.neural.model = args.neural_model.clone();
+    config.identification.enabled = args.identify;
+    config.vehicles.default = args.estimator_vehicle.clone();
     config.log.dir = dir.to_path_buf();
     config.log.file_name = "fleet.mcap".into();
     // Let the estimator wait for the simulation, never drop: same seed, same estimates.
@@ -285,11 +303,21 @@ fn summary_json(
                         .collect()
                 })
                 .unwrap_or_default();
+            let coefficients = v.and_then(|v| v.coefficients.as_ref()).map(|c| {
+                json!({
+                    "updates": c.updates,
+                    "adopted": c.adopted,
+                    "last": c.last.iter().map(|x| json!({
+                        "name": x.name, "value": x.value, "std_dev": x.std_dev, "status": x.status,
+                    })).collect::<Vec<_>>(),
+                })
+            });
             json!({
                 "id": id.as_str(),
                 "course": course,
                 "cross_track_mean_m": v.and_then(|v| v.cross_track.as_ref()).map(|c| c.mean_m),
                 "models": models,
+                "identification": coefficients,
             })
         })
         .collect();

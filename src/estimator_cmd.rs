@@ -25,7 +25,7 @@ pub struct EstimatorArgs {
     instance: Option<String>,
 
     /// Models, comma separated (overrides `estimates.models`): kinematic, kinematic-nobias,
-    /// dynamic, dynamic-current.
+    /// dynamic, dynamic-current, neural (needs --neural-model).
     #[arg(long, value_delimiter = ',')]
     models: Vec<ModelKind>,
 
@@ -48,6 +48,10 @@ pub struct EstimatorArgs {
     /// Default vehicle description: built-in name or path (overrides `vehicles.default`).
     #[arg(long)]
     vehicle: Option<String>,
+
+    /// Weights of the `neural` model, from `shoal train` (overrides `neural.model`).
+    #[arg(long)]
+    neural_model: Option<PathBuf>,
 
     #[command(flatten)]
     zenoh: ZenohArgs,
@@ -83,6 +87,9 @@ impl EstimatorArgs {
         }
         if let Some(v) = &self.vehicle {
             config.vehicles.default = v.clone();
+        }
+        if let Some(m) = &self.neural_model {
+            config.neural.model = Some(m.clone());
         }
         self.zenoh.apply(&mut config.zenoh);
         config.validate()?;

@@ -15,6 +15,7 @@ mod demo_cmd;
 mod estimator_cmd;
 mod fleet_publish;
 mod identify_cmd;
+mod replay_cmd;
 mod schema_cmd;
 mod sim_args;
 mod sim_cmd;
@@ -22,10 +23,7 @@ mod train_cmd;
 mod zenoh_args;
 
 /// The subcommands that later work adds, shown in `--help` so that users see the plan.
-const PLAN: &str = "\
-Planned subcommands (not yet available):
-  replay     re-run the estimator on a logged MCAP with other models or settings
-";
+const PLAN: &str = "";
 
 #[derive(Parser)]
 #[command(
@@ -70,6 +68,9 @@ enum Command {
     /// Batch identification of the hydrodynamic coefficients from an MCAP log: writes a
     /// vehicle-description fragment with standard deviations and verdicts.
     Identify(identify_cmd::IdentifyArgs),
+    /// Re-run the estimator on a logged MCAP with any models, coefficients or filter
+    /// settings, as fast as possible; writes a new log that `shoal analyze` reads.
+    Replay(replay_cmd::ReplayArgs),
     /// The load generator of `shoal bench` (internal).
     #[command(hide = true)]
     BenchLoad(bench_cmd::LoadArgs),
@@ -103,6 +104,7 @@ fn main() -> ExitCode {
         Command::Demo(args) => demo_cmd::run(&args),
         Command::Bench(args) => bench_cmd::run(&args),
         Command::Identify(args) => identify_cmd::run(&args),
+        Command::Replay(args) => replay_cmd::run(&args),
         Command::BenchLoad(args) => bench_cmd::run_load(&args),
     };
     match result {

@@ -107,7 +107,8 @@ fn innovation(stamp_ns: u64, kind: InnovationKind, y: &[f64], var: f64, gated: b
     }
 }
 
-/// A message of the tiny log.
+/// A message of the tiny log (a few dozen of them: size does not matter).
+#[allow(clippy::large_enum_variant)]
 enum Msg {
     Truth(GroundTruth),
     Dvl(Dvl),
@@ -794,7 +795,7 @@ fn write_sim_log(path: &Path, seconds: u64) {
             }
         }
         let now = sim.now_ns();
-        if now % (5 * S) == 0 && now > 0 {
+        if now.is_multiple_of(5 * S) && now > 0 {
             let t = now as f64 * 1e-9;
             let names = ["X_u", "Y_v", "N_r", "X_uu"];
             let truth_values = [-74.82, -69.48, -105.0, -748.22];
@@ -812,7 +813,7 @@ fn write_sim_log(path: &Path, seconds: u64) {
                     .collect(),
                 status: vec![0, 0, 1, 0],
                 window_rows: 500,
-                adopted: now % (30 * S) == 0,
+                adopted: now.is_multiple_of(30 * S),
             };
             log.write(&keys::coefficients(&fleet, &ids[0]), now, now, &c)
                 .unwrap();

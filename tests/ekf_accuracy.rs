@@ -279,7 +279,7 @@ fn run(
                     }
                 }
                 SimEvent::Telemetry(msg) => filters.iter_mut().for_each(|f| f.apply(msg)),
-                SimEvent::Truth(t) => truth = Some(t.clone()),
+                SimEvent::Truth(t) => truth = Some(*t),
             }
         }
         // Compare after the step's telemetry (the IMU at the same stamp) is applied.

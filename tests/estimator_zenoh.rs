@@ -276,9 +276,11 @@ async fn estimator_process_tracks_agents_and_survives_malformed_input() {
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
 
-    // A state query answers with both models' current estimate.
+    // A state query answers with both models' current estimate (one reply per model on the
+    // same key: consolidation must be off, as docs/protocol.md says).
     let replies = session
         .get(format!("shoal/{fleet}/vehicles/rov1/state"))
+        .consolidation(zenoh::query::ConsolidationMode::None)
         .await
         .unwrap();
     let mut models = Vec::new();
@@ -324,15 +326,17 @@ async fn estimator_process_tracks_agents_and_survives_malformed_input() {
     tokio::time::sleep(Duration::from_secs(5)).await;
     let deadline = Instant::now() + Duration::from_secs(30);
     loop {
-        let s = seen.lock().unwrap();
-        let done = s.truth.values().all(|t| {
-            t.last()
-                .is_some_and(|t| t.header.stamp.as_ns() >= 59_000_000_000)
-        });
-        if done && s.truth.len() == 2 {
+        let done = {
+            let s = seen.lock().unwrap();
+            s.truth.len() == 2
+                && s.truth.values().all(|t| {
+                    t.last()
+                        .is_some_and(|t| t.header.stamp.as_ns() >= 59_000_000_000)
+                })
+        };
+        if done {
             break;
         }
-        drop(s);
         assert!(Instant::now() < deadline, "agents did not finish");
         tokio::time::sleep(Duration::from_millis(200)).await;
     }
@@ -450,12 +454,11 @@ async fn kill_9_leaves_a_log_readable_up_to_the_last_flush() {
     // Wait until a good amount is flushed, then kill without warning.
     let deadline = Instant::now() + Duration::from_secs(40);
     let before_kill = loop {
-        if let Ok(bytes) = std::fs::read(&log_path) {
-            if let Ok(s) = shoal_protocol::read_log_bytes(&bytes, |_| {}) {
-                if s.records > 5000 {
-                    break s.records;
-                }
-            }
+        if let Ok(bytes) = std::fs::read(&log_path)
+            && let Ok(s) = shoal_protocol::read_log_bytes(&bytes, |_| {})
+            && s.records > 5000
+        {
+            break s.records;
         }
         assert!(Instant::now() < deadline, "log did not grow");
         tokio::time::sleep(Duration::from_millis(200)).await;

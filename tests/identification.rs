@@ -61,6 +61,9 @@ const WELL_EXCITED: [&str; 8] = [
     "X_udot", "Y_vdot", "Z_wdot", "N_rdot", "X_uu", "Y_vv", "Z_ww", "N_rr",
 ];
 
+/// Excitation ratio below 0.1 on every run measured (threshold 0.2).
+const STRONGLY_EXCITED: [&str; 5] = ["X_udot", "Y_vdot", "Z_wdot", "N_rdot", "X_uu"];
+
 fn sim(
     course: CourseSpec,
     scenario: SensorPreset,
@@ -105,11 +108,23 @@ fn run_identifiers(
     seconds: f64,
     configs: &[IdentConfig],
 ) -> (Vec<IdentRun>, BTreeMap<u64, GroundTruth>) {
-    let nominal = nominal_desc();
-    let mut runs: Vec<IdentRun> = configs
+    let idents = configs
         .iter()
-        .map(|c| IdentRun {
-            ident: Identifier::new(&nominal, c.clone()).unwrap(),
+        .map(|c| Identifier::new(&nominal_desc(), c.clone()).unwrap())
+        .collect();
+    run_these(sim, seconds, idents)
+}
+
+/// [`run_identifiers`] with ready-made identifiers.
+fn run_these(
+    sim: &mut FleetSim,
+    seconds: f64,
+    idents: Vec<Identifier>,
+) -> (Vec<IdentRun>, BTreeMap<u64, GroundTruth>) {
+    let mut runs: Vec<IdentRun> = idents
+        .into_iter()
+        .map(|ident| IdentRun {
+            ident,
             trace: Vec::new(),
         })
         .collect();
@@ -392,10 +407,11 @@ fn random_course_identifies_the_well_excited_coefficients_within_180_s() {
         .filter(|e| WELL_EXCITED.contains(&e.name))
     {
         let j = PARAM_NAMES.iter().position(|n| *n == e.name).unwrap();
-        // Z_ww: heave speeds of +-0.25 m/s leave |w| w nearly collinear with w; the data-only
-        // uncertainty is above the prior's, so it must be held, bit for bit.
-        if e.name == "Z_ww" && e.status == CoefficientStatus::NotExcited {
-            assert_eq!(e.value, e.nominal);
+        // Borderline coefficients (data-only std near the threshold: Z_ww, Y_vv, N_rr on
+        // this course) may be held; held means exactly the value in force, no drift. The
+        // added masses and X_uu are far inside the threshold and must be identified.
+        if e.status == CoefficientStatus::NotExcited && !STRONGLY_EXCITED.contains(&e.name) {
+            assert_eq!(e.value, e.in_force, "{} held but moved", e.name);
             continue;
         }
         assert_eq!(e.status, CoefficientStatus::Identified, "{}", e.name);
@@ -421,8 +437,11 @@ fn random_course_identifies_the_well_excited_coefficients_within_180_s() {
     // coupled added masses absorb it. Guarded, not at 5 % (see docs/identification.md).
     for e in c.iter().filter(|e| WELL_EXCITED.contains(&e.name)) {
         let j = PARAM_NAMES.iter().position(|n| *n == e.name).unwrap();
-        if e.name == "Z_ww" && e.status == CoefficientStatus::NotExcited {
-            assert_eq!(e.value, e.nominal);
+        // Borderline coefficients (data-only std near the threshold: Z_ww, Y_vv, N_rr on
+        // this course) may be held; held means exactly the value in force, no drift. The
+        // added masses and X_uu are far inside the threshold and must be identified.
+        if e.status == CoefficientStatus::NotExcited && !STRONGLY_EXCITED.contains(&e.name) {
+            assert_eq!(e.value, e.in_force, "{} held but moved", e.name);
             continue;
         }
         assert_eq!(e.status, CoefficientStatus::Identified, "{}", e.name);
@@ -557,6 +576,45 @@ fn learned_coefficients_bring_the_outage_error_close_to_the_true_ones() {
             "{course}: learned {learned:.3} m not better than nominal {nominal:.3} m"
         );
     }
+}
+
+/// The block path (default) against the full-window reference path on simulator data:
+/// sensor rows, gyro-bias correction, saturation exclusions, Huber weights below 1. They
+/// differ only by the gyro-bias tolerance of the cached rows (`BIAS_TOL_RADPS`, 2e-5
+/// rad/s) and rounding.
+#[test]
+fn block_path_matches_the_full_window_path_on_the_random_course() {
+    let mut s = sim(CourseSpec::Random, SensorPreset::Nominal, 11, None);
+    let nominal = nominal_desc();
+    let blocks = Identifier::new(&nominal, IdentConfig::default()).unwrap();
+    let mut full = Identifier::new(&nominal, IdentConfig::default()).unwrap();
+    full.set_full_window_reference(true);
+    let (runs, _) = run_these(&mut s, 240.0, vec![blocks, full]);
+    assert_eq!(runs[0].trace.len(), runs[1].trace.len());
+    let (mut worst_sd, mut worst_rel) = (0.0f64, 0.0f64);
+    for ((t, b), (_, f)) in runs[0].trace.iter().zip(&runs[1].trace) {
+        for (eb, ef) in b.iter().zip(f) {
+            assert_eq!(eb.status, ef.status, "{} at {t} s", eb.name);
+            let d = (eb.value - ef.value).abs();
+            worst_rel = worst_rel.max(d / ef.value.abs().max(1e-9));
+            if ef.status != CoefficientStatus::NotExcited {
+                worst_sd = worst_sd.max(d / ef.std_dev);
+            }
+        }
+    }
+    println!(
+        "block vs full window over {} refits: worst difference {worst_rel:.2e} relative, \
+         {worst_sd:.2e} standard deviations",
+        runs[0].trace.len()
+    );
+    assert_eq!(
+        runs[0].ident.stats().adoptions,
+        runs[1].ident.stats().adoptions
+    );
+    // Stated tolerance: a hundredth of a standard deviation, 1e-3 relative (measured on
+    // seed 11: 2e-3 and 1.8e-4; with a bias tolerance of 0 both are below 1e-13).
+    assert!(worst_sd < 1e-2, "{worst_sd:e} standard deviations");
+    assert!(worst_rel < 1e-3, "{worst_rel:e} relative");
 }
 
 #[test]
@@ -712,4 +770,121 @@ fn offline_identify_writes_a_fragment_that_parses_as_hydrodynamics() {
         assert!(e.abs() < 10.0, "quadratic damping {i}: {e:.1} %");
     }
     std::fs::remove_dir_all(&dir).ok();
+}
+
+/// Diagnosis of the surge/sway added-mass bias (docs/identification.md, section 6): the
+/// same 200 s of rows fitted offline (whole window, no errors-in-variables correction, which
+/// needs the row noise variances that `observe_sample` does not carry) with the velocities
+/// and/or accelerations replaced by the ground truth's, smoothed with the rows' kernel
+/// (weighted mean with weight h^2 - dt^2, least-squares slope, h = 0.5 s), on the true
+/// plant and on the plant without off-diagonal added mass. Prints errors in percent.
+#[test]
+#[ignore = "diagnostic: prints the table of docs/identification.md, section 6"]
+fn diagnose_the_added_mass_bias_with_ground_truth_rows() {
+    let truth_p = true_params();
+    let nu_of = |t: &GroundTruth| {
+        let v = &t.velocity_body_mps;
+        [v.x, v.y, v.z, t.angular_rate_body_radps.z]
+    };
+    // Kernel-matched truth (value, slope) at a row stamp from the 10 Hz truth.
+    let truth_row = |truth: &BTreeMap<u64, GroundTruth>, stamp: u64| {
+        let (mut w_sum, mut v, mut stt, mut sxt) = (0.0, [0.0; 4], 0.0, [0.0; 4]);
+        for k in -5i64..=5 {
+            let s = stamp as i64 + k * 100_000_000;
+            let t = truth.get(&(s as u64))?;
+            let dt = k as f64 * 0.1;
+            let x = nu_of(t);
+            let w = 0.25 - dt * dt;
+            w_sum += w;
+            stt += dt * dt;
+            for i in 0..4 {
+                v[i] += w * x[i];
+                sxt[i] += dt * x[i];
+            }
+        }
+        Some((v.map(|x| x / w_sum), sxt.map(|x| x / stt)))
+    };
+    println!("offline fits of the same rows (errors %, * = not-excited)");
+    println!(
+        "{:<10} {:<16} {:>7} {:>7} {:>7} {:>7} {:>7} {:>7} {:>7}",
+        "plant", "rows", "X_udot", "Y_vdot", "Z_wdot", "N_rdot", "X_uu", "Y_vv", "N_rr"
+    );
+    for (plant, desc) in [("true", truth_desc()), ("diagonal", diagonal_truth_desc())] {
+        let mut s = sim_of(desc, CourseSpec::Random, SensorPreset::Nominal, 11, None);
+        let no_huber = IdentConfig {
+            huber_k: 1e9,
+            ..IdentConfig::offline(200.0)
+        };
+        let (runs, gt) = run_identifiers(&mut s, 200.0, &[IdentConfig::offline(200.0), no_huber]);
+        let samples: Vec<_> = runs[0].ident.window_samples().collect();
+        // Acceleration noise of the rows against the kernel-matched truth, per axis, next to
+        // what the errors-in-variables correction assumes for the DVL slope.
+        let (mut se, mut n) = ([0.0; 3], 0.0);
+        for (stamp, x) in &samples {
+            if let Some((_, a)) = truth_row(&gt, *stamp) {
+                for i in 0..3 {
+                    se[i] += (x.acc[i] - a[i]).powi(2);
+                }
+                n += 1.0;
+            }
+        }
+        let dvl = &nominal_desc().sensors.dvl;
+        let dt = 1.0 / dvl.rate_hz;
+        let stt: f64 = (-3i32..=3).map(|k| (k as f64 * dt).powi(2)).sum();
+        println!(
+            "{plant}: row acceleration error vs kernel-matched truth (u, v, w) = {:.4} {:.4} {:.4} \
+             m/s^2; assumed white DVL slope noise {:.4}",
+            (se[0] / n).sqrt(),
+            (se[1] / n).sqrt(),
+            (se[2] / n).sqrt(),
+            dvl.velocity_sigma_mps / stt.sqrt()
+        );
+        for variant in [
+            "sensor (no EIV)",
+            "truth nu, acc",
+            "truth nu",
+            "truth acc",
+            "live (EIV)",
+            "live, no Huber",
+        ] {
+            let c = if variant == "live (EIV)" {
+                runs[0].ident.coefficients()
+            } else if variant == "live, no Huber" {
+                runs[1].ident.coefficients()
+            } else {
+                let mut id = Identifier::new(&nominal_desc(), IdentConfig::offline(200.0)).unwrap();
+                for (stamp, sample) in &samples {
+                    let mut x = *sample;
+                    if let Some((v, a)) = truth_row(&gt, *stamp) {
+                        if variant.contains("nu") {
+                            x.nu = v;
+                        }
+                        if variant.contains("acc") && variant.starts_with("truth") {
+                            x.acc = a;
+                        }
+                    }
+                    id.observe_sample(*stamp, &x);
+                }
+                // Three refits of five reweighting passes: converged (the live run
+                // continued its passes over 150 refits).
+                for _ in 0..3 {
+                    id.refit(samples.last().unwrap().0);
+                }
+                id.coefficients()
+            };
+            print!("{plant:<10} {variant:<16}");
+            for name in [
+                "X_udot", "Y_vdot", "Z_wdot", "N_rdot", "X_uu", "Y_vv", "N_rr",
+            ] {
+                let j = PARAM_NAMES.iter().position(|n| *n == name).unwrap();
+                let star = if c[j].status == CoefficientStatus::NotExcited {
+                    "*"
+                } else {
+                    " "
+                };
+                print!(" {:>6.1}{star}", err_pct(c[j].value, truth_p[j]));
+            }
+            println!();
+        }
+    }
 }

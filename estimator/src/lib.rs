@@ -34,8 +34,8 @@ mod models;
 
 pub use ekf::{
     CHI2_999_1, CHI2_999_2, CHI2_999_3, ConfigError, Counters, DivergenceBounds, Ekf, EkfConfig,
-    GateConfig, InitialSigmas, KindCounters, LinearModel, Measurement, MeasurementKind,
-    ResetReason, ThrustFn, UpdateOutcome, discretise, substep_plan, wrap_angle,
+    GateConfig, InitialSigmas, Innovation, InnovationEvent, KindCounters, LinearModel, Measurement,
+    MeasurementKind, ResetReason, ThrustFn, UpdateOutcome, discretise, substep_plan, wrap_angle,
 };
 pub use ident::{
     AccelerationSource, CoefficientEstimate, Decision, IX_HEAVE_BIAS, IdentConfig, IdentError,

@@ -4,11 +4,11 @@ use std::fmt;
 use std::str::FromStr;
 
 /// `torch.nn.LeakyReLU`'s default negative slope.
-const LEAKY_SLOPE: f64 = 0.01;
+pub(crate) const LEAKY_SLOPE: f64 = 0.01;
 /// `torch.nn.SELU`'s alpha (Klambauer et al. 2017), as in ATen.
-const SELU_ALPHA: f64 = 1.673_263_242_354_377_3;
+pub(crate) const SELU_ALPHA: f64 = 1.673_263_242_354_377_3;
 /// `torch.nn.SELU`'s scale.
-const SELU_SCALE: f64 = 1.050_700_987_355_480_5;
+pub(crate) const SELU_SCALE: f64 = 1.050_700_987_355_480_5;
 
 /// A hidden-layer non-linearity. The output layer is always linear.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]

@@ -60,6 +60,7 @@
 mod activation;
 mod data;
 mod error;
+mod infer;
 mod io;
 mod model;
 mod network;

@@ -2,7 +2,6 @@
 //! normalisation, inference with the exact input Jacobian, and per-sample back-propagation
 //! for training.
 
-use std::cell::RefCell;
 use std::fmt;
 use std::str::FromStr;
 
@@ -11,6 +10,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::activation::Activation;
 use crate::error::NeuralError;
+use crate::infer;
 
 /// Outputs of every model: body accelerations (u_dot, v_dot, w_dot in m/s^2, r_dot in rad/s^2).
 pub const OUTPUTS: usize = 4;
@@ -266,7 +266,7 @@ pub(crate) struct Mlp {
     pub(crate) offsets: Vec<(usize, usize)>,
     /// Weights transposed (`[in, out]` per layer, same offsets as `params`' weights), so the
     /// forward pass is a sequence of contiguous `y += x_j W[:, j]` updates that vectorise.
-    wt: Vec<f64>,
+    pub(crate) wt: Vec<f64>,
 }
 
 impl Mlp {
@@ -431,19 +431,16 @@ impl Scratch {
 
 /// A trained (or freshly initialised) model: the spec, its normalisation and its networks
 /// (four for per-DOF, one for joint). Inference ([`Network::predict`],
-/// [`Network::predict_with_jacobian`]) uses buffers allocated at construction.
-#[derive(Debug, Clone)]
+/// [`Network::predict_with_jacobian`]) allocates nothing and needs no interior mutability
+/// (stack buffers; see `infer.rs`), so a `Network` is `Send + Sync`.
+#[derive(Debug, Clone, PartialEq)]
 pub struct Network {
     pub(crate) spec: NetworkSpec,
     pub(crate) norm: Normalisation,
     pub(crate) nets: Vec<Mlp>,
-    scratch: RefCell<Scratch>,
-}
-
-impl PartialEq for Network {
-    fn eq(&self, other: &Self) -> bool {
-        self.spec == other.spec && self.norm == other.norm && self.nets == other.nets
-    }
+    /// The inference layout of `nets` (`None` for shapes the fast path does not cover);
+    /// rebuilt by [`Network::refresh`] whenever `nets` change.
+    pub(crate) fast: Option<infer::Fast>,
 }
 
 impl Network {
@@ -461,13 +458,19 @@ impl Network {
     }
 
     pub(crate) fn from_parts(spec: NetworkSpec, norm: Normalisation, nets: Vec<Mlp>) -> Self {
-        let scratch = RefCell::new(Scratch::for_sizes(&spec.layer_sizes()));
-        Self {
+        let mut n = Self {
             spec,
             norm,
             nets,
-            scratch,
-        }
+            fast: None,
+        };
+        n.refresh();
+        n
+    }
+
+    /// Rebuilds the inference layout after the parameters changed.
+    pub(crate) fn refresh(&mut self) {
+        self.fast = infer::Fast::build(&self.nets, self.spec.architecture, self.spec.activation);
     }
 
     /// The shape.
@@ -517,36 +520,47 @@ impl Network {
         out
     }
 
-    fn eval(&self, input: &[f64], out: &mut [f64; OUTPUTS], mut jac: Option<&mut [f64]>) {
+    fn eval(&self, input: &[f64], out: &mut [f64; OUTPUTS], jac: Option<&mut [f64]>) {
         let n_in = self.spec.inputs;
         assert_eq!(input.len(), n_in, "network expects {n_in} inputs");
         let mut x = [0.0; MAX_INPUTS];
         for i in 0..n_in {
             x[i] = (input[i] - self.norm.input_mean[i]) / self.norm.input_std[i];
         }
-        let x = &x[..n_in];
-        let mut s = self.scratch.borrow_mut();
         let (_, outs) = self.spec.architecture.layout();
-        let mut row = [0.0; MAX_INPUTS];
-        for (k, net) in self.nets.iter().enumerate() {
-            net.forward(self.spec.activation, x, &mut s);
-            for o in 0..outs {
-                let dof = k * outs + o;
-                out[dof] =
-                    net.output(&s)[o] * self.norm.output_std[dof] + self.norm.output_mean[dof];
-            }
-            if let Some(j) = jac.as_deref_mut() {
-                for o in 0..outs {
-                    let dof = k * outs + o;
-                    s.delta_a[..outs].iter_mut().for_each(|d| *d = 0.0);
-                    s.delta_a[o] = 1.0;
-                    net.backward(x, &mut s, None, Some(&mut row[..n_in]));
+        let act = self.spec.activation;
+        let mut raw = [0.0; OUTPUTS];
+        match jac {
+            None => infer::run(
+                self.fast.as_ref(),
+                &self.nets,
+                act,
+                outs,
+                &x[..n_in],
+                &mut raw,
+                None,
+            ),
+            Some(j) => {
+                let mut rows = [[0.0; MAX_INPUTS]; OUTPUTS];
+                infer::run(
+                    self.fast.as_ref(),
+                    &self.nets,
+                    act,
+                    outs,
+                    &x[..n_in],
+                    &mut raw,
+                    Some(&mut rows),
+                );
+                for (dof, row) in rows.iter().enumerate() {
                     let scale = self.norm.output_std[dof];
                     for i in 0..n_in {
                         j[dof * n_in + i] = row[i] * scale / self.norm.input_std[i];
                     }
                 }
             }
+        }
+        for dof in 0..OUTPUTS {
+            out[dof] = raw[dof] * self.norm.output_std[dof] + self.norm.output_mean[dof];
         }
     }
 }

@@ -134,7 +134,8 @@ impl Trainer {
     }
 
     /// Gives the network back.
-    pub fn into_network(self) -> Network {
+    pub fn into_network(mut self) -> Network {
+        self.network.refresh();
         self.network
     }
 
@@ -188,6 +189,9 @@ impl Trainer {
             state.step(&mut net.params, grad);
             net.refresh();
         }
+        // The inference layout is rebuilt when the network leaves the trainer; until then
+        // `network().predict` takes the reference path (same values, slower).
+        self.network.fast = None;
         loss
     }
 
@@ -320,8 +324,10 @@ pub fn train(
             break;
         }
     }
+    let mut network = best.2;
+    network.refresh();
     Ok(TrainOutcome {
-        network: best.2,
+        network,
         best_epoch: best.1,
         history,
         stopped_early,

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
-use shoal_estimator::{DynamicConfig, EkfConfig, KinematicConfig};
+use shoal_estimator::{DynamicConfig, EkfConfig, IdentConfig, KinematicConfig};
 use shoal_protocol::{Id, VehicleDescription};
 
 use crate::pipeline::ModelKind;
@@ -47,9 +47,9 @@ pub enum ConfigError {
         key: String,
         /// The name or path.
         name: String,
-        /// Why it failed.
+        /// Why it failed (boxed: the description error is large).
         #[source]
-        source: shoal_protocol::VehicleError,
+        source: Box<shoal_protocol::VehicleError>,
     },
 }
 
@@ -85,8 +85,22 @@ pub struct ServiceConfig {
     pub kinematic: KinematicConfig,
     /// Dynamic models' noise settings.
     pub dynamic: DynamicConfig,
+    /// The `neural` model's network.
+    pub neural: NeuralSettings,
+    /// Online identification of the hydrodynamic coefficients, per vehicle. Off unless
+    /// `enabled = true` (the default of this table alone is off).
+    pub identification: IdentConfig,
     /// MCAP logging.
     pub log: LogSettings,
+}
+
+/// The `neural` model's settings.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NeuralSettings {
+    /// Weights file written by `shoal train` (safetensors), relative to the config file.
+    /// Required when `estimates.models` lists `neural`. Default: none.
+    pub model: Option<PathBuf>,
 }
 
 impl Default for ServiceConfig {
@@ -105,6 +119,11 @@ impl Default for ServiceConfig {
             filter: EkfConfig::default(),
             kinematic: KinematicConfig::default(),
             dynamic: DynamicConfig::default(),
+            neural: NeuralSettings::default(),
+            identification: IdentConfig {
+                enabled: false,
+                ..IdentConfig::default()
+            },
             log: LogSettings::default(),
         }
     }
@@ -303,6 +322,11 @@ impl ServiceConfig {
         let mut config = Self::from_toml_str(&text, &path.display().to_string())?;
         if let Some(dir) = path.parent() {
             config.vehicles.resolve_relative_to(dir);
+            if let Some(m) = &mut config.neural.model
+                && m.is_relative()
+            {
+                *m = dir.join(&*m);
+            }
         }
         Ok(config)
     }
@@ -333,6 +357,12 @@ impl ServiceConfig {
         positive("idle_timeout_s", self.idle_timeout_s)?;
         positive("stats_period_s", self.stats_period_s)?;
         positive("estimates.rate_hz", self.estimates.rate_hz)?;
+        if self.estimates.models.contains(&ModelKind::Neural) && self.neural.model.is_none() {
+            return Err(invalid(
+                "neural.model",
+                "the neural model needs a weights file (`shoal train`)".into(),
+            ));
+        }
         if self.estimates.models.is_empty() {
             return Err(invalid(
                 "estimates.models",
@@ -453,7 +483,7 @@ impl DescriptionCache {
             VehicleDescription::builtin_or_file(name).map_err(|source| ConfigError::Vehicle {
                 key,
                 name: name.to_owned(),
-                source,
+                source: Box::new(source),
             })?;
         let desc = Arc::new(desc);
         self.loaded.insert(name.to_owned(), desc.clone());

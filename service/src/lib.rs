@@ -27,17 +27,19 @@ mod config;
 mod logger;
 mod ownership;
 mod pipeline;
+mod replay;
 mod service;
 mod stats;
 
 pub use config::{
-    ConfigError, DescriptionCache, EstimateSettings, LogSettings, OverflowPolicy, ServiceConfig,
-    VehiclePattern, VehicleSettings, ZenohSettings, glob_match,
+    ConfigError, DescriptionCache, EstimateSettings, LogSettings, NeuralSettings, OverflowPolicy,
+    ServiceConfig, VehiclePattern, VehicleSettings, ZenohSettings, glob_match,
 };
 pub use logger::{LogCounters, LogItem, LogReport, LogSender, Logger, LoggerError};
 pub use ownership::{OwnAll, OwnMatching, OwnershipPolicy};
 pub use pipeline::{
     ModelKind, PipelineConfig, PipelineCounters, PipelineError, PipelineOutput, VehiclePipeline,
 };
-pub use service::{EstimatorService, ServiceError, ServiceReport, wall_clock_ns};
+pub use replay::{ReplayError, ReplayReport, ReplaySettings, ReplaySource, ReplayTimings, replay};
+pub use service::{EstimatorService, ServiceError, ServiceReport, pipeline_config, wall_clock_ns};
 pub use stats::{LatencyHistogram, StatsSnapshot};

@@ -393,10 +393,13 @@ mod tests {
         assert_eq!(report.files[1].file_name().unwrap(), "fleet.1.mcap");
         let mut total = 0;
         let mut next_seq = 0u32;
-        for f in &report.files {
+        for (i, f) in report.files.iter().enumerate() {
             let log = RunLog::read(f).unwrap();
             assert_eq!(log.summary.truncated, None);
-            assert_eq!(log.summary.metadata["shoal.segment"].len() >= 1, true);
+            assert_eq!(
+                log.summary.metadata["shoal.segment"]["index"],
+                i.to_string()
+            );
             for r in &log.records {
                 assert_eq!(r.publish_time_ns, u64::from(next_seq) * 1000);
                 next_seq += 1;

@@ -11,12 +11,14 @@ use serde::{Deserialize, Serialize};
 use shoal_estimator::{
     ConfigError, Counters, DynamicConfig, DynamicCurrentModel, DynamicModel, Ekf, EkfConfig,
     IX_CURRENT_E, IX_CURRENT_N, IX_DOWN, IX_EAST, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW,
-    KinematicBiasModel, KinematicConfig, KinematicModel, ModelError, ProcessModel, UpdateOutcome,
-    generalized_thrust,
+    IdentConfig, IdentError, Identifier, InnovationEvent, KinematicBiasModel, KinematicConfig,
+    KinematicModel, MeasurementKind, ModelError, ProcessModel, UpdateOutcome, generalized_thrust,
 };
+use shoal_neural::NeuralModel;
 use shoal_protocol::{
-    Covariance6, Estimate, Header, Id, MsgHeader, Odometry, Point, Pose, PoseWithCovariance,
-    Quaternion, Telemetry, Time, Twist, TwistWithCovariance, Vector3, VehicleDescription,
+    Coefficients, Covariance6, Estimate, Header, HydroCoefficients, Id, Innovation, InnovationKind,
+    MsgHeader, Odometry, Point, Pose, PoseWithCovariance, Quaternion, Telemetry, Time, Twist,
+    TwistWithCovariance, Vector3, VehicleDescription,
 };
 
 /// A process model the service can run.
@@ -31,15 +33,19 @@ pub enum ModelKind {
     Dynamic,
     /// The dynamic model with water-current states.
     DynamicCurrent,
+    /// A trained network (`shoal train`) in place of the Fossen model, driven by the same
+    /// generalized thrust.
+    Neural,
 }
 
 impl ModelKind {
     /// Every model, in the order of the docs.
-    pub const ALL: [Self; 4] = [
+    pub const ALL: [Self; 5] = [
         Self::Kinematic,
         Self::KinematicNobias,
         Self::Dynamic,
         Self::DynamicCurrent,
+        Self::Neural,
     ];
 
     /// The id used in keys (`estimate/<model>`) and logs.
@@ -49,6 +55,7 @@ impl ModelKind {
             Self::KinematicNobias => "kinematic-nobias",
             Self::Dynamic => "dynamic",
             Self::DynamicCurrent => "dynamic-current",
+            Self::Neural => "neural",
         }
     }
 }
@@ -84,10 +91,16 @@ pub enum PipelineError {
     /// The filter settings are invalid.
     #[error("filter settings: {0}")]
     Filter(#[from] ConfigError),
+    /// `neural` is configured but no network was loaded.
+    #[error("model neural: no network loaded (set neural.model / --neural-model)")]
+    NoNetwork,
+    /// The identifier could not be built for this vehicle.
+    #[error("identification: {0}")]
+    Ident(#[from] IdentError),
 }
 
 /// Settings of every pipeline of a service (or replay).
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 pub struct PipelineConfig {
     /// Models run side by side.
     pub models: Vec<ModelKind>,
@@ -99,6 +112,13 @@ pub struct PipelineConfig {
     pub kinematic: KinematicConfig,
     /// Dynamic noise settings.
     pub dynamic: DynamicConfig,
+    /// The trained network of the `neural` model, cloned into each vehicle's filter.
+    pub neural: Option<NeuralModel>,
+    /// Emit one [`PipelineOutput::Innovation`] per measurement update and model.
+    pub innovations: bool,
+    /// Online identification of the hydrodynamic coefficients (`enabled` false: off). Its
+    /// adopted sets are handed to the `dynamic` and `dynamic-current` filters.
+    pub identification: IdentConfig,
 }
 
 impl Default for PipelineConfig {
@@ -109,6 +129,12 @@ impl Default for PipelineConfig {
             filter: EkfConfig::default(),
             kinematic: KinematicConfig::default(),
             dynamic: DynamicConfig::default(),
+            neural: None,
+            innovations: false,
+            identification: IdentConfig {
+                enabled: false,
+                ..IdentConfig::default()
+            },
         }
     }
 }
@@ -125,6 +151,43 @@ pub enum PipelineOutput {
         /// Stamp of the measurement whose processing made it due (latency reference).
         trigger_stamp_ns: u64,
     },
+    /// One measurement update of one model (when [`PipelineConfig::innovations`]).
+    Innovation {
+        /// Index into [`VehiclePipeline::models`].
+        model: usize,
+        /// The message for `.../innovation/<model>`.
+        innovation: Innovation,
+    },
+    /// A refit of the identifier (about 1 Hz of the measurement clock), for
+    /// `.../coefficients`.
+    Coefficients {
+        /// The report.
+        coefficients: Coefficients,
+        /// Whether this set was handed to the dynamic filters.
+        adopted: bool,
+    },
+}
+
+/// What a process model can take from identification. Only the Fossen models have
+/// coefficients to replace.
+trait Hydro {
+    fn set_hydro(&mut self, _hydro: &HydroCoefficients) -> Result<bool, ModelError> {
+        Ok(false)
+    }
+}
+
+impl Hydro for KinematicModel {}
+impl Hydro for KinematicBiasModel {}
+impl Hydro for NeuralModel {}
+impl Hydro for DynamicModel {
+    fn set_hydro(&mut self, hydro: &HydroCoefficients) -> Result<bool, ModelError> {
+        self.set_hydrodynamics(hydro).map(|()| true)
+    }
+}
+impl Hydro for DynamicCurrentModel {
+    fn set_hydro(&mut self, hydro: &HydroCoefficients) -> Result<bool, ModelError> {
+        self.set_hydrodynamics(hydro).map(|()| true)
+    }
 }
 
 /// One model's filter behind an object-safe interface, so that models with different
@@ -135,9 +198,28 @@ trait VehicleFilter: Send {
     fn stamp_ns(&self) -> u64;
     fn counters(&self) -> &Counters;
     fn estimate(&self, vehicle: &str, model: &str, seq: u32, has_current: bool) -> Estimate;
+    fn record_innovations(&mut self, on: bool);
+    fn drain_innovations(&mut self, out: &mut Vec<InnovationEvent>);
+    /// (u, v, w, r) when initialised.
+    fn body_velocity(&self) -> Option<[f64; 4]>;
+    /// Hands identified coefficients to the model; false when it has none.
+    fn set_hydrodynamics(&mut self, hydro: &HydroCoefficients) -> Result<bool, ModelError>;
 }
 
-impl<M: ProcessModel<N>, const N: usize> VehicleFilter for Ekf<M, N> {
+impl<M: ProcessModel<N> + Hydro, const N: usize> VehicleFilter for Ekf<M, N> {
+    fn record_innovations(&mut self, on: bool) {
+        self.set_record_innovations(on);
+    }
+    fn drain_innovations(&mut self, out: &mut Vec<InnovationEvent>) {
+        out.extend(Ekf::drain_innovations(self));
+    }
+    fn body_velocity(&self) -> Option<[f64; 4]> {
+        let x = self.state();
+        Ekf::is_initialised(self).then(|| [x[IX_U], x[IX_V], x[IX_W], x[IX_R]])
+    }
+    fn set_hydrodynamics(&mut self, hydro: &HydroCoefficients) -> Result<bool, ModelError> {
+        self.model_mut().set_hydro(hydro)
+    }
     fn apply(&mut self, msg: &Telemetry) -> UpdateOutcome {
         self.apply_telemetry(msg)
     }
@@ -248,6 +330,7 @@ struct ModelSlot {
     filter: Box<dyn VehicleFilter>,
     next_publish_ns: u64,
     seq: u32,
+    innovation_seq: u32,
 }
 
 /// Counters of one vehicle's pipeline, summed over its models.
@@ -276,6 +359,10 @@ pub struct VehiclePipeline {
     slots: Vec<ModelSlot>,
     period_ns: u64,
     messages: u64,
+    innovations: bool,
+    innovation_buf: Vec<InnovationEvent>,
+    identifier: Option<Box<Identifier>>,
+    adopted_sets: u64,
 }
 
 impl fmt::Debug for VehiclePipeline {
@@ -296,15 +383,25 @@ impl VehiclePipeline {
     ) -> Result<Self, PipelineError> {
         let mut slots = Vec::with_capacity(config.models.len());
         for &kind in &config.models {
-            let filter = build_filter(kind, &description, config)?;
+            let mut filter = build_filter(kind, &description, config)?;
+            filter.record_innovations(config.innovations);
             slots.push(ModelSlot {
                 kind,
                 id: Id::new(kind.id()).expect("model ids are valid ids"),
                 filter,
                 next_publish_ns: 0,
                 seq: 0,
+                innovation_seq: 0,
             });
         }
+        let identifier = if config.identification.enabled {
+            Some(Box::new(Identifier::new(
+                &description,
+                config.identification.clone(),
+            )?))
+        } else {
+            None
+        };
         let period_ns = (1e9 / config.rate_hz).round().max(1.0) as u64;
         Ok(Self {
             vehicle,
@@ -312,6 +409,10 @@ impl VehiclePipeline {
             slots,
             period_ns,
             messages: 0,
+            innovations: config.innovations,
+            innovation_buf: Vec::new(),
+            identifier,
+            adopted_sets: 0,
         })
     }
 
@@ -342,6 +443,16 @@ impl VehiclePipeline {
         let stamp_ns = msg.stamp_ns();
         for (index, slot) in self.slots.iter_mut().enumerate() {
             slot.filter.apply(msg);
+            if self.innovations {
+                slot.filter.drain_innovations(&mut self.innovation_buf);
+                for ev in self.innovation_buf.drain(..) {
+                    out.push(PipelineOutput::Innovation {
+                        model: index,
+                        innovation: innovation_message(slot.id.as_str(), slot.innovation_seq, &ev),
+                    });
+                    slot.innovation_seq = slot.innovation_seq.wrapping_add(1);
+                }
+            }
             if !slot.filter.is_initialised() {
                 continue;
             }
@@ -364,6 +475,53 @@ impl VehiclePipeline {
                 trigger_stamp_ns: stamp_ns,
             });
         }
+        self.identify(msg, out);
+    }
+
+    /// Feeds the identifier (with the first dynamic filter's velocity, else the first
+    /// initialised one's) and hands adopted coefficient sets to the Fossen filters.
+    fn identify(&mut self, msg: &Telemetry, out: &mut Vec<PipelineOutput>) {
+        let Some(ident) = self.identifier.as_mut() else {
+            return;
+        };
+        let velocity = self
+            .slots
+            .iter()
+            .filter(|s| matches!(s.kind, ModelKind::Dynamic | ModelKind::DynamicCurrent))
+            .chain(self.slots.iter())
+            .find_map(|s| s.filter.body_velocity());
+        ident.observe(msg, velocity);
+        let stamp_ns = msg.stamp_ns();
+        let Some(update) = ident.refit_if_due(stamp_ns) else {
+            return;
+        };
+        let mut adopted = false;
+        if update.adopted {
+            for slot in &mut self.slots {
+                match slot.filter.set_hydrodynamics(&update.hydrodynamics) {
+                    Ok(changed) => adopted |= changed,
+                    Err(e) => tracing::warn!(
+                        vehicle = %self.vehicle,
+                        model = %slot.kind,
+                        "identified coefficients refused by the model: {e}"
+                    ),
+                }
+            }
+            if adopted {
+                self.adopted_sets += 1;
+            }
+        }
+        let mut coefficients = ident.report(stamp_ns);
+        coefficients.adopted = adopted;
+        out.push(PipelineOutput::Coefficients {
+            coefficients,
+            adopted,
+        });
+    }
+
+    /// Coefficient sets handed to the dynamic filters so far.
+    pub fn adopted_sets(&self) -> u64 {
+        self.adopted_sets
     }
 
     /// The current estimate of every initialised model (for state queries).
@@ -400,6 +558,25 @@ impl VehiclePipeline {
             c.resets += k.resets;
         }
         c
+    }
+}
+
+fn innovation_message(model: &str, seq: u32, ev: &InnovationEvent) -> Innovation {
+    let kind = match ev.kind {
+        MeasurementKind::Dvl => InnovationKind::Dvl,
+        MeasurementKind::YawRate => InnovationKind::YawRate,
+        MeasurementKind::Heading => InnovationKind::Heading,
+        MeasurementKind::Depth => InnovationKind::Depth,
+        MeasurementKind::Position => InnovationKind::Position,
+    };
+    Innovation {
+        header: MsgHeader::new(ev.stamp_ns, seq),
+        model: model.to_owned(),
+        kind: kind.to_wire(),
+        innovation: ev.innovation.innovation().to_vec(),
+        innovation_covariance: ev.innovation.covariance().to_vec(),
+        nis: ev.innovation.nis,
+        gated: ev.gated,
     }
 }
 
@@ -446,6 +623,12 @@ fn build_filter(
                 DynamicCurrentModel::new(desc, &config.dynamic).map_err(model_err)?,
                 config.filter.clone(),
             )?;
+            ekf.set_thrust_fn(thrust());
+            Box::new(ekf)
+        }
+        ModelKind::Neural => {
+            let network = config.neural.clone().ok_or(PipelineError::NoNetwork)?;
+            let mut ekf = Ekf::new(network, config.filter.clone())?;
             ekf.set_thrust_fn(thrust());
             Box::new(ekf)
         }

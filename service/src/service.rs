@@ -36,7 +36,7 @@ use zenoh::sample::Sample;
 use crate::config::{ConfigError, DescriptionCache, OverflowPolicy, ServiceConfig};
 use crate::logger::{LogItem, LogReport, LogSender, Logger, LoggerError};
 use crate::ownership::OwnershipPolicy;
-use crate::pipeline::{PipelineConfig, PipelineOutput, VehiclePipeline};
+use crate::pipeline::{ModelKind, PipelineConfig, PipelineOutput, VehiclePipeline};
 use crate::stats::{IngestCounters, LatencyHistogram, StatsSnapshot, WorkerCounters};
 
 /// Why the service could not start or stop cleanly.
@@ -59,6 +59,44 @@ pub enum ServiceError {
     /// A worker thread could not be started or panicked.
     #[error("worker thread: {0}")]
     Worker(String),
+    /// The neural model's weights could not be loaded.
+    #[error("neural.model {path}: {source}")]
+    Neural {
+        /// The weights file.
+        path: PathBuf,
+        /// Why.
+        #[source]
+        source: shoal_neural::NeuralError,
+    },
+}
+
+/// The per-vehicle pipeline settings a service configuration describes (loads the neural
+/// network when configured). Replay uses the same function, so it runs what live ran.
+pub fn pipeline_config(config: &ServiceConfig) -> Result<PipelineConfig, ServiceError> {
+    let neural = match (
+        &config.neural.model,
+        config.estimates.models.contains(&ModelKind::Neural),
+    ) {
+        (Some(path), true) => {
+            Some(
+                shoal_neural::NeuralModel::load(path).map_err(|source| ServiceError::Neural {
+                    path: path.clone(),
+                    source,
+                })?,
+            )
+        }
+        _ => None,
+    };
+    Ok(PipelineConfig {
+        models: config.estimates.models.clone(),
+        rate_hz: config.estimates.rate_hz,
+        filter: config.filter.clone(),
+        kinematic: config.kinematic.clone(),
+        dynamic: config.dynamic.clone(),
+        neural,
+        innovations: config.log.enabled && config.log.innovations,
+        identification: config.identification.clone(),
+    })
 }
 
 fn zerr(what: impl Into<String>) -> impl FnOnce(zenoh::Error) -> ServiceError {
@@ -174,13 +212,7 @@ impl EstimatorService {
         };
         let log_sender = logger.as_ref().map(Logger::sender);
 
-        let pipeline_config = PipelineConfig {
-            models: config.estimates.models.clone(),
-            rate_hz: config.estimates.rate_hz,
-            filter: config.filter.clone(),
-            kinematic: config.kinematic.clone(),
-            dynamic: config.dynamic.clone(),
-        };
+        let pipeline_config = pipeline_config(&config)?;
         let n = config.worker_count();
         let mut shards = Vec::with_capacity(n);
         let mut workers = Vec::with_capacity(n);
@@ -557,6 +589,8 @@ struct VehicleState {
     pipeline: VehiclePipeline,
     telemetry_topics: Vec<Arc<str>>,
     estimate_topics: Vec<Arc<str>>,
+    innovation_topics: Vec<Arc<str>>,
+    coefficients_topic: Arc<str>,
     publishers: Vec<Publisher<'static>>,
     stats_topic: Arc<str>,
     state_key: String,
@@ -698,6 +732,40 @@ impl Worker {
                         });
                     }
                 }
+                // Logged only: one per update and model is too much traffic to publish.
+                PipelineOutput::Innovation { model, innovation } => {
+                    if let (Some(log), Ok(bytes)) = (&self.log, encode(&innovation)) {
+                        log.send(LogItem {
+                            topic: state.innovation_topics[model].clone(),
+                            msg_path: shoal_protocol::Innovation::MSG_PATH,
+                            log_time_ns: receive_ns,
+                            publish_time_ns: innovation.header.stamp.as_ns(),
+                            payload: bytes,
+                        });
+                    }
+                }
+                PipelineOutput::Coefficients { coefficients, .. } => {
+                    let Ok(bytes) = encode(&coefficients) else {
+                        continue;
+                    };
+                    if let Err(e) = self
+                        .session
+                        .put(state.coefficients_topic.as_ref(), bytes.clone())
+                        .congestion_control(CongestionControl::Block)
+                        .wait()
+                    {
+                        warn!(vehicle, "publishing coefficients: {e}");
+                    }
+                    if let Some(log) = &self.log {
+                        log.send(LogItem {
+                            topic: state.coefficients_topic.clone(),
+                            msg_path: shoal_protocol::Coefficients::MSG_PATH,
+                            log_time_ns: wall_clock_ns(),
+                            publish_time_ns: coefficients.header.stamp.as_ns(),
+                            payload: bytes,
+                        });
+                    }
+                }
             }
         }
     }
@@ -745,6 +813,10 @@ impl Worker {
                 .iter()
                 .map(|k| keys::telemetry(&self.fleet, &id, *k).into())
                 .collect(),
+            innovation_topics: (0..pipeline.models().len())
+                .map(|i| keys::innovation(&self.fleet, &id, pipeline.model_id(i)).into())
+                .collect(),
+            coefficients_topic: keys::coefficients(&self.fleet, &id).into(),
             estimate_topics,
             publishers,
             stats_topic: keys::vehicle_stats(&self.fleet, &id).into(),

@@ -112,8 +112,14 @@ pub struct ConfigError(pub &'static str);
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct InitialSigmas {
-    /// North and east (m). Default 10.
+    /// North and east (m) when `position_from_fix` is off. Default 10.
     pub horizontal_m: f64,
+    /// Initialise the position sigmas from the covariance the fix itself reports (default
+    /// true): an outlier among the next fixes is then gated instead of being trusted as much
+    /// as the first one (with 10 m an 11 m acoustic outlier at the second fix passed the gate
+    /// and held the filter 11 m off until the gated-fix guard reset it). An outlier as the
+    /// first fix is caught by that guard (`divergence.max_consecutive_gated_fixes`).
+    pub position_from_fix: bool,
     /// Down (m). Default 2.
     pub down_m: f64,
     /// Yaw (rad), when no heading was seen before initialisation. Default 0.5.
@@ -130,6 +136,7 @@ impl Default for InitialSigmas {
     fn default() -> Self {
         Self {
             horizontal_m: 10.0,
+            position_from_fix: true,
             down_m: 2.0,
             yaw_rad: 0.5,
             velocity_mps: 0.5,

@@ -24,6 +24,7 @@ pub use update::{Measurement, MeasurementKind, discretise, substep_plan, wrap_an
 
 use fast::{Pattern, all_finite, propagate_covariance, propagate_mean};
 use history::{Event, History};
+pub use update::Innovation;
 use update::{RawOutcome, apply_measurement};
 
 use crate::model::{
@@ -159,6 +160,23 @@ pub struct Ekf<M: ProcessModel<N>, const N: usize> {
     gyro_bias_ix: Option<usize>,
     /// Structural sparsity of the model's Jacobian, learnt as it predicts.
     pattern: Pattern<N>,
+    /// Whether first-verdict updates are recorded in `innovations`.
+    record_innovations: bool,
+    innovations: Vec<InnovationEvent>,
+}
+
+/// One measurement update as it happened (first verdict only; late re-runs do not repeat
+/// it): what the service logs as `shoal_msgs/Innovation`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct InnovationEvent {
+    /// The measurement's stamp.
+    pub stamp_ns: u64,
+    /// Which measurement model.
+    pub kind: MeasurementKind,
+    /// y, S and the NIS.
+    pub innovation: Innovation,
+    /// The gate rejected it (the state was not updated).
+    pub gated: bool,
 }
 
 impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
@@ -197,6 +215,8 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
             gated_fix_streak: 0,
             seed_yaw: None,
             seed_depth: None,
+            record_innovations: false,
+            innovations: Vec::new(),
             thrust_fn: None,
             rotor_commands: Vec::new(),
         })
@@ -205,6 +225,27 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
     /// Installs the rotor-command-to-thrust map used for `ThrusterState` telemetry.
     pub fn set_thrust_fn(&mut self, f: ThrustFn) {
         self.thrust_fn = Some(f);
+    }
+
+    /// The process model, mutably: e.g. to hand identified coefficients to a dynamic model
+    /// (`DynamicModel::set_hydrodynamics`). History re-runs after the change use the new
+    /// model.
+    pub fn model_mut(&mut self) -> &mut M {
+        &mut self.model
+    }
+
+    /// Records every first-verdict measurement update (accepted or gated) for
+    /// [`Ekf::drain_innovations`]. Off by default (no cost).
+    pub fn set_record_innovations(&mut self, on: bool) {
+        self.record_innovations = on;
+        if !on {
+            self.innovations.clear();
+        }
+    }
+
+    /// The updates recorded since the last call, oldest first.
+    pub fn drain_innovations(&mut self) -> std::vec::Drain<'_, InnovationEvent> {
+        self.innovations.drain(..)
     }
 
     /// The process model.
@@ -530,14 +571,14 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
                         r_radps: angular_rate.z,
                         sigma_radps: self.config.gyro_sigma_radps,
                     };
-                    self.measure(&m, count)
+                    self.measure(stamp_ns, &m, count)
                 } else {
                     UpdateOutcome::InputSet
                 }
             }
             Event::Meas(m) => {
                 if self.initialised {
-                    return self.measure(&m, count);
+                    return self.measure(stamp_ns, &m, count);
                 }
                 match m {
                     Measurement::Position {
@@ -587,6 +628,11 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
         x[IX_NORTH] = ned_m.x;
         x[IX_EAST] = ned_m.y;
         x[IX_DOWN] = ned_m.z;
+        if self.config.initial_sigma.position_from_fix {
+            sigma[IX_NORTH] = covariance_m2[(0, 0)].sqrt();
+            sigma[IX_EAST] = covariance_m2[(1, 1)].sqrt();
+            sigma[IX_DOWN] = covariance_m2[(2, 2)].sqrt();
+        }
         if let Some((d, s)) = self.seed_depth.take() {
             x[IX_DOWN] = d;
             sigma[IX_DOWN] = s;
@@ -603,13 +649,23 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
         }
     }
 
-    fn measure(&mut self, m: &Measurement, count: bool) -> UpdateOutcome {
+    fn measure(&mut self, stamp_ns: u64, m: &Measurement, count: bool) -> UpdateOutcome {
         let raw = apply_measurement(&self.x, &self.p, m, &self.config, self.gyro_bias_ix);
         let (out, verdict) = match raw {
             RawOutcome::Accepted(..) => (UpdateOutcome::Accepted, Verdict::Accepted),
-            RawOutcome::Gated => (UpdateOutcome::Gated, Verdict::Gated),
+            RawOutcome::Gated(_) => (UpdateOutcome::Gated, Verdict::Gated),
             RawOutcome::Invalid => (UpdateOutcome::Invalid, Verdict::Invalid),
         };
+        if count && self.record_innovations {
+            if let RawOutcome::Accepted(_, _, innovation) | RawOutcome::Gated(innovation) = &raw {
+                self.innovations.push(InnovationEvent {
+                    stamp_ns,
+                    kind: m.kind(),
+                    innovation: *innovation,
+                    gated: matches!(raw, RawOutcome::Gated(_)),
+                });
+            }
+        }
         if count {
             let c = self.counters.kind_mut(m.kind());
             match verdict {
@@ -618,7 +674,7 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
                 Verdict::Invalid => c.invalid += 1,
             }
         }
-        if let RawOutcome::Accepted(mut x, p) = raw {
+        if let RawOutcome::Accepted(mut x, p, _) = raw {
             x[IX_YAW] = wrap_angle(x[IX_YAW]);
             // The candidate is checked before it replaces the state, so a reset keeps the
             // last healthy state without a copy of it on every update.

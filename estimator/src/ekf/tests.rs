@@ -380,7 +380,11 @@ fn divergence_guard_resets_on_nan_and_recovers_at_next_fix() {
         "down from the depth seed"
     );
     assert_eq!(x[IX_U], 0.0);
-    assert_eq!(ekf.covariance()[(IX_NORTH, IX_NORTH)], 100.0);
+    assert_eq!(
+        ekf.covariance()[(IX_NORTH, IX_NORTH)],
+        1.0,
+        "position sigma from the fix's own covariance"
+    );
     ekf.predict_to(5 * S);
     assert!(ekf.is_initialised());
     assert_eq!(ekf.counters().initialisations, 2);
@@ -592,7 +596,7 @@ fn check_fast_update<const N: usize, const M: usize>(rng: &mut Lcg, h: &fast::Se
     let z = SVector::<f64, M>::from_fn(|_, _| rng.next());
     let r = random_spd::<M>(rng);
     let (x_ref, p_ref) = update::textbook_update(&x, &p, &z, &h.dense::<N>(), &r);
-    let update::RawOutcome::Accepted(x_fast, p_fast) =
+    let update::RawOutcome::Accepted(x_fast, p_fast, _) =
         update::kalman_update(&x, &p, &z, h, &r, [false; M], f64::INFINITY)
     else {
         panic!("the update was not applied");

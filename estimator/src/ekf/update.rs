@@ -83,9 +83,35 @@ impl Measurement {
 /// commit, or why there is none (x and P are never touched here).
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) enum RawOutcome<const N: usize> {
-    Accepted(SVector<f64, N>, SMatrix<f64, N, N>),
-    Gated,
+    Accepted(SVector<f64, N>, SMatrix<f64, N, N>, Innovation),
+    Gated(Innovation),
     Invalid,
+}
+
+/// The innovation of one measurement update: y = z - h(x) (angles wrapped), its covariance
+/// S = H P H^T + R and the normalised innovation squared y^T S^-1 y that the gate tests.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Innovation {
+    /// Measurement dimension (1 to 3).
+    pub dim: usize,
+    /// y, first `dim` entries used.
+    pub innovation: [f64; 3],
+    /// S, row-major `dim x dim`, first `dim * dim` entries used.
+    pub covariance: [f64; 9],
+    /// y^T S^-1 y.
+    pub nis: f64,
+}
+
+impl Innovation {
+    /// y as a slice of `dim` values.
+    pub fn innovation(&self) -> &[f64] {
+        &self.innovation[..self.dim]
+    }
+
+    /// S row-major as a slice of `dim * dim` values.
+    pub fn covariance(&self) -> &[f64] {
+        &self.covariance[..self.dim * self.dim]
+    }
 }
 
 /// Wraps an angle to (-pi, pi]; angles already in range are returned bit for bit.
@@ -250,8 +276,20 @@ pub(crate) fn kalman_update<const N: usize, const M: usize>(
     if !d2.is_finite() {
         return RawOutcome::Invalid;
     }
+    let mut innovation = Innovation {
+        dim: M,
+        innovation: [0.0; 3],
+        covariance: [0.0; 9],
+        nis: d2,
+    };
+    for i in 0..M {
+        innovation.innovation[i] = nu[i];
+        for j in 0..M {
+            innovation.covariance[i * M + j] = s[(i, j)];
+        }
+    }
     if d2 > gate {
-        return RawOutcome::Gated;
+        return RawOutcome::Gated(innovation);
     }
     // K = P H^T S^-1 = C S^-1.
     let k = solve_right(&l, &c);
@@ -260,7 +298,7 @@ pub(crate) fn kalman_update<const N: usize, const M: usize>(
     if !(all_finite(x_new.as_slice()) && all_finite(p_new.as_slice())) {
         return RawOutcome::Invalid;
     }
-    RawOutcome::Accepted(x_new, p_new)
+    RawOutcome::Accepted(x_new, p_new, innovation)
 }
 
 /// The plain textbook update with dense products (what [`kalman_update`] computes, before

@@ -15,8 +15,12 @@
 //!    residuals of the previous fit (one reweighting step per refit, so the iteration
 //!    continues across refits), inflated for the residuals' lag-1 autocorrelation so the
 //!    standard deviations are not optimistic.
-//! 3. Solve ([`solve`]): one faer Householder QR of the window; on its 13 x 13 factor the
-//!    SVD gives each coefficient's data-only uncertainty (in units of its prior sigma).
+//! 3. Solve ([`solve`]): the weighted normal equations of the window, combined from cached
+//!    per-block sums ([`blocks`]: each row is regressed once and only rows crossing the
+//!    Huber threshold, entering or leaving are re-summed, so a refit costs
+//!    O(blocks x params^2) plus a residual pass), corrected for the acceleration noise and
+//!    factored. On the 13 x 13 factor, QR marginals give each coefficient's data-only
+//!    uncertainty (in units of its prior sigma; the SVD's singular values on demand).
 //!    Coefficients the data does not pin down are held (`NotExcited`); the rest are solved
 //!    with ridge rows toward the nominal values; a coefficient on the wrong side of its
 //!    sign bound (added mass >= 0, damping <= 0) is fixed at the bound (`Constrained`).
@@ -38,6 +42,7 @@
 // Index loops over parallel per-coefficient / per-DOF arrays read better than zips.
 #![allow(clippy::needless_range_loop)]
 
+mod blocks;
 mod regressor;
 mod signals;
 mod solve;
@@ -46,6 +51,7 @@ mod solve;
 mod tests;
 
 use std::collections::VecDeque;
+use std::sync::OnceLock;
 
 use nalgebra::{UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
@@ -55,6 +61,7 @@ use shoal_protocol::{
 
 pub use regressor::{IX_HEAVE_BIAS, N_PARAMS, PARAM_NAMES, PARAM_UNITS, Sample};
 
+use blocks::{BlockCache, DOF_COLS, DOF_NC};
 use regressor::{Physics, hydro_with, params_of};
 use signals::{GyroBias, Stream};
 use solve::{Factor, QrWorkspace, SolveSettings};
@@ -125,7 +132,8 @@ pub struct IdentConfig {
     pub excitation_threshold: f64,
     /// Huber threshold in residual sigmas. Default 1.345 (95 % efficiency on Gaussian data).
     pub huber_k: f64,
-    /// Reweighting passes per refit (each one faer QR of the window). Default 1: the
+    /// Reweighting passes per refit (each a residual pass and a combine of the cached
+    /// blocks). Default 1: the
     /// iteration continues across refits because the window barely moves in a second.
     pub irls_iterations: u32,
     /// Fewest rows in the fit part of the window for a refit. Default 60.
@@ -359,6 +367,8 @@ pub struct IdentStats {
 
 #[derive(Debug, Clone, Copy)]
 struct Row {
+    /// Sequence number (consecutive in the window: rows leave only from the front).
+    id: u64,
     t_s: f64,
     sample: Sample,
     /// Noise variance of each acceleration (from the fit geometry and the sensor sigma),
@@ -384,7 +394,9 @@ struct FitState {
     std_dev: [f64; N_PARAMS],
     status: [CoefficientStatus; N_PARAMS],
     excitation: [f64; N_PARAMS],
-    singular_values: Vec<f64>,
+    /// The data factor the fit was solved on (for the singular values, on demand).
+    factor: Option<Factor>,
+    singular_values: OnceLock<Vec<f64>>,
 }
 
 /// Per-vehicle online identifier. See the [module documentation](self).
@@ -420,7 +432,19 @@ pub struct Identifier {
     last_fit_rows: usize,
     stats: IdentStats,
     qr: QrWorkspace,
+    /// Fit rows regressed at this refit (full-window reference path only).
     scratch: Vec<Regressed>,
+    /// Held-out rows regressed at this refit.
+    holdout: Vec<Regressed>,
+    /// Cached normal-equation blocks of the fit rows (default path).
+    cache: BlockCache,
+    /// Residuals of the fit rows at the current coefficients, and their times.
+    res: Vec<[f64; 4]>,
+    res_t: Vec<f64>,
+    abs_buf: Vec<u64>,
+    /// Whether refits use the full-window reference path.
+    full_window: bool,
+    next_row_id: u64,
 }
 
 /// Row weight below which a row is left out of the QR.
@@ -451,13 +475,14 @@ fn huber_loss(x: f64, k: f64) -> f64 {
     }
 }
 
-fn median(v: &mut [f64]) -> f64 {
+/// Median (upper middle element) of non-negative floats given by their bit patterns.
+fn median_bits(v: &mut [u64]) -> f64 {
     if v.is_empty() {
         return 0.0;
     }
     let mid = v.len() / 2;
-    let (_, m, _) = v.select_nth_unstable_by(mid, f64::total_cmp);
-    *m
+    let (_, m, _) = v.select_nth_unstable(mid);
+    f64::from_bits(*m)
 }
 
 impl Identifier {
@@ -509,7 +534,8 @@ impl Identifier {
                 std_dev: scale,
                 status: [CoefficientStatus::NotExcited; N_PARAMS],
                 excitation: [f64::INFINITY; N_PARAMS],
-                singular_values: Vec::new(),
+                factor: None,
+                singular_values: OnceLock::new(),
             },
             // Until the first refit: about 5 % of the inertia times 1 m/s^2.
             sigma: inertia.map(|m| 0.05 * m),
@@ -535,12 +561,27 @@ impl Identifier {
             stats: IdentStats::default(),
             qr: QrWorkspace::default(),
             scratch: Vec::new(),
+            holdout: Vec::new(),
+            cache: BlockCache::default(),
+            res: Vec::new(),
+            res_t: Vec::new(),
+            abs_buf: Vec::new(),
+            full_window: false,
+            next_row_id: 0,
         })
     }
 
     /// The configuration.
     pub fn config(&self) -> &IdentConfig {
         &self.config
+    }
+
+    /// Selects the full-window reference path: every refit regresses, weights and
+    /// factors (one faer QR) every row of the window, as before the block cache. Same
+    /// results to rounding (see `docs/identification.md`, section 3); about 20 times the
+    /// cost. For tests and benchmarks.
+    pub fn set_full_window_reference(&mut self, on: bool) {
+        self.full_window = on;
     }
 
     fn t_s(&mut self, stamp_ns: u64) -> f64 {
@@ -641,12 +682,14 @@ impl Identifier {
             .all(|v| v.is_finite());
         if finite {
             self.rows.push_back(Row {
+                id: self.next_row_id,
                 t_s: t,
                 sample: *sample,
                 acc_var: [0.0; 4],
                 r_from_gyro: false,
             });
             self.stats.rows += 1;
+            self.next_row_id += 1;
         }
         if t > self.latest_t_s {
             self.latest_t_s = t;
@@ -766,12 +809,14 @@ impl Identifier {
             .all(|v| v.is_finite())
         {
             self.rows.push_back(Row {
+                id: self.next_row_id,
                 t_s: t_c,
                 sample,
                 acc_var: [lin_var, lin_var, lin_var, gyro_var],
                 r_from_gyro,
             });
             self.stats.rows += 1;
+            self.next_row_id += 1;
         }
     }
 
@@ -796,26 +841,40 @@ impl Identifier {
         let split = now - self.config.holdout_s;
         let bias = self.gyro_bias.estimate_radps();
 
-        // Regress every row once (cheap, sparse) into the scratch buffer: (y, phi, t).
-        self.scratch.clear();
-        let mut n_fit = 0;
-        for row in &self.rows {
+        // Fit rows: the oldest ones up to the split; the rest are held out.
+        let n_fit = self.rows.partition_point(|r| r.t_s <= split);
+        let regress = |row: &Row| {
             let mut s = row.sample;
             if row.r_from_gyro {
                 s.nu[3] -= bias;
             }
             let (y, phi) = self.physics.regress(&s);
-            if row.t_s <= split {
-                n_fit += 1;
-            }
-            self.scratch.push(Regressed {
+            Regressed {
                 y,
                 phi,
                 t_s: row.t_s,
                 acc_var: row.acc_var,
-            });
+            }
+        };
+        self.holdout.clear();
+        self.scratch.clear();
+        if self.full_window {
+            self.holdout
+                .extend(self.rows.iter().skip(n_fit).map(regress));
+            self.scratch
+                .extend(self.rows.iter().take(n_fit).map(regress));
+        } else if n_fit >= self.config.min_fit_rows {
+            self.cache.sync(
+                &self.rows,
+                n_fit,
+                bias,
+                &self.physics,
+                &self.nominal,
+                &self.scale,
+            );
+            debug_assert_eq!(self.cache.len(), n_fit);
         }
-        let n_hold = self.scratch.len() - n_fit;
+        let n_hold = self.rows.len() - n_fit;
         self.last_fit_rows = n_fit;
         let mut update = IdentUpdate {
             stamp_ns: now_ns,
@@ -833,7 +892,11 @@ impl Identifier {
         let mut theta = self.fit.theta;
         let mut solution = None;
         for _ in 0..self.config.irls_iterations {
-            let (factor, hold) = self.factor_window(n_fit, &theta);
+            let (factor, hold) = if self.full_window {
+                self.factor_window(&theta)
+            } else {
+                self.factor_blocks(&theta)
+            };
             let sol = solve::solve(
                 &factor,
                 &self.nominal,
@@ -846,9 +909,9 @@ impl Identifier {
                 },
             );
             theta = sol.theta;
-            solution = Some(sol);
+            solution = Some((sol, factor));
         }
-        let Some(sol) = solution else {
+        let Some((sol, factor)) = solution else {
             return update;
         };
         self.fit = FitState {
@@ -856,7 +919,8 @@ impl Identifier {
             std_dev: sol.std_dev,
             status: sol.status,
             excitation: sol.data_std_prior_units,
-            singular_values: sol.singular_values,
+            factor: Some(factor),
+            singular_values: OnceLock::new(),
         };
 
         // Rate-limited candidate: a bounded step from the set in force.
@@ -881,8 +945,8 @@ impl Identifier {
         } else if n_hold < self.config.min_holdout_rows || self.config.holdout_s <= 0.0 {
             Decision::NoHoldout
         } else {
-            let candidate_cost = self.holdout_cost(n_fit, &candidate);
-            let in_force_cost = self.holdout_cost(n_fit, &self.in_force);
+            let candidate_cost = self.holdout_cost(&candidate);
+            let in_force_cost = self.holdout_cost(&self.in_force);
             if candidate_cost < in_force_cost * (1.0 - self.config.min_improvement) {
                 Decision::Adopted {
                     candidate_cost,
@@ -907,51 +971,63 @@ impl Identifier {
         update
     }
 
-    /// Residual sigmas, Huber weights and the autocorrelation inflation from the residuals
-    /// of `theta`, then the faer QR of the weighted, scaled fit rows, corrected for the
-    /// noise of the acceleration regressors. Returns the factor and the coefficients to
-    /// hold because their regressor is mostly noise.
-    fn factor_window(
-        &mut self,
-        n_fit: usize,
-        theta: &[f64; N_PARAMS],
-    ) -> (Factor, [bool; N_PARAMS]) {
+    /// Residual sigmas (stored) and the autocorrelation inflation from the residuals in
+    /// `self.res` (fit rows, oldest first, times in `self.res_t`).
+    fn scale_and_inflation(&mut self) -> [f64; 4] {
         let k = self.config.huber_k;
-        let rows = &self.scratch[..n_fit];
-        let resid = |r: &Regressed, d: usize| {
-            r.y[d] - (0..N_PARAMS).map(|j| r.phi[d][j] * theta[j]).sum::<f64>()
-        };
-        // Robust sigma per DOF (1.4826 MAD).
-        let mut abs_res = Vec::with_capacity(n_fit);
+        // Robust sigma per DOF (1.4826 MAD). The bit patterns of non-negative floats sort
+        // as the numbers do: the median is selected on integers.
         for d in 0..4 {
-            abs_res.clear();
-            abs_res.extend(rows.iter().map(|r| resid(r, d).abs()));
-            self.sigma[d] = (1.4826 * median(&mut abs_res)).max(MIN_SIGMA);
+            self.abs_buf.clear();
+            self.abs_buf
+                .extend(self.res.iter().map(|e| e[d].abs().to_bits()));
+            self.sigma[d] = (1.4826 * median_bits(&mut self.abs_buf)).max(MIN_SIGMA);
         }
         // Lag-1 autocorrelation of the normalised residuals of consecutive rows: rows closer
         // than the model-error correlation time are not independent, and the variance of a
         // mean of AR(1) data is (1 + rho) / (1 - rho) times the independent one.
-        let mut inflation = [1.0; 4];
-        for (d, infl) in inflation.iter_mut().enumerate() {
-            let (mut num, mut den) = (0.0, 0.0);
-            let mut prev: Option<(f64, f64)> = None;
-            for r in rows {
-                let e = (resid(r, d) / self.sigma[d]).clamp(-k, k);
-                den += e * e;
-                if let Some((tp, ep)) = prev
-                    && r.t_s - tp <= 1.5 * self.config.row_period_s
-                {
-                    num += e * ep;
+        let inv_sigma = self.sigma.map(|s| 1.0 / s);
+        let (mut num, mut den) = ([0.0; 4], [0.0; 4]);
+        let mut prev: Option<(f64, [f64; 4])> = None;
+        let max_lag = 1.5 * self.config.row_period_s;
+        for (e, &t) in self.res.iter().zip(&self.res_t) {
+            let x: [f64; 4] = std::array::from_fn(|d| (e[d] * inv_sigma[d]).clamp(-k, k));
+            let near = prev.filter(|(tp, _)| t - tp <= max_lag);
+            for d in 0..4 {
+                den[d] += x[d] * x[d];
+                if let Some((_, xp)) = near {
+                    num[d] += x[d] * xp[d];
                 }
-                prev = Some((r.t_s, e));
             }
-            let rho = if den > 0.0 {
-                (num / den).clamp(0.0, 0.95)
+            prev = Some((t, x));
+        }
+        std::array::from_fn(|d| {
+            let rho = if den[d] > 0.0 {
+                (num[d] / den[d]).clamp(0.0, 0.95)
             } else {
                 0.0
             };
-            *infl = (1.0 + rho) / (1.0 - rho);
+            (1.0 + rho) / (1.0 - rho)
+        })
+    }
+
+    /// The full-window reference path: residual sigmas, Huber weights and the
+    /// autocorrelation inflation from the residuals of `theta`, then the faer QR of the
+    /// weighted, scaled fit rows (`self.scratch`), corrected for the noise of the
+    /// acceleration regressors. Returns the factor and the coefficients to hold because
+    /// their regressor is mostly noise.
+    fn factor_window(&mut self, theta: &[f64; N_PARAMS]) -> (Factor, [bool; N_PARAMS]) {
+        let k = self.config.huber_k;
+        let n_fit = self.scratch.len();
+        self.res.clear();
+        self.res_t.clear();
+        for r in &self.scratch {
+            self.res.push(std::array::from_fn(|d| {
+                r.y[d] - (0..N_PARAMS).map(|j| r.phi[d][j] * theta[j]).sum::<f64>()
+            }));
+            self.res_t.push(r.t_s);
         }
+        let inflation = self.scale_and_inflation();
         // Errors in variables: the acceleration a_d of DOF d is a regressor (column d) and,
         // times the known inertia m_d, part of the left-hand side, with the same noise n_d.
         // Least squares would shrink the added mass by about (m_d + A_d) var(n) / var(a);
@@ -961,9 +1037,9 @@ impl Identifier {
         let mut eiv_c = [0.0; N_PARAMS];
         let a = self.qr.matrix(4 * n_fit);
         let mut i = 0;
-        for r in rows {
+        for (r, res) in self.scratch.iter().zip(&self.res) {
             for d in 0..4 {
-                let e = resid(r, d) / self.sigma[d];
+                let e = res[d] / self.sigma[d];
                 let w = huber_weight(e, k) / (self.sigma[d] * inflation[d].sqrt());
                 if w < TINY_WEIGHT {
                     continue;
@@ -990,11 +1066,78 @@ impl Identifier {
         factor.corrected(&eiv_d, &eiv_c, 0.5)
     }
 
-    /// Huber cost of the held-out rows (after the first `n_fit` of the scratch buffer)
-    /// with coefficients `theta`, in residual sigmas.
-    fn holdout_cost(&self, n_fit: usize, theta: &[f64; N_PARAMS]) -> f64 {
+    /// The block path (default): the same weights as [`Identifier::factor_window`] from
+    /// the residuals of the cached rows, and the weighted normal equations combined from
+    /// the cached block sums (see the `blocks` module), corrected for the noise of the
+    /// acceleration regressors and factored.
+    fn factor_blocks(&mut self, theta: &[f64; N_PARAMS]) -> (Factor, [bool; N_PARAMS]) {
         let k = self.config.huber_k;
-        self.scratch[n_fit..]
+        let delta: [f64; N_PARAMS] =
+            std::array::from_fn(|j| (theta[j] - self.nominal[j]) / self.scale[j]);
+        self.res.clear();
+        self.res_t.clear();
+        for r in self.cache.rows() {
+            self.res
+                .push(std::array::from_fn(|d| r.residual(d, &delta)));
+            self.res_t.push(r.t_s);
+        }
+        let inflation = self.scale_and_inflation();
+        let outliers = self
+            .cache
+            .classify(&self.res, &self.sigma, &inflation, k, TINY_WEIGHT);
+        let inliers = self.cache.inlier_sums();
+        let m_known = self.physics.known_inertia_diag();
+        let mut g = [[0.0; N_PARAMS]; N_PARAMS];
+        let mut gb = [0.0; N_PARAMS];
+        let mut eiv_d = [0.0; N_PARAMS];
+        let mut eiv_c = [0.0; N_PARAMS];
+        for d in 0..4 {
+            let w_inlier = 1.0 / (self.sigma[d] * inflation[d].sqrt());
+            let c = w_inlier * w_inlier;
+            let use_inliers = w_inlier >= TINY_WEIGHT;
+            let nc = DOF_NC[d];
+            let sum = |i: usize, j: usize| {
+                outliers.s[d][i][j] + if use_inliers { inliers.s[d][i][j] } else { 0.0 }
+            };
+            for i in 0..nc {
+                let ji = DOF_COLS[d][i];
+                for jj in i..nc {
+                    g[ji][DOF_COLS[d][jj]] += c * sum(i, jj);
+                }
+                gb[ji] += c * sum(i, nc);
+            }
+            let av = outliers.av[d] + if use_inliers { inliers.av[d] } else { 0.0 };
+            let nv = c * av;
+            eiv_d[d] += self.scale[d] * self.scale[d] * nv;
+            eiv_c[d] += self.scale[d] * (m_known[d] + self.nominal[d]) * nv;
+        }
+        // DOF_COLS rows are ascending: the sums filled the upper triangle; mirror it.
+        for i in 0..N_PARAMS {
+            for j in 0..i {
+                g[i][j] = g[j][i];
+            }
+        }
+        // Hold an added mass whose acceleration is more than half noise.
+        Factor::from_normal(&g, &gb, &eiv_d, &eiv_c, 0.5)
+    }
+
+    /// Huber cost of the held-out rows with coefficients `theta`, in residual sigmas.
+    fn holdout_cost(&self, theta: &[f64; N_PARAMS]) -> f64 {
+        let k = self.config.huber_k;
+        if !self.full_window {
+            let delta: [f64; N_PARAMS] =
+                std::array::from_fn(|j| (theta[j] - self.nominal[j]) / self.scale[j]);
+            return self
+                .cache
+                .held_out()
+                .map(|r| {
+                    (0..4)
+                        .map(|d| huber_loss(r.residual(d, &delta) / self.sigma[d], k))
+                        .sum::<f64>()
+                })
+                .sum();
+        }
+        self.holdout
             .iter()
             .map(|r| {
                 (0..4)
@@ -1037,7 +1180,13 @@ impl Identifier {
     /// by the prior sigmas, rows by the residual sigmas), descending: 1 means the data
     /// knows that direction as well as the prior.
     pub fn singular_values(&self) -> &[f64] {
-        &self.fit.singular_values
+        self.fit.singular_values.get_or_init(|| {
+            self.fit
+                .factor
+                .as_ref()
+                .map(solve::singular_values)
+                .unwrap_or_default()
+        })
     }
 
     /// The gyro z bias currently removed from the yaw rate, rad/s.

@@ -106,59 +106,97 @@ impl QrWorkspace {
     }
 }
 
-/// Small dense least squares `min ||A x - b||` by faer QR of `[A | b]` and back
-/// substitution; also returns `R^-1` (for the covariance `R^-1 R^-T`). `None` when `R` is
-/// singular.
-fn small_lstsq(a: &Mat<f64>, b: &[f64]) -> Option<(Vec<f64>, Mat<f64>)> {
-    let (m, n) = (a.nrows(), a.ncols());
-    let mut aug = Mat::<f64>::zeros(m.max(n + 1), n + 1);
-    for i in 0..m {
-        for j in 0..n {
-            aug[(i, j)] = a[(i, j)];
+/// Rows of the small dense problems: the 13 rows of `R` and up to 13 ridge rows.
+const MR: usize = 2 * N_PARAMS;
+/// A small dense matrix, row-major, at most `MR x NA` (fixed size: no allocation).
+type Small = [[f64; NA]; MR];
+
+/// In-place Householder QR of the leading `m x n` block of `a`, applying the reflections to
+/// the columns up to `nc` (right-hand sides after column `n`). Leaves `R` in the upper
+/// triangle and `Q^T b` in the extra columns. At 13 x 13 a fixed-size loop costs a
+/// fraction of faer's dispatch and workspace set-up for the same arithmetic.
+fn householder_qr(a: &mut Small, m: usize, n: usize, nc: usize) {
+    for k in 0..n.min(m) {
+        // Rows below `last` are zero in column k (the matrices here are triangular,
+        // Hessenberg or triangular over a diagonal): the reflection leaves them alone.
+        let Some(last) = (k..m).rev().find(|&i| a[i][k] != 0.0) else {
+            continue;
+        };
+        if last == k {
+            continue;
         }
-        aug[(i, n)] = b[i];
-    }
-    let (mm, nn) = (aug.nrows(), n + 1);
-    let bs = recommended_block_size::<f64>(mm, nn);
-    let mut q_coeff = Mat::<f64>::zeros(bs, nn.min(mm));
-    let mut buf = MemBuffer::new(qr_in_place_scratch::<f64>(
-        mm,
-        nn,
-        bs,
-        Par::Seq,
-        Default::default(),
-    ));
-    qr_in_place(
-        aug.as_mut(),
-        q_coeff.as_mut(),
-        Par::Seq,
-        MemStack::new(&mut buf),
-        Default::default(),
-    );
-    let scale = (0..n).map(|i| aug[(i, i)].abs()).fold(0.0, f64::max);
-    if (0..n).any(|i| aug[(i, i)].abs() <= 1e-13 * scale.max(1e-300)) {
-        return None;
-    }
-    // Back substitution for x and for R^-1 (upper triangular).
-    let mut x = vec![0.0; n];
-    for i in (0..n).rev() {
-        let mut s = aug[(i, n)];
-        for j in i + 1..n {
-            s -= aug[(i, j)] * x[j];
+        let mut norm2 = 0.0;
+        for row in &a[k..=last] {
+            norm2 += row[k] * row[k];
         }
-        x[i] = s / aug[(i, i)];
+        let x0 = a[k][k];
+        let alpha = if x0 >= 0.0 {
+            -norm2.sqrt()
+        } else {
+            norm2.sqrt()
+        };
+        // v = x - alpha e_k, stored in column k while the others are reflected.
+        let vtv = 2.0 * (norm2 - alpha * x0);
+        a[k][k] = x0 - alpha;
+        for j in k + 1..nc {
+            let mut s = 0.0;
+            for row in &a[k..=last] {
+                s += row[k] * row[j];
+            }
+            let f = 2.0 * s / vtv;
+            for row in &mut a[k..=last] {
+                row[j] -= f * row[k];
+            }
+        }
+        a[k][k] = alpha;
+        for row in &mut a[k + 1..=last] {
+            row[k] = 0.0;
+        }
     }
-    let mut rinv = Mat::<f64>::zeros(n, n);
+}
+
+/// `R^-1` of the upper-triangular leading `n x n` block of `a`, diagonal entries of
+/// magnitude below `floor` replaced by `floor`.
+fn upper_inverse(a: &Small, n: usize, floor: f64) -> [[f64; N_PARAMS]; N_PARAMS] {
+    let diag = |i: usize| {
+        let d = a[i][i];
+        if d.abs() < floor { floor } else { d }
+    };
+    let mut rinv = [[0.0; N_PARAMS]; N_PARAMS];
     for c in 0..n {
         for i in (0..=c).rev() {
             let mut s = if i == c { 1.0 } else { 0.0 };
             for j in i + 1..=c {
-                s -= aug[(i, j)] * rinv[(j, c)];
+                s -= a[i][j] * rinv[j][c];
             }
-            rinv[(i, c)] = s / aug[(i, i)];
+            rinv[i][c] = s / diag(i);
         }
     }
-    Some((x, rinv))
+    rinv
+}
+
+/// Small dense least squares `min ||A x - b||` of the `m x n` matrix in `a` with `b` in
+/// column `n`, by Householder QR and back substitution; also returns `R^-1` (for the
+/// covariance `R^-1 R^-T`). `None` when `R` is singular.
+fn small_lstsq(
+    a: &mut Small,
+    m: usize,
+    n: usize,
+) -> Option<([f64; N_PARAMS], [[f64; N_PARAMS]; N_PARAMS])> {
+    householder_qr(a, m, n, n + 1);
+    let scale = (0..n).map(|i| a[i][i].abs()).fold(0.0, f64::max);
+    if (0..n).any(|i| a[i][i].abs() <= 1e-13 * scale.max(1e-300)) {
+        return None;
+    }
+    let mut x = [0.0; N_PARAMS];
+    for i in (0..n).rev() {
+        let mut s = a[i][n];
+        for j in i + 1..n {
+            s -= a[i][j] * x[j];
+        }
+        x[i] = s / a[i][i];
+    }
+    Some((x, upper_inverse(a, n, 0.0)))
 }
 
 /// What one solve produced.
@@ -173,57 +211,135 @@ pub(crate) struct Solution {
     /// Data-only marginal standard deviation in prior units (infinite when unexcited):
     /// the quantity the excitation verdict thresholds.
     pub data_std_prior_units: [f64; N_PARAMS],
-    /// Singular values of the data factor in prior units, descending.
-    pub singular_values: Vec<f64>,
+}
+
+/// A symmetric 13 x 13 matrix (normal equations; upper triangle authoritative).
+pub(crate) type Normal = [[f64; N_PARAMS]; N_PARAMS];
+
+/// Cholesky `G = R^T R` and `z = R^-T b`. Strict: `None` on a non-positive pivot. With
+/// `semi_definite`, a pivot at or below `1e-14` of the largest diagonal (a direction the
+/// data does not see) gives a zero row of `R` and of `z` instead, so `R^T R = G` still
+/// holds for a positive semi-definite `G`.
+fn cholesky(g: &Normal, b: &[f64; N_PARAMS], semi_definite: bool) -> Option<Factor> {
+    let dmax = (0..N_PARAMS).map(|i| g[i][i]).fold(0.0, f64::max);
+    let tol = 1e-14 * dmax;
+    let mut out = Factor {
+        r: [[0.0; N_PARAMS]; N_PARAMS],
+        z: [0.0; N_PARAMS],
+    };
+    let r = &mut out.r;
+    for j in 0..N_PARAMS {
+        let mut s = g[j][j];
+        for k in 0..j {
+            s -= r[k][j] * r[k][j];
+        }
+        if s.is_nan() || s <= 0.0 || (semi_definite && s <= tol) {
+            if semi_definite {
+                continue;
+            }
+            return None;
+        }
+        let d = s.sqrt();
+        r[j][j] = d;
+        for i in j + 1..N_PARAMS {
+            let mut t = g[j][i];
+            for k in 0..j {
+                t -= r[k][j] * r[k][i];
+            }
+            r[j][i] = t / d;
+        }
+        let mut t = b[j];
+        for k in 0..j {
+            t -= r[k][j] * out.z[k];
+        }
+        out.z[j] = t / d;
+    }
+    Some(out)
+}
+
+/// Errors-in-variables correction of the acceleration columns of the normal equations
+/// `G = A^T A`, `b = A^T y` (scaled, weighted): subtracts the regressor noise power `d[j]`
+/// from `G[j][j]` and adds the correlated part `c[j]` of the right-hand side, then
+/// factors (Cholesky). Columns whose noise power exceeds `max_noise_fraction` of their
+/// total power are not corrected and reported in the returned mask (held by the caller).
+/// `None` when the corrected matrix is not positive definite (the caller falls back to
+/// the uncorrected factor).
+fn corrected_factor(
+    g: &Normal,
+    b: &[f64; N_PARAMS],
+    d: &[f64; N_PARAMS],
+    c: &[f64; N_PARAMS],
+    max_noise_fraction: f64,
+) -> (Option<Factor>, [bool; N_PARAMS]) {
+    let mut g = *g;
+    let mut b = *b;
+    let mut hold = [false; N_PARAMS];
+    for j in 0..N_PARAMS {
+        if d[j] <= 0.0 {
+            continue;
+        }
+        if d[j] > max_noise_fraction * g[j][j] {
+            hold[j] = true;
+        } else {
+            g[j][j] -= d[j];
+            b[j] += c[j];
+        }
+    }
+    (cholesky(&g, &b, false), hold)
 }
 
 impl Factor {
-    /// Errors-in-variables correction of the acceleration columns: with `G = R^T R` and
-    /// `b = R^T z`, subtracts the regressor noise power `d[j]` from `G[j][j]` and adds the
-    /// correlated part `c[j]` of the right-hand side, then refactors (Cholesky). Columns
-    /// whose noise power exceeds `max_noise_fraction` of their total power are not
-    /// corrected and reported in the returned mask (held by the caller).
+    /// The normal equations `R^T R`, `R^T z` of this factor.
+    fn normal(&self) -> (Normal, [f64; N_PARAMS]) {
+        let mut g = [[0.0; N_PARAMS]; N_PARAMS];
+        let mut b = [0.0; N_PARAMS];
+        for i in 0..N_PARAMS {
+            for j in i..N_PARAMS {
+                let mut s = 0.0;
+                for k in 0..=i {
+                    s += self.r[k][i] * self.r[k][j];
+                }
+                g[i][j] = s;
+                g[j][i] = s;
+            }
+            for k in 0..=i {
+                b[i] += self.r[k][i] * self.z[k];
+            }
+        }
+        (g, b)
+    }
+
+    /// The errors-in-variables corrected factor of a QR factor (see [`corrected_factor`];
+    /// this factor itself when the correction leaves the matrix indefinite).
     pub(crate) fn corrected(
         &self,
         d: &[f64; N_PARAMS],
         c: &[f64; N_PARAMS],
         max_noise_fraction: f64,
     ) -> (Factor, [bool; N_PARAMS]) {
-        use nalgebra::{SMatrix, SVector};
-        let r = SMatrix::<f64, N_PARAMS, N_PARAMS>::from_fn(|i, j| self.r[i][j]);
-        let z = SVector::<f64, N_PARAMS>::from_fn(|i, _| self.z[i]);
-        let mut g = r.transpose() * r;
-        let mut b = r.transpose() * z;
-        let mut hold = [false; N_PARAMS];
-        for j in 0..N_PARAMS {
-            if d[j] <= 0.0 {
-                continue;
-            }
-            if d[j] > max_noise_fraction * g[(j, j)] {
-                hold[j] = true;
-            } else {
-                g[(j, j)] -= d[j];
-                b[j] += c[j];
-            }
-        }
-        let Some(chol) = g.cholesky() else {
-            return (self.clone(), hold);
-        };
-        let l = chol.l();
-        let Some(zc) = l.solve_lower_triangular(&b) else {
-            return (self.clone(), hold);
-        };
-        let mut out = Factor {
-            r: [[0.0; N_PARAMS]; N_PARAMS],
-            z: [0.0; N_PARAMS],
-        };
-        for i in 0..N_PARAMS {
-            for j in i..N_PARAMS {
-                out.r[i][j] = l[(j, i)];
-            }
-            out.z[i] = zc[i];
-        }
-        (out, hold)
+        let (g, b) = self.normal();
+        let (f, hold) = corrected_factor(&g, &b, d, c, max_noise_fraction);
+        (f.unwrap_or_else(|| self.clone()), hold)
+    }
+
+    /// The errors-in-variables corrected factor of normal equations summed from blocks
+    /// (see [`corrected_factor`]; the semi-definite Cholesky of the uncorrected matrix when
+    /// the correction leaves it indefinite or the data leaves directions unseen).
+    pub(crate) fn from_normal(
+        g: &Normal,
+        b: &[f64; N_PARAMS],
+        d: &[f64; N_PARAMS],
+        c: &[f64; N_PARAMS],
+        max_noise_fraction: f64,
+    ) -> (Factor, [bool; N_PARAMS]) {
+        let (f, hold) = corrected_factor(g, b, d, c, max_noise_fraction);
+        let f = f.unwrap_or_else(|| {
+            cholesky(g, b, true).unwrap_or(Factor {
+                r: [[0.0; N_PARAMS]; N_PARAMS],
+                z: [0.0; N_PARAMS],
+            })
+        });
+        (f, hold)
     }
 }
 
@@ -237,7 +353,7 @@ pub(crate) struct SolveSettings {
 }
 
 /// Singular values of the data factor, descending (faer SVD, values only).
-fn singular_values(f: &Factor) -> Vec<f64> {
+pub(crate) fn singular_values(f: &Factor) -> Vec<f64> {
     let mut a = Mat::<f64>::zeros(N_PARAMS, N_PARAMS);
     for i in 0..N_PARAMS {
         for j in i..N_PARAMS {
@@ -273,56 +389,28 @@ fn singular_values(f: &Factor) -> Vec<f64> {
 /// coefficients it is confounded with come out huge (unexcited) rather than undefined.
 fn marginal_data_std(f: &Factor, free: &[usize]) -> Vec<f64> {
     let n = free.len();
-    let mut a = Mat::<f64>::zeros(N_PARAMS.max(n + 1), n + 1);
+    let mut a: Small = [[0.0; NA]; MR];
     for i in 0..N_PARAMS {
         for (c, &j) in free.iter().enumerate() {
-            a[(i, c)] = f.r[i][j];
+            a[i][c] = f.r[i][j];
         }
     }
-    let (mm, nn) = (a.nrows(), n + 1);
-    let bs = recommended_block_size::<f64>(mm, nn);
-    let mut q_coeff = Mat::<f64>::zeros(bs, nn.min(mm));
-    let mut buf = MemBuffer::new(qr_in_place_scratch::<f64>(
-        mm,
-        nn,
-        bs,
-        Par::Seq,
-        Default::default(),
-    ));
-    qr_in_place(
-        a.as_mut(),
-        q_coeff.as_mut(),
-        Par::Seq,
-        MemStack::new(&mut buf),
-        Default::default(),
-    );
-    let dmax = (0..n).map(|i| a[(i, i)].abs()).fold(0.0, f64::max);
+    householder_qr(&mut a, N_PARAMS, n, n);
+    let dmax = (0..n).map(|i| a[i][i].abs()).fold(0.0, f64::max);
     let floor = (1e-12 * dmax).max(1e-300);
-    let diag = |i: usize| {
-        let d = a[(i, i)];
-        if d.abs() < floor { floor } else { d }
-    };
     // R^-1 column by column (upper triangular); var_k = sum_c (R^-1)_kc^2.
-    let mut rinv = vec![0.0; n * n];
-    for c in 0..n {
-        for i in (0..=c).rev() {
-            let mut s = if i == c { 1.0 } else { 0.0 };
-            for j in i + 1..=c {
-                s -= a[(i, j)] * rinv[j * n + c];
-            }
-            rinv[i * n + c] = s / diag(i);
-        }
-    }
+    let rinv = upper_inverse(&a, n, floor);
     (0..n)
-        .map(|k| (0..n).map(|c| rinv[k * n + c].powi(2)).sum::<f64>().sqrt())
+        .map(|k| (0..n).map(|c| rinv[k][c].powi(2)).sum::<f64>().sqrt())
         .collect()
 }
 
 /// The verdicts, the constrained ridge solve and the covariance.
 ///
 /// * Excitation: backward elimination on the data-only marginal std (prior units): while
-///   some free coefficients exceed the threshold, they are held at `held` and the rest
-///   re-examined (conditional on the held values they can only become better determined).
+///   some free coefficients exceed the threshold, the worst (all far beyond it at once) is
+///   held at `held` and the rest re-examined, so a coefficient whose partner is held can
+///   become identifiable.
 /// * Estimate: ridge least squares of the free coefficients toward the prior mean
 ///   (`delta = 0`) with the held ones fixed.
 /// * Constraints: a free coefficient on the wrong side of its sign bound is fixed at the
@@ -345,7 +433,6 @@ pub(crate) fn solve(
         }
     }
     let mut free: Vec<usize> = (0..N_PARAMS).filter(|&j| !force_hold[j]).collect();
-    let singular_values = singular_values(f);
     let first_std = marginal_data_std(f, &(0..N_PARAMS).collect::<Vec<_>>());
     let first_std: Vec<f64> = free.iter().map(|&j| first_std[j]).collect();
     let mut data_std = [f64::INFINITY; N_PARAMS];
@@ -361,13 +448,28 @@ pub(crate) fn solve(
     let thr = settings.excitation_threshold;
     let mut std_now: Vec<f64> = free.iter().map(|&j| data_std[j]).collect();
     loop {
-        // Hold every coefficient beyond the threshold at once, then look again: holding
-        // some makes the rest better determined (each pass is one small SVD; one-by-one
-        // elimination cost several times more for the same verdicts on the runs measured).
-        let drop: Vec<usize> = (0..free.len()).filter(|&c| std_now[c] > thr).collect();
-        if drop.is_empty() {
+        // Hold the coefficients far beyond the threshold at once (station keeping holds
+        // almost all in one pass), otherwise only the worst, then look again: holding one
+        // makes its partners better determined (e.g. `Y_vv` once `Y_v` is held).
+        let over: Vec<usize> = (0..free.len()).filter(|&c| std_now[c] > thr).collect();
+        if over.is_empty() {
             break;
         }
+        let far: Vec<usize> = over
+            .iter()
+            .copied()
+            .filter(|&c| std_now[c] > 3.0 * thr)
+            .collect();
+        let drop = if far.is_empty() {
+            let worst = over
+                .iter()
+                .copied()
+                .max_by(|&a, &b| std_now[a].total_cmp(&std_now[b]))
+                .unwrap_or(over[0]);
+            vec![worst]
+        } else {
+            far
+        };
         for &c in drop.iter().rev() {
             status[free[c]] = CoefficientStatus::NotExcited;
             free.remove(c);
@@ -395,8 +497,7 @@ pub(crate) fn solve(
             break;
         }
         let nf = free.len();
-        let mut a = Mat::<f64>::zeros(N_PARAMS + nf, nf);
-        let mut b = vec![0.0; N_PARAMS + nf];
+        let mut a: Small = [[0.0; NA]; MR];
         for i in 0..N_PARAMS {
             let mut rhs = f.z[i];
             for j in 0..N_PARAMS {
@@ -404,15 +505,15 @@ pub(crate) fn solve(
                     rhs -= f.r[i][j] * delta[j];
                 }
             }
-            b[i] = rhs;
+            a[i][nf] = rhs;
             for (c, &j) in free.iter().enumerate() {
-                a[(i, c)] = f.r[i][j];
+                a[i][c] = f.r[i][j];
             }
         }
         for c in 0..nf {
-            a[(N_PARAMS + c, c)] = lam;
+            a[N_PARAMS + c][c] = lam;
         }
-        let Some((x, _)) = small_lstsq(&a, &b) else {
+        let Some((x, _)) = small_lstsq(&mut a, N_PARAMS + nf, nf) else {
             break;
         };
         let mut violated = Vec::new();
@@ -448,17 +549,17 @@ pub(crate) fn solve(
     }
 
     // Posterior covariance with every coefficient free: (R^T R + lambda I)^-1, always finite.
-    let mut a = Mat::<f64>::zeros(2 * N_PARAMS, N_PARAMS);
+    let mut a: Small = [[0.0; NA]; MR];
     for i in 0..N_PARAMS {
         for j in i..N_PARAMS {
-            a[(i, j)] = f.r[i][j];
+            a[i][j] = f.r[i][j];
         }
-        a[(N_PARAMS + i, i)] = lam;
+        a[N_PARAMS + i][i] = lam;
     }
     let mut std_dev = [0.0; N_PARAMS];
-    if let Some((_, rinv)) = small_lstsq(&a, &[0.0; 2 * N_PARAMS]) {
+    if let Some((_, rinv)) = small_lstsq(&mut a, 2 * N_PARAMS, N_PARAMS) {
         for j in 0..N_PARAMS {
-            let var: f64 = (0..N_PARAMS).map(|c| rinv[(j, c)] * rinv[(j, c)]).sum();
+            let var: f64 = (0..N_PARAMS).map(|c| rinv[j][c] * rinv[j][c]).sum();
             std_dev[j] = var.sqrt() * scale[j];
         }
     } else {
@@ -469,6 +570,5 @@ pub(crate) fn solve(
         status,
         std_dev,
         data_std_prior_units: data_std,
-        singular_values,
     }
 }

@@ -233,3 +233,136 @@ fn report_is_a_valid_coefficients_message() {
     shoal_protocol::encode(&msg).unwrap();
     assert!(!msg.adopted);
 }
+
+/// Feeds the same samples to a block-path and a full-window-path identifier, refitting
+/// both every second, and returns the largest relative difference of the coefficients, of
+/// the standard deviations and of the excitation ratios over all refits, checking that
+/// verdicts and hand-over decisions agree at every refit.
+fn block_vs_full(
+    prior: &VehicleDescription,
+    config: IdentConfig,
+    mut sample: impl FnMut(u64) -> Sample,
+    rows: u64,
+) -> (f64, f64, f64) {
+    let mut blocks = Identifier::new(prior, config.clone()).unwrap();
+    let mut full = Identifier::new(prior, config).unwrap();
+    full.set_full_window_reference(true);
+    let rel = |a: f64, b: f64| {
+        if a == b {
+            0.0
+        } else {
+            (a - b).abs() / a.abs().max(b.abs())
+        }
+    };
+    let (mut d_theta, mut d_std, mut d_exc) = (0.0f64, 0.0f64, 0.0f64);
+    for k in 0..rows {
+        let stamp_ns = k * 500_000_000;
+        let s = sample(k);
+        blocks.observe_sample(stamp_ns, &s);
+        full.observe_sample(stamp_ns, &s);
+        let (ub, uf) = (blocks.refit_if_due(stamp_ns), full.refit_if_due(stamp_ns));
+        assert_eq!(ub.is_some(), uf.is_some());
+        let (Some(ub), Some(uf)) = (ub, uf) else {
+            continue;
+        };
+        // The hand-over compares two held-out costs: agree unless both are rounding level
+        // (noise-free data once converged: residuals of 1e-6 sigma and below) or tie.
+        if let Decision::Adopted {
+            candidate_cost,
+            in_force_cost,
+        }
+        | Decision::NotBetter {
+            candidate_cost,
+            in_force_cost,
+        } = uf.decision
+            && in_force_cost > 1e-6
+            && (candidate_cost - in_force_cost).abs() > 1e-9 * in_force_cost
+        {
+            assert_eq!(
+                ub.adopted, uf.adopted,
+                "hand-over at row {k}: {:?} vs {:?}",
+                ub.decision, uf.decision
+            );
+        }
+        assert_eq!(ub.fit_rows, uf.fit_rows);
+        for (b, f) in blocks.coefficients().iter().zip(full.coefficients()) {
+            assert_eq!(b.status, f.status, "{} at row {k}", b.name);
+            d_theta = d_theta.max(rel(b.value, f.value));
+            d_std = d_std.max(rel(b.std_dev, f.std_dev));
+            if f.excitation_ratio.is_finite() {
+                d_exc = d_exc.max(rel(b.excitation_ratio, f.excitation_ratio));
+            }
+        }
+    }
+    (d_theta, d_std, d_exc)
+}
+
+#[test]
+fn block_path_matches_the_full_window_path_on_noise_free_data() {
+    let truth = truth();
+    let model = DynamicModel::new(&truth, &DynamicConfig::default()).unwrap();
+    let mut rng = Rng(0x9e37_79b9_7f4a_7c15);
+    // 250 s: the window (180 s + 20 s held out) fills and slides for 50 s.
+    let (d_theta, d_std, d_exc) = block_vs_full(
+        &perturbed(&truth, 1.3),
+        IdentConfig::default(),
+        |_| exact_sample(&model, &mut rng, true),
+        500,
+    );
+    println!(
+        "noise-free: coefficients {d_theta:.2e}, std devs {d_std:.2e}, excitation {d_exc:.2e}"
+    );
+    // The verdicts agree at every refit (checked inside). The standard deviations are not
+    // compared: without noise the residual sigmas (MAD) are rounding noise of either path.
+    assert!(d_theta <= 1e-9, "coefficients differ by {d_theta:e}");
+}
+
+#[test]
+fn block_path_matches_the_full_window_path_on_noisy_data_with_outliers() {
+    let truth = truth();
+    let model = DynamicModel::new(&truth, &DynamicConfig::default()).unwrap();
+    let mut rng = Rng(7);
+    // Thrust noise, noisy accelerations (the errors-in-variables correction is active:
+    // acc_var is zero for observe_sample rows, so the noise is in tau only) and 3 % gross
+    // outliers: Huber weights below 1 on a fifth of the rows, changing at every refit.
+    let mut sample = |k: u64| {
+        let mut s = exact_sample(&model, &mut rng, true);
+        for t in &mut s.tau {
+            *t += 40.0 * rng.next();
+        }
+        if k.is_multiple_of(33) {
+            s.tau[0] += 2000.0;
+            s.tau[3] -= 800.0;
+        }
+        s
+    };
+    let (d_theta, d_std, d_exc) = block_vs_full(
+        &perturbed(&truth, 1.3),
+        IdentConfig::default(),
+        &mut sample,
+        600,
+    );
+    println!("noisy: coefficients {d_theta:.2e}, std devs {d_std:.2e}, excitation {d_exc:.2e}");
+    assert!(d_theta <= 1e-9, "coefficients differ by {d_theta:e}");
+    assert!(d_std <= 1e-9, "std devs differ by {d_std:e}");
+    assert!(d_exc <= 1e-9, "excitation differs by {d_exc:e}");
+    // Offline settings (whole log, 5 reweighting passes per refit, no hold-out).
+    let mut rng2 = Rng(11);
+    let (d_theta, _, _) = block_vs_full(
+        &perturbed(&truth, 1.3),
+        IdentConfig::offline(200.0),
+        |_| {
+            let mut s = exact_sample(&model, &mut rng2, true);
+            for t in &mut s.tau {
+                *t += 40.0 * rng2.next();
+            }
+            s
+        },
+        400,
+    );
+    println!("offline: coefficients {d_theta:.2e}");
+    assert!(
+        d_theta <= 1e-9,
+        "offline coefficients differ by {d_theta:e}"
+    );
+}

@@ -1,0 +1,700 @@
+//! The inference hot path: one evaluation of every network with its exact input Jacobian,
+//! as the EKF calls it at each sub-step.
+//!
+//! - **No allocation, no interior mutability.** Work buffers are fixed-size arrays on the
+//!   stack, sized by the padded width `CAP` (32, 64, 128 or [`MAX_WIDTH`]), so `Network`
+//!   needs no `RefCell` and is `Send + Sync`.
+//! - **One contiguous, padded, block-major copy of the weights** ([`Fast`], rebuilt whenever
+//!   the parameters change): hidden widths padded with zero weights to `CAP`, inputs to 8,
+//!   each layer stored as `[column block][k][stream][B]` so that the inner loop walks one
+//!   slice with no index arithmetic and no bounds checks, and the `streams x B` accumulators
+//!   of a column block stay in registers. The four per-DOF networks are fused: they run in
+//!   lockstep through each layer (four independent add chains per step), and the backward
+//!   pass runs one stream per output (the per-DOF networks, or the four seeds of the joint
+//!   network, which then share each weight load).
+//! - **Reverse mode, one seed per output.** For a per-DOF network (one output) a single
+//!   backward pass gives the whole input gradient, for about the cost of the forward pass;
+//!   forward mode would propagate 8 tangents through the 32 x 32 layer (8x the work). The
+//!   activation derivatives are computed with the values in the forward pass.
+//! - **Bit-compatible sums.** Each output is summed in increasing input order from its bias,
+//!   as in the straightforward passes ([`crate::network::Mlp::forward`], `backward`), and the
+//!   padding adds exact zeros, so for the activations without `exp` the fast path equals
+//!   [`eval_reference`] to the last bit (test).
+//! - **Branch-free activations.** SELU and ELU evaluate [`exp_nonpositive`] (a
+//!   polynomial exp, within 2 ulp of `f64::exp`, vectorisable) on `min(x, 0)` for a whole
+//!   layer and select, instead of a data-dependent branch and a libm call per negative unit.
+//! - **SIMD level chosen at run time** on x86-64: the same code compiled with AVX-512F
+//!   (`B` = 16), AVX2 (`B` = 8) or the SSE2 baseline (`B` = 4). No FMA at any level: the
+//!   products and sums are the same IEEE operations in the same order everywhere, so the
+//!   results do not depend on the CPU (FMA measured no faster here).
+//! - Networks the fast path does not cover (more than [`MAX_FAST_HIDDEN`] hidden layers,
+//!   more than 8 inputs, i.e. rotor-command models with more than four thrusters) take
+//!   [`eval_reference`], which allocates.
+
+use crate::activation::{Activation, LEAKY_SLOPE, SELU_ALPHA, SELU_SCALE};
+use crate::network::{Architecture, MAX_INPUTS, MAX_WIDTH, Mlp, OUTPUTS, Scratch};
+
+/// Largest hidden-layer count of the fast path.
+pub(crate) const MAX_FAST_HIDDEN: usize = 4;
+/// Inputs of the fast path (padded to this).
+const NI: usize = 8;
+
+/// Gradient rows of the networks' outputs with respect to their (normalised) inputs.
+pub(crate) type Rows = [[f64; MAX_INPUTS]; OUTPUTS];
+/// `e^x` for `x <= 0` (and NaN, which propagates), without a libm call, so that a layer's
+/// worth vectorises. Cody-Waite reduction `x = k ln 2 + r`, `|r| <= ln 2 / 2`, a degree-13
+/// Taylor polynomial (truncation below 1e-17 relative) and `2^k` built in the exponent bits.
+/// Within 2 ulp of `f64::exp` (test); inputs below -708 give `e^-708` (3e-308), i.e. an
+/// absolute error below 1e-307 where `f64::exp` would be subnormal or zero.
+#[inline(always)]
+pub(crate) fn exp_nonpositive<const FMA: bool>(x: f64) -> f64 {
+    // 1.5 * 2^52: adding it rounds to an integer kept in the low mantissa bits.
+    const SHIFT: f64 = 6_755_399_441_055_744.0;
+    const LOG2E: f64 = std::f64::consts::LOG2_E;
+    // fdlibm's split of ln 2 (ln2_hi, ln2_lo): the high part has 21 trailing zero bits, so
+    // k * LN2_HI is exact.
+    const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000);
+    const LN2_LO: f64 = f64::from_bits(0x3dea_39ef_3579_3c76);
+    let x = if x < -708.0 { -708.0 } else { x };
+    let t = x * LOG2E + SHIFT;
+    let k = t - SHIFT;
+    let r = if FMA {
+        (-k).mul_add(LN2_LO, (-k).mul_add(LN2_HI, x))
+    } else {
+        (x - k * LN2_HI) - k * LN2_LO
+    };
+    const C: [f64; 14] = [
+        1.0,
+        1.0,
+        1.0 / 2.0,
+        1.0 / 6.0,
+        1.0 / 24.0,
+        1.0 / 120.0,
+        1.0 / 720.0,
+        1.0 / 5_040.0,
+        1.0 / 40_320.0,
+        1.0 / 362_880.0,
+        1.0 / 3_628_800.0,
+        1.0 / 39_916_800.0,
+        1.0 / 479_001_600.0,
+        1.0 / 6_227_020_800.0,
+    ];
+    let mut p = C[13];
+    for c in C[..13].iter().rev() {
+        p = if FMA { p.mul_add(r, *c) } else { p * r + c };
+    }
+    // 2^k: k + 1023 (1..=1023 here) into the exponent field; the low 12 bits of t's
+    // representation are k's two's complement.
+    let scale = f64::from_bits(t.to_bits().wrapping_add(1023) << 52);
+    p * scale
+}
+
+/// `y <- sigma(y)`, `d <- sigma'(y)` for one layer; the same values as
+/// [`Activation::eval`] (SELU and ELU through [`exp_nonpositive`], the rest exactly).
+#[inline(always)]
+fn activate<const FMA: bool>(act: Activation, y: &mut [f64], d: &mut [f64]) {
+    match act {
+        Activation::Selu => {
+            const SA: f64 = SELU_SCALE * SELU_ALPHA;
+            for (v, dv) in y.iter_mut().zip(d.iter_mut()) {
+                let x = *v;
+                let pos = x > 0.0;
+                let e = SA * exp_nonpositive::<FMA>(if pos { 0.0 } else { x });
+                *v = if pos { SELU_SCALE * x } else { e - SA };
+                *dv = if pos { SELU_SCALE } else { e };
+            }
+        }
+        Activation::Elu => {
+            for (v, dv) in y.iter_mut().zip(d.iter_mut()) {
+                let x = *v;
+                let pos = x > 0.0;
+                let e = exp_nonpositive::<FMA>(if pos { 0.0 } else { x });
+                *v = if pos { x } else { e - 1.0 };
+                *dv = if pos { 1.0 } else { e };
+            }
+        }
+        Activation::Relu => {
+            for (v, dv) in y.iter_mut().zip(d.iter_mut()) {
+                let pos = *v > 0.0;
+                *v = if pos { *v } else { 0.0 };
+                *dv = if pos { 1.0 } else { 0.0 };
+            }
+        }
+        Activation::LeakyRelu => {
+            for (v, dv) in y.iter_mut().zip(d.iter_mut()) {
+                let pos = *v > 0.0;
+                *v = if pos { *v } else { LEAKY_SLOPE * *v };
+                *dv = if pos { 1.0 } else { LEAKY_SLOPE };
+            }
+        }
+        Activation::Sigmoid | Activation::Tanh | Activation::Swish => {
+            for (v, dv) in y.iter_mut().zip(d.iter_mut()) {
+                (*v, *dv) = act.eval(*v);
+            }
+        }
+    }
+}
+
+/// Instruction-set level of the fast path and its register block.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Level {
+    Sse2,
+    #[cfg(target_arch = "x86_64")]
+    Avx2,
+    #[cfg(target_arch = "x86_64")]
+    Avx512,
+}
+
+impl Level {
+    fn detect() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if !std::arch::is_x86_feature_detected!("fma") {
+                return Self::Sse2;
+            }
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                return Self::Avx512;
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                return Self::Avx2;
+            }
+        }
+        Self::Sse2
+    }
+
+    /// Column block of the hidden layers (two vector registers per stream).
+    fn block(self) -> usize {
+        match self {
+            Self::Sse2 => 4,
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx2 => 8,
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx512 => 16,
+        }
+    }
+}
+
+/// The networks' weights laid out for [`eval_fast`]; see the module documentation.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Fast {
+    level: Level,
+    arch: Architecture,
+    act: Activation,
+    cap: usize,
+    depth: usize,
+    /// Per hidden layer: `[cb][k][net][B]` (k < 8 for layer 0, else `cap`).
+    fwd: Vec<Vec<f64>>,
+    /// Per hidden layer: `[cb][net][B]`.
+    bias: Vec<Vec<f64>>,
+    /// Output layer: `[k][net][outs]`, k < `cap`.
+    out_w: Vec<f64>,
+    /// `[net][outs]`.
+    out_b: Vec<f64>,
+    /// Backward seeds: `[q][cap]`, row `q % outs` of the output layer of network `q / outs`.
+    seed: Vec<f64>,
+    /// Hidden layer `l` (1..depth) at index `l - 1`: `[cb][o][ws][B]`, `o < cap` its
+    /// outputs, the columns its inputs; `ws` over the weight streams (4 per-DOF, 1 joint).
+    bwd: Vec<Vec<f64>>,
+    /// Layer 0: `[o][ws][8]`.
+    bwd0: Vec<f64>,
+}
+
+impl Fast {
+    /// The layout of `nets`, or `None` when the fast path does not cover them.
+    pub(crate) fn build(nets: &[Mlp], arch: Architecture, act: Activation) -> Option<Self> {
+        Self::build_at(nets, arch, act, Level::detect())
+    }
+
+    fn build_at(nets: &[Mlp], arch: Architecture, act: Activation, level: Level) -> Option<Self> {
+        let (count, outs) = arch.layout();
+        let sizes = &nets[0].sizes;
+        let n_in = sizes[0];
+        let depth = sizes.len() - 2;
+        let widest = sizes[1..=depth].iter().copied().max()?;
+        if nets.len() != count || depth > MAX_FAST_HIDDEN || n_in > NI || widest > MAX_WIDTH {
+            return None;
+        }
+        let cap = [32, 64, 128, MAX_WIDTH]
+            .into_iter()
+            .find(|&c| widest <= c)?;
+        let b = level.block();
+        let ws = if count == 1 { 1 } else { OUTPUTS };
+        // W of layer l of network s at (out o, in i), zero outside the real sizes.
+        let w = |s: usize, l: usize, o: usize, i: usize| {
+            let (i_n, o_n) = (sizes[l], sizes[l + 1]);
+            if o < o_n && i < i_n {
+                nets[s].params[nets[s].offsets[l].0 + o * i_n + i]
+            } else {
+                0.0
+            }
+        };
+        let bias_of = |s: usize, l: usize, o: usize| {
+            if o < sizes[l + 1] {
+                nets[s].params[nets[s].offsets[l].1 + o]
+            } else {
+                0.0
+            }
+        };
+        let mut fwd = Vec::new();
+        let mut bias = Vec::new();
+        for l in 0..depth {
+            let k_n = if l == 0 { NI } else { cap };
+            let mut v = Vec::with_capacity(cap * k_n * count);
+            let mut bv = Vec::with_capacity(cap * count);
+            for cb in 0..cap / b {
+                for k in 0..k_n {
+                    for s in 0..count {
+                        v.extend((0..b).map(|j| w(s, l, cb * b + j, k)));
+                    }
+                }
+                for s in 0..count {
+                    bv.extend((0..b).map(|j| bias_of(s, l, cb * b + j)));
+                }
+            }
+            fwd.push(v);
+            bias.push(bv);
+        }
+        let mut out_w = Vec::with_capacity(cap * count * outs);
+        for k in 0..cap {
+            for s in 0..count {
+                out_w.extend((0..outs).map(|o| w(s, depth, o, k)));
+            }
+        }
+        let out_b = (0..count)
+            .flat_map(|s| (0..outs).map(move |o| (s, o)))
+            .map(|(s, o)| bias_of(s, depth, o))
+            .collect();
+        let seed = (0..OUTPUTS)
+            .flat_map(|q| (0..cap).map(move |i| (q, i)))
+            .map(|(q, i)| w(q / outs, depth, q % outs, i))
+            .collect();
+        let mut bwd = Vec::new();
+        for l in 1..depth {
+            let mut v = Vec::with_capacity(cap * cap * ws);
+            for cb in 0..cap / b {
+                for o in 0..cap {
+                    for q in 0..ws {
+                        v.extend((0..b).map(|j| w(q / outs, l, o, cb * b + j)));
+                    }
+                }
+            }
+            bwd.push(v);
+        }
+        let mut bwd0 = Vec::with_capacity(cap * ws * NI);
+        for o in 0..cap {
+            for q in 0..ws {
+                bwd0.extend((0..NI).map(|i| w(q / outs, 0, o, i)));
+            }
+        }
+        Some(Self {
+            level,
+            arch,
+            act,
+            cap,
+            depth,
+            fwd,
+            bias,
+            out_w,
+            out_b,
+            seed,
+            bwd,
+            bwd0,
+        })
+    }
+
+    /// Normalised outputs into `raw` and, with `rows`, their gradients with respect to the
+    /// normalised input `x` (`x.len()` the network's inputs).
+    pub(crate) fn eval(&self, x: &[f64], raw: &mut [f64; OUTPUTS], rows: Option<&mut Rows>) {
+        let mut xin = [0.0; NI];
+        xin[..x.len()].copy_from_slice(x);
+        match self.arch {
+            Architecture::PerDof => self.cap_tier::<4, 1, 4>(&xin, raw, rows),
+            Architecture::Joint => self.cap_tier::<1, 4, 1>(&xin, raw, rows),
+        }
+    }
+
+    fn cap_tier<const NETS: usize, const OUTS: usize, const WS: usize>(
+        &self,
+        x: &[f64; NI],
+        raw: &mut [f64; OUTPUTS],
+        rows: Option<&mut Rows>,
+    ) {
+        match self.cap {
+            32 => self.level_of::<NETS, OUTS, WS, 32>(x, raw, rows),
+            64 => self.level_of::<NETS, OUTS, WS, 64>(x, raw, rows),
+            128 => self.level_of::<NETS, OUTS, WS, 128>(x, raw, rows),
+            _ => self.level_of::<NETS, OUTS, WS, MAX_WIDTH>(x, raw, rows),
+        }
+    }
+
+    fn level_of<const NETS: usize, const OUTS: usize, const WS: usize, const CAP: usize>(
+        &self,
+        x: &[f64; NI],
+        raw: &mut [f64; OUTPUTS],
+        rows: Option<&mut Rows>,
+    ) {
+        match self.level {
+            Level::Sse2 => eval_fast::<NETS, OUTS, WS, CAP, 4, false>(self, x, raw, rows),
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `Level::Avx2` is only ever set by `Level::detect` after
+            // `is_x86_feature_detected!` found AVX2 and FMA, the sole requirement of calling
+            // this `#[target_feature]` function, which is safe code.
+            #[allow(unsafe_code)]
+            Level::Avx2 => unsafe { eval_avx2::<NETS, OUTS, WS, CAP>(self, x, raw, rows) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above, `Level::Avx512` only after detecting AVX-512F and FMA.
+            #[allow(unsafe_code)]
+            Level::Avx512 => unsafe { eval_avx512::<NETS, OUTS, WS, CAP>(self, x, raw, rows) },
+        }
+    }
+}
+
+/// [`eval_fast`] compiled for one x86-64 level, with its column block.
+macro_rules! level {
+    ($name:ident, $feature:literal, $block:literal) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = $feature)]
+        fn $name<const NETS: usize, const OUTS: usize, const WS: usize, const CAP: usize>(
+            fast: &Fast,
+            x: &[f64; NI],
+            raw: &mut [f64; OUTPUTS],
+            rows: Option<&mut Rows>,
+        ) {
+            eval_fast::<NETS, OUTS, WS, CAP, $block, true>(fast, x, raw, rows);
+        }
+    };
+}
+level!(eval_avx2, "avx2,fma", 8);
+level!(eval_avx512, "avx512f,fma", 16);
+
+/// `v` as `[..][S][B]`.
+#[inline(always)]
+fn blocks<const S: usize, const B: usize>(v: &[f64]) -> &[[[f64; B]; S]] {
+    let (rows, rest) = v.as_chunks::<B>();
+    debug_assert!(rest.is_empty());
+    let (groups, rest) = rows.as_chunks::<S>();
+    debug_assert!(rest.is_empty());
+    groups
+}
+
+/// One column block of a layer: `acc[s] += sum_k x[s or 0][k] w[k][s or 0]`, k in order.
+/// `X` is 1 when every stream reads the same input, `W` is 1 when they share the weights.
+#[inline(always)]
+fn gemv_block<
+    const N: usize,
+    const X: usize,
+    const W: usize,
+    const K: usize,
+    const B: usize,
+    const FMA: bool,
+>(
+    w: &[[[f64; B]; W]],
+    x: &[[f64; K]; X],
+    acc: &mut [[f64; B]; N],
+) {
+    for (wk, k) in w.iter().zip(0..K) {
+        for (s, a) in acc.iter_mut().enumerate() {
+            let xk = x[if X == 1 { 0 } else { s }][k];
+            let wr = &wk[if W == 1 { 0 } else { s }];
+            for (a, &wv) in a.iter_mut().zip(wr) {
+                *a = if FMA {
+                    xk.mul_add(wv, *a)
+                } else {
+                    *a + xk * wv
+                };
+            }
+        }
+    }
+}
+
+/// Forward pass of every network on the (padded, normalised) input `x`, outputs into `raw`;
+/// with `rows`, the gradient of each output with respect to `x`. `NETS` networks of `OUTS`
+/// outputs each, `WS` backward weight streams, padded width `CAP`, column block `B`.
+#[inline(always)]
+fn eval_fast<
+    const NETS: usize,
+    const OUTS: usize,
+    const WS: usize,
+    const CAP: usize,
+    const B: usize,
+    const FMA: bool,
+>(
+    fast: &Fast,
+    x: &[f64; NI],
+    raw: &mut [f64; OUTPUTS],
+    rows: Option<&mut Rows>,
+) {
+    let depth = fast.depth;
+    // d[l][s]: activation derivative of hidden layer l of network s. `cur`, `nxt`: per
+    // stream, a hidden layer's output in the forward pass, then the back-propagated
+    // gradient (one stream per output) in the backward pass.
+    let mut d = [[[0.0; CAP]; NETS]; MAX_FAST_HIDDEN];
+    let mut cur = [[0.0; CAP]; OUTPUTS];
+    let mut nxt = [[0.0; CAP]; OUTPUTS];
+    let store = |acc: &[[f64; B]; NETS], cb: usize, to: &mut [[f64; CAP]; OUTPUTS]| {
+        for (t, a) in to.iter_mut().zip(acc) {
+            t[cb * B..cb * B + B].copy_from_slice(a);
+        }
+    };
+    for (l, dl) in d.iter_mut().enumerate().take(depth) {
+        let k_n = if l == 0 { NI } else { CAP };
+        let w = blocks::<NETS, B>(&fast.fwd[l]);
+        let bias = blocks::<NETS, B>(&fast.bias[l]);
+        for (cb, (wb, b)) in w.chunks_exact(k_n).zip(bias).enumerate() {
+            let mut acc = *b;
+            if l == 0 {
+                gemv_block::<NETS, 1, NETS, NI, B, FMA>(wb, &[*x], &mut acc);
+            } else {
+                let input: &[[f64; CAP]; NETS] = cur[..NETS].try_into().expect("NETS <= 4");
+                gemv_block::<NETS, NETS, NETS, CAP, B, FMA>(wb, input, &mut acc);
+            }
+            store(&acc, cb, &mut nxt);
+        }
+        for (y, dv) in nxt.iter_mut().zip(dl) {
+            activate::<FMA>(fast.act, y, dv);
+        }
+        std::mem::swap(&mut cur, &mut nxt);
+    }
+    let mut y: [[f64; OUTS]; NETS] = *blocks::<NETS, OUTS>(&fast.out_b)
+        .first()
+        .expect("output bias");
+    let input: &[[f64; CAP]; NETS] = cur[..NETS].try_into().expect("NETS <= 4");
+    gemv_block::<NETS, NETS, NETS, CAP, OUTS, FMA>(
+        blocks::<NETS, OUTS>(&fast.out_w),
+        input,
+        &mut y,
+    );
+    for (r, y) in raw.iter_mut().zip(y.as_flattened()) {
+        *r = *y;
+    }
+    let Some(rows) = rows else {
+        return;
+    };
+    // Backward: stream q is output q (network q / OUTS, seed q % OUTS).
+    let seeds = fast.seed.as_chunks::<CAP>().0;
+    for (q, (c, seed)) in cur.iter_mut().zip(seeds).enumerate() {
+        for ((c, &w), &dv) in c.iter_mut().zip(seed).zip(&d[depth - 1][q / OUTS]) {
+            *c = w * dv;
+        }
+    }
+    for l in (1..depth).rev() {
+        let w = blocks::<WS, B>(&fast.bwd[l - 1]);
+        for (cb, wb) in w.chunks_exact(CAP).enumerate() {
+            let mut acc = [[0.0; B]; OUTPUTS];
+            gemv_block::<OUTPUTS, OUTPUTS, WS, CAP, B, FMA>(wb, &cur, &mut acc);
+            for (t, a) in nxt.iter_mut().zip(&acc) {
+                t[cb * B..cb * B + B].copy_from_slice(a);
+            }
+        }
+        for (q, g) in nxt.iter_mut().enumerate() {
+            for (n, &dv) in g.iter_mut().zip(&d[l - 1][q / OUTS]) {
+                *n *= dv;
+            }
+        }
+        std::mem::swap(&mut cur, &mut nxt);
+    }
+    let mut acc = [[0.0; NI]; OUTPUTS];
+    gemv_block::<OUTPUTS, OUTPUTS, WS, CAP, NI, FMA>(blocks::<WS, NI>(&fast.bwd0), &cur, &mut acc);
+    for (r, a) in rows.iter_mut().zip(&acc) {
+        r[..NI].copy_from_slice(a);
+    }
+}
+
+/// The networks' normalised outputs (and, with `rows`, their gradients with respect to the
+/// normalised input): [`Fast::eval`] when the layout exists, else [`eval_reference`].
+pub(crate) fn run(
+    fast: Option<&Fast>,
+    nets: &[Mlp],
+    act: Activation,
+    outs: usize,
+    x: &[f64],
+    raw: &mut [f64; OUTPUTS],
+    rows: Option<&mut Rows>,
+) {
+    match fast {
+        Some(f) => f.eval(x, raw, rows),
+        None => eval_reference(nets, act, outs, x, raw, rows),
+    }
+}
+
+/// The straightforward implementation (the training passes: forward, then one backward pass
+/// per output with `libm`'s exp), allocating its buffers per call.
+pub(crate) fn eval_reference(
+    nets: &[Mlp],
+    act: Activation,
+    outs: usize,
+    x: &[f64],
+    raw: &mut [f64; OUTPUTS],
+    mut rows: Option<&mut Rows>,
+) {
+    let n_in = x.len();
+    let mut s = Scratch::for_sizes(&nets[0].sizes);
+    for (k, net) in nets.iter().enumerate() {
+        net.forward(act, x, &mut s);
+        raw[k * outs..(k + 1) * outs].copy_from_slice(net.output(&s));
+        if let Some(rows) = rows.as_deref_mut() {
+            for o in 0..outs {
+                s.delta_a[..outs].iter_mut().for_each(|d| *d = 0.0);
+                s.delta_a[o] = 1.0;
+                net.backward(x, &mut s, None, Some(&mut rows[k * outs + o][..n_in]));
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::network::{Architecture, Network, NetworkSpec, Normalisation};
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn fast_exp_is_within_two_ulp_of_libm() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut worst: f64 = 0.0;
+        let probes = (0..200_000)
+            .map(|i| {
+                if i % 2 == 0 {
+                    -708.0 * rng.random::<f64>()
+                } else {
+                    -2.0 * rng.random::<f64>()
+                }
+            })
+            .chain([
+                0.0,
+                -0.0,
+                -1e-300,
+                -1e-17,
+                -0.5 * std::f64::consts::LN_2,
+                -708.0,
+            ]);
+        for x in probes {
+            let exact = x.exp();
+            let ulp = exact * f64::EPSILON;
+            for fast in [exp_nonpositive::<false>(x), exp_nonpositive::<true>(x)] {
+                worst = worst.max((fast - exact).abs() / ulp);
+            }
+        }
+        assert!(worst <= 2.0, "worst error {worst} ulp");
+        for e in [exp_nonpositive::<false>, exp_nonpositive::<true>] {
+            assert_eq!(e(0.0), 1.0);
+            assert!(e(f64::NAN).is_nan());
+            for x in [-708.5, -745.2, -1e6, f64::NEG_INFINITY] {
+                let v = e(x);
+                assert!((0.0..1e-307).contains(&v), "{x}: {v}");
+            }
+        }
+    }
+
+    fn random_network(rng: &mut ChaCha8Rng, arch: Architecture, act: Activation) -> Network {
+        let depth = rng.random_range(1..=MAX_FAST_HIDDEN + 1);
+        let hidden = (0..depth).map(|_| rng.random_range(1..=70)).collect();
+        let spec = NetworkSpec {
+            architecture: arch,
+            activation: act,
+            hidden,
+            ..NetworkSpec::default()
+        };
+        let mut norm = Normalisation::identity(8);
+        for i in 0..8 {
+            norm.input_mean[i] = rng.random::<f64>() - 0.5;
+            norm.input_std[i] = 0.5 + rng.random::<f64>() * if i < 4 { 1.0 } else { 500.0 };
+        }
+        Network::new(spec, norm, rng.random()).unwrap()
+    }
+
+    /// The fast path against the straightforward one: values and Jacobians to 1e-12
+    /// relative (of the largest entry of the row), on random networks of every activation,
+    /// architecture, depth (including the fallback beyond `MAX_FAST_HIDDEN`) and width tier.
+    #[test]
+    fn fast_path_equals_reference() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let mut worst: f64 = 0.0;
+        for case in 0..140 {
+            let arch = Architecture::ALL[case % 2];
+            let act = Activation::ALL[case / 2 % 7];
+            let net = random_network(&mut rng, arch, act);
+            let (_, outs) = arch.layout();
+            for _ in 0..10 {
+                let x: Vec<f64> = (0..8).map(|_| 3.0 * (rng.random::<f64>() - 0.5)).collect();
+                let (mut fast, mut slow) = ([0.0; OUTPUTS], [0.0; OUTPUTS]);
+                let (mut jf, mut js) = ([[0.0; MAX_INPUTS]; OUTPUTS], [[0.0; MAX_INPUTS]; OUTPUTS]);
+                run(
+                    net.fast.as_ref(),
+                    &net.nets,
+                    act,
+                    outs,
+                    &x,
+                    &mut fast,
+                    Some(&mut jf),
+                );
+                eval_reference(&net.nets, act, outs, &x, &mut slow, Some(&mut js));
+                let mut plain = [0.0; OUTPUTS];
+                run(
+                    net.fast.as_ref(),
+                    &net.nets,
+                    act,
+                    outs,
+                    &x,
+                    &mut plain,
+                    None,
+                );
+                assert_eq!(plain, fast, "outputs without the Jacobian");
+                for k in 0..OUTPUTS {
+                    let e = (fast[k] - slow[k]).abs() / slow[k].abs().max(1e-300);
+                    let scale = js[k].iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+                    let ej = (0..8)
+                        .map(|i| (jf[k][i] - js[k][i]).abs() / scale.max(1e-300))
+                        .fold(0.0, f64::max);
+                    worst = worst.max(e).max(ej);
+                    assert!(e < 1e-12 && ej < 1e-12, "{arch} {act} output {k}: {e} {ej}");
+                }
+                // The baseline level (no FMA) sums exactly as the reference: without exp,
+                // the same bits.
+                let Some(sse2) = Fast::build_at(&net.nets, arch, act, Level::Sse2) else {
+                    continue;
+                };
+                let (mut base, mut jb) = ([0.0; OUTPUTS], [[0.0; MAX_INPUTS]; OUTPUTS]);
+                sse2.eval(&x, &mut base, Some(&mut jb));
+                if !matches!(act, Activation::Selu | Activation::Elu) {
+                    assert_eq!((base, jb), (slow, js), "{arch} {act}: exact without exp");
+                }
+            }
+        }
+        assert!(worst < 1e-12, "{worst}");
+    }
+
+    /// The public Jacobian (raw units) against central differences of `predict`.
+    #[test]
+    fn jacobian_matches_central_differences() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for case in 0..28 {
+            let arch = Architecture::ALL[case % 2];
+            let act = Activation::ALL[case / 2 % 7];
+            let net = random_network(&mut rng, arch, act);
+            let x: Vec<f64> = (0..8)
+                .map(|i| (rng.random::<f64>() - 0.5) * if i < 4 { 2.0 } else { 800.0 })
+                .collect();
+            let mut jac = [0.0; OUTPUTS * 8];
+            let y = net.predict_with_jacobian(&x, &mut jac);
+            assert_eq!(y, net.predict(&x));
+            for i in 0..8 {
+                let h = 1e-6 * net.norm.input_std[i];
+                let (mut xp, mut xm) = (x.clone(), x.clone());
+                xp[i] += h;
+                xm[i] -= h;
+                let (yp, ym) = (net.predict(&xp), net.predict(&xm));
+                for k in 0..OUTPUTS {
+                    let fd = (yp[k] - ym[k]) / (2.0 * h);
+                    let tol = 1e-5 * (1.0 + fd.abs()) / net.norm.input_std[i].min(1.0);
+                    assert!(
+                        (fd - jac[k * 8 + i]).abs() < tol,
+                        "{arch} {act} d{k}/d{i}: {} vs {fd}",
+                        jac[k * 8 + i]
+                    );
+                }
+            }
+        }
+    }
+}
