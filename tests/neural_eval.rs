@@ -61,7 +61,7 @@ impl<M: ProcessModel<N>, const N: usize> Filter for Ekf<M, N> {
     }
 }
 
-fn with_thrust<M: ProcessModel<8> + 'static>(
+fn with_thrust<M: ProcessModel<N> + 'static, const N: usize>(
     model: M,
     desc: &VehicleDescription,
 ) -> Box<dyn Filter> {
@@ -311,7 +311,8 @@ fn acceleration_errors(course: CourseSpec, desc: &VehicleDescription, models: &[
         sum.map(|v| v / n)
     };
     let fossen = |x: &[f64]| {
-        let mut state = SVector::<f64, 8>::zeros();
+        // The dynamic model's 9th state is the gyro z bias (zero here).
+        let mut state = SVector::<f64, 9>::zeros();
         state.fixed_rows_mut::<4>(4).copy_from_slice(&x[..4]);
         let inputs = shoal_estimator::Inputs {
             tau_body: nalgebra::Vector6::new(x[4], x[5], x[6], 0.0, 0.0, x[7]),

@@ -656,15 +656,16 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
             RawOutcome::Gated(_) => (UpdateOutcome::Gated, Verdict::Gated),
             RawOutcome::Invalid => (UpdateOutcome::Invalid, Verdict::Invalid),
         };
-        if count && self.record_innovations {
-            if let RawOutcome::Accepted(_, _, innovation) | RawOutcome::Gated(innovation) = &raw {
-                self.innovations.push(InnovationEvent {
-                    stamp_ns,
-                    kind: m.kind(),
-                    innovation: *innovation,
-                    gated: matches!(raw, RawOutcome::Gated(_)),
-                });
-            }
+        if count
+            && self.record_innovations
+            && let RawOutcome::Accepted(_, _, innovation) | RawOutcome::Gated(innovation) = &raw
+        {
+            self.innovations.push(InnovationEvent {
+                stamp_ns,
+                kind: m.kind(),
+                innovation: *innovation,
+                gated: matches!(raw, RawOutcome::Gated(_)),
+            });
         }
         if count {
             let c = self.counters.kind_mut(m.kind());

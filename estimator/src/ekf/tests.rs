@@ -805,3 +805,38 @@ fn two_late_fixes_in_a_row_equal_in_order() {
     );
     assert!(dx < 1e-9 && dp < 1e-9, "dx {dx} dp {dp}");
 }
+
+#[test]
+fn innovations_are_recorded_once_per_update_with_their_verdict() {
+    let mut ekf = Ekf::new(cv_model(), EkfConfig::default()).unwrap();
+    ekf.set_record_innovations(true);
+    ekf.update_position(0, Vector3::new(0.0, 0.0, 5.0), Matrix3::identity());
+    assert_eq!(
+        ekf.drain_innovations().count(),
+        0,
+        "initialisation is no update"
+    );
+    ekf.update_depth(S / 10, 5.5, 0.1);
+    // 100 m off with a 1 m sigma: gated.
+    ekf.update_position(S / 5, Vector3::new(100.0, 0.0, 5.0), Matrix3::identity());
+    let events: Vec<_> = ekf.drain_innovations().collect();
+    assert_eq!(events.len(), 2);
+    let depth = &events[0];
+    assert_eq!(depth.kind, MeasurementKind::Depth);
+    assert_eq!(depth.stamp_ns, S / 10);
+    assert!(!depth.gated);
+    assert_eq!(depth.innovation.innovation().len(), 1);
+    let y = depth.innovation.innovation()[0];
+    let s = depth.innovation.covariance()[0];
+    assert!((y - 0.5).abs() < 1e-9, "y = z - h(x) = 5.5 - 5.0, got {y}");
+    assert!((depth.innovation.nis - y * y / s).abs() < 1e-12);
+    let fix = &events[1];
+    assert_eq!(fix.kind, MeasurementKind::Position);
+    assert!(fix.gated);
+    assert_eq!(fix.innovation.covariance().len(), 9);
+    assert!(fix.innovation.nis > CHI2_999_3);
+    // Off: nothing is kept.
+    ekf.set_record_innovations(false);
+    ekf.update_depth(S / 2, 5.0, 0.1);
+    assert_eq!(ekf.drain_innovations().count(), 0);
+}
