@@ -11,8 +11,10 @@ use shoal_protocol::{LogEntry, RunLog, VehicleDescription};
 
 #[derive(Args)]
 pub struct IdentifyArgs {
-    /// MCAP log with the vehicle's telemetry (e.g. from `shoal sim`).
-    log: PathBuf,
+    /// MCAP log with the vehicle's telemetry (e.g. from `shoal sim`). (Not named `log`: that
+    /// is the global `--log` filter option.)
+    #[arg(value_name = "LOG")]
+    input: PathBuf,
 
     /// Vehicle id in the log; may be omitted when the log has one vehicle.
     #[arg(long)]
@@ -31,15 +33,16 @@ pub struct IdentifyArgs {
 pub fn run(args: &IdentifyArgs) -> Result<()> {
     let prior = VehicleDescription::builtin_or_file(&args.prior)
         .with_context(|| format!("prior {}", args.prior))?;
-    let log = RunLog::read(&args.log).with_context(|| format!("reading {}", args.log.display()))?;
+    let log =
+        RunLog::read(&args.input).with_context(|| format!("reading {}", args.input.display()))?;
     let vehicles = log.vehicles();
     let vehicle = match (&args.vehicle, vehicles.as_slice()) {
         (Some(v), _) => v.clone(),
         (None, [one]) => one.as_str().to_string(),
-        (None, []) => bail!("{} has no vehicle data", args.log.display()),
+        (None, []) => bail!("{} has no vehicle data", args.input.display()),
         (None, many) => bail!(
             "{} has {} vehicles ({}): choose one with --vehicle",
-            args.log.display(),
+            args.input.display(),
             many.len(),
             many.iter()
                 .map(|v| v.as_str())
@@ -64,7 +67,7 @@ pub fn run(args: &IdentifyArgs) -> Result<()> {
     ) else {
         bail!(
             "no telemetry of vehicle {vehicle} in {}",
-            args.log.display()
+            args.input.display()
         );
     };
     let duration_s = (last - first) as f64 * 1e-9;
@@ -85,7 +88,7 @@ pub fn run(args: &IdentifyArgs) -> Result<()> {
     }
     let source = format!(
         "{} (vehicle {vehicle}, {duration_s:.0} s)",
-        args.log.display()
+        args.input.display()
     );
     std::fs::write(&args.out, ident.description_fragment(&source))
         .with_context(|| format!("writing {}", args.out.display()))?;
