@@ -140,6 +140,8 @@ impl Default for PipelineConfig {
 }
 
 /// What the pipeline asks its driver to publish.
+// Outputs live briefly in a reused Vec; boxing the large Estimate would allocate per estimate.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq)]
 pub enum PipelineOutput {
     /// A model's estimate, due on the publication grid.
