@@ -98,6 +98,36 @@ fn cpu_seconds() -> f64 {
     (ticks(11) + ticks(12)) / 100.0
 }
 
+/// Machine-wide CPU time as (steal, total) jiffies from /proc/stat: on a shared VM the
+/// hypervisor can take a large share of the cores ("steal"), which every figure of a run
+/// then pays for, so the bench reports it.
+fn machine_jiffies() -> (u64, u64) {
+    let stat = std::fs::read_to_string("/proc/stat").unwrap_or_default();
+    let fields: Vec<u64> = stat
+        .lines()
+        .next()
+        .filter(|l| l.starts_with("cpu "))
+        .map(|l| {
+            l.split_whitespace()
+                .skip(1)
+                .filter_map(|v| v.parse().ok())
+                .collect()
+        })
+        .unwrap_or_default();
+    // user nice system idle iowait irq softirq steal (guest time is inside user).
+    let total = fields.iter().take(8).sum();
+    (fields.get(7).copied().unwrap_or(0), total)
+}
+
+/// Percentage of the machine's CPU time stolen by the hypervisor between two readings.
+fn steal_percent(a: (u64, u64), b: (u64, u64)) -> f64 {
+    let total = b.1.saturating_sub(a.1);
+    if total == 0 {
+        return f64::NAN;
+    }
+    100.0 * b.0.saturating_sub(a.0) as f64 / total as f64
+}
+
 /// Resident set size and its peak, MiB, from /proc.
 fn rss_mib() -> (f64, f64) {
     let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
@@ -229,8 +259,10 @@ async fn run_async(args: &BenchArgs) -> Result<()> {
     tokio::time::sleep(Duration::from_secs_f64(WARMUP_S + 1.0)).await;
     service.reset_latency();
     let (cpu0, wall0, recv0) = (cpu_seconds(), Instant::now(), service.stats().received);
+    let jiffies0 = machine_jiffies();
     let (published, _) = tokio::task::spawn_blocking(move || finish_load(load)).await??;
     let (cpu1, wall1) = (cpu_seconds(), Instant::now());
+    let steal = steal_percent(jiffies0, machine_jiffies());
     let received = wait_received(&service, published).await;
     let recv1 = service.stats().received;
     let latency = service.latency();
@@ -282,7 +314,9 @@ async fn run_async(args: &BenchArgs) -> Result<()> {
     .await?;
     info!("saturation phase: estimator");
     let load = spawn_load(&endpoint, args.vehicles, args.saturation_duration, true)?;
+    let sat_jiffies0 = machine_jiffies();
     let (sat_published, sat_s) = tokio::task::spawn_blocking(move || finish_load(load)).await??;
+    let sat_steal = steal_percent(sat_jiffies0, machine_jiffies());
     let sat_received = wait_received(&service, sat_published).await;
     let sat_report = service.shutdown().await?;
     session.close().await.map_err(|e| anyhow!("{e}"))?;
@@ -316,6 +350,8 @@ async fn run_async(args: &BenchArgs) -> Result<()> {
         "saturation_bare_msgs_per_s": bare_rate,
         "saturation_ratio": sat_rate / bare_rate,
         "cores": std::thread::available_parallelism().map_or(0, |n| n.get()),
+        "steal_percent": steal,
+        "saturation_steal_percent": sat_steal,
     });
     std::fs::write(&args.out, serde_json::to_string_pretty(&results)? + "\n")
         .with_context(|| format!("writing {}", args.out.display()))?;
@@ -345,10 +381,7 @@ struct Synthetic {
 
 impl Synthetic {
     fn message(&mut self, kind: TelemetryKind, stamp_ns: u64, t_s: f64) -> Telemetry {
-        let k = TelemetryKind::ALL
-            .iter()
-            .position(|x| *x == kind)
-            .expect("ALL lists every kind");
+        let k = kind.index();
         let header = MsgHeader::new(stamp_ns, self.seq[k]);
         self.seq[k] = self.seq[k].wrapping_add(1);
         let (s, c) = self.yaw_rad.sin_cos();
@@ -402,19 +435,32 @@ impl Synthetic {
     }
 }
 
-/// Messages per vehicle in one 100 ms frame: IMU 5 (50 Hz), DVL 0.7, depth 1, heading 1,
-/// thrusters 1, fix 0.01 (0.1 Hz); the fractional ones by frame counters.
-fn frame_kinds(frame: u64) -> impl Iterator<Item = TelemetryKind> {
-    let dvl = (frame * 7 / 10) != ((frame + 1) * 7 / 10);
-    let fix = frame.is_multiple_of(100);
-    std::iter::repeat_n(TelemetryKind::Imu, 5)
-        .chain([
-            TelemetryKind::Depth,
-            TelemetryKind::Heading,
-            TelemetryKind::Thrusters,
-        ])
-        .chain(dvl.then_some(TelemetryKind::Dvl))
-        .chain(fix.then_some(TelemetryKind::Fix))
+/// The schedule's tick: every rate is a whole number of ticks (IMU every 2, depth,
+/// heading and thrusters every 10 at different phases, the fix every 1000) or, for the
+/// 7 Hz DVL, an exact Bresenham spread.
+const TICK_NS: u64 = 10_000_000;
+
+/// What a vehicle publishes at `tick` of its own schedule. Vehicles run the schedule at
+/// different phases (see `phase`), so the fleet's traffic is spread over every tick
+/// instead of arriving as one burst per sensor period.
+fn tick_kinds(tick: u64) -> impl Iterator<Item = TelemetryKind> {
+    let due = |period: u64, phase: u64| tick % period == phase;
+    let dvl = (tick * 7 / 100) != ((tick + 1) * 7 / 100);
+    [
+        (due(2, 0), TelemetryKind::Imu),
+        (due(10, 1), TelemetryKind::Depth),
+        (due(10, 4), TelemetryKind::Heading),
+        (due(10, 7), TelemetryKind::Thrusters),
+        (dvl, TelemetryKind::Dvl),
+        (due(1000, 500), TelemetryKind::Fix),
+    ]
+    .into_iter()
+    .filter_map(|(on, kind)| on.then_some(kind))
+}
+
+/// Vehicle `i`'s schedule phase, in ticks (spread over the fix period).
+fn phase(i: usize) -> u64 {
+    (i as u64).wrapping_mul(7919) % 1000
 }
 
 pub fn run_load(args: &LoadArgs) -> Result<()> {
@@ -442,9 +488,14 @@ async fn load_async(args: &LoadArgs) -> Result<()> {
         let id = Id::new(format!("v{i}"))?;
         let mut pubs = Vec::new();
         for kind in TelemetryKind::ALL {
+            // Declared, as `shoal agents` does: receivers then route by cached id.
+            let key = session
+                .declare_keyexpr(keys::telemetry(&fleet, &id, kind))
+                .await
+                .map_err(|e| anyhow!("{e}"))?;
             pubs.push(
                 session
-                    .declare_publisher(keys::telemetry(&fleet, &id, kind))
+                    .declare_publisher(key)
                     .congestion_control(CongestionControl::Block)
                     .await
                     .map_err(|e| anyhow!("{e}"))?,
@@ -465,45 +516,34 @@ async fn load_async(args: &LoadArgs) -> Result<()> {
     let t0_ns = wall_clock_ns();
     let mut published = 0u64;
     let mut buf = Vec::with_capacity(256);
-    let frame_ns = 100_000_000u64;
     let end = Duration::from_secs_f64(args.duration);
-    let mut frame = 0u64;
-    let kind_index = |kind: TelemetryKind| {
-        TelemetryKind::ALL
-            .iter()
-            .position(|x| *x == kind)
-            .expect("ALL lists every kind")
-    };
+    let n = vehicles.len();
+    let mut tick = 0u64;
     while start.elapsed() < end {
-        let kinds: Vec<TelemetryKind> = frame_kinds(frame).collect();
-        let n = vehicles.len();
         for (i, v) in vehicles.iter_mut().enumerate() {
-            for kind in &kinds {
-                // Realistic: vehicles spread evenly over the frame; saturated: now.
-                let stamp_ns = if args.saturate {
-                    wall_clock_ns()
-                } else {
-                    t0_ns + frame * frame_ns + (i as u64 * frame_ns) / n as u64
-                };
+            for kind in tick_kinds(tick + phase(i)) {
+                // Stamped when sent, like a sensor driver that publishes each sample as
+                // it is taken: the latency then counts transport, queueing and filtering,
+                // not how late this (paced, shared-core) generator got to its schedule.
+                let stamp_ns = wall_clock_ns();
                 let t_s = (stamp_ns - t0_ns) as f64 * 1e-9;
-                let msg = v.message(*kind, stamp_ns, t_s);
+                let msg = v.message(kind, stamp_ns, t_s);
                 msg.encode_into(&mut buf)?;
-                v.keys[kind_index(*kind)]
+                v.keys[kind.index()]
                     .put(buf.clone())
                     .await
                     .map_err(|e| anyhow!("{}: {e}", v.id))?;
                 published += 1;
             }
             if !args.saturate && i % 64 == 63 {
-                // Pace: this vehicle's slot in the frame.
-                let due_ns = frame * frame_ns + ((i as u64 + 1) * frame_ns) / n as u64;
-                let due = start + Duration::from_nanos(due_ns);
-                tokio::time::sleep_until(due.into()).await;
+                // Pace: this vehicle's slot in the tick.
+                let due_ns = tick * TICK_NS + ((i as u64 + 1) * TICK_NS) / n as u64;
+                tokio::time::sleep_until((start + Duration::from_nanos(due_ns)).into()).await;
             }
         }
-        frame += 1;
+        tick += 1;
         if !args.saturate {
-            tokio::time::sleep_until((start + Duration::from_nanos(frame * frame_ns)).into()).await;
+            tokio::time::sleep_until((start + Duration::from_nanos(tick * TICK_NS)).into()).await;
         }
     }
     let publish_seconds = start.elapsed().as_secs_f64();
@@ -522,24 +562,39 @@ mod tests {
     use super::*;
 
     #[test]
-    fn frame_mix_matches_the_realistic_rates() {
-        let mut counts = std::collections::BTreeMap::new();
-        for frame in 0..1000 {
-            for k in frame_kinds(frame) {
-                *counts.entry(k.as_str()).or_insert(0u32) += 1;
+    fn schedule_matches_the_realistic_rates_at_every_phase() {
+        for i in [0, 1, 37, 999] {
+            let mut counts = std::collections::BTreeMap::new();
+            let mut imu_ticks = Vec::new();
+            // 10 000 ticks = 100 s.
+            for tick in 0..10_000 {
+                for k in tick_kinds(tick + phase(i)) {
+                    *counts.entry(k.as_str()).or_insert(0u32) += 1;
+                    if k == TelemetryKind::Imu {
+                        imu_ticks.push(tick);
+                    }
+                }
             }
+            assert_eq!(counts["imu"], 5000, "vehicle {i}");
+            assert_eq!(counts["dvl"], 700, "vehicle {i}");
+            assert_eq!(counts["depth"], 1000, "vehicle {i}");
+            assert_eq!(counts["heading"], 1000, "vehicle {i}");
+            assert_eq!(counts["thrusters"], 1000, "vehicle {i}");
+            assert_eq!(counts["fix"], 10, "vehicle {i}");
+            // IMU every 20 ms, not in bursts.
+            assert!(
+                imu_ticks.windows(2).all(|w| w[1] - w[0] == 2),
+                "vehicle {i}"
+            );
         }
-        // 1000 frames = 100 s.
-        assert_eq!(counts["imu"], 5000);
-        assert_eq!(counts["dvl"], 700);
-        assert_eq!(counts["depth"], 1000);
-        assert_eq!(counts["heading"], 1000);
-        assert_eq!(counts["thrusters"], 1000);
-        assert_eq!(counts["fix"], 10);
     }
 
     #[test]
     fn proc_readings_are_numbers() {
+        let (steal, total) = machine_jiffies();
+        assert!(total > 0 && steal <= total);
+        assert!(steal_percent((0, 100), (5, 200)) == 5.0);
+        assert!(steal_percent((0, 100), (0, 100)).is_nan());
         assert!(cpu_seconds() >= 0.0);
         let (rss, peak) = rss_mib();
         assert!(rss > 0.0 && peak >= rss);

@@ -1,6 +1,6 @@
 //! Publishing a simulated fleet's events over Zenoh (`shoal agents`, `shoal demo`): one
-//! publisher per vehicle and key, `Block` congestion control (Zenoh's default for puts is
-//! `Drop`; telemetry must not be lost).
+//! publisher per vehicle and key on a declared key expression, `Block` congestion control
+//! (Zenoh's default for puts is `Drop`; telemetry must not be lost).
 
 use anyhow::{Result, anyhow};
 use shoal_agents::{Emitted, FleetSim, SimEvent};
@@ -27,8 +27,15 @@ impl FleetPublishers {
         let declare = |key: String| {
             let session = session.clone();
             async move {
+                // A declared key expression travels as a numeric id and lets every
+                // receiver cache its route; with a plain string key, Zenoh matches the
+                // key against its whole resource tree on every message (docs/protocol.md).
+                let declared = session
+                    .declare_keyexpr(key.clone())
+                    .await
+                    .map_err(|e| anyhow!("declaring key expression {key}: {e}"))?;
                 session
-                    .declare_publisher(key.clone())
+                    .declare_publisher(declared)
                     .congestion_control(CongestionControl::Block)
                     .await
                     .map_err(|e| anyhow!("declaring publisher {key}: {e}"))
@@ -78,11 +85,7 @@ impl FleetPublishers {
         match &e.event {
             SimEvent::Telemetry(msg) => {
                 msg.encode_into(&mut self.buf)?;
-                let k = TelemetryKind::ALL
-                    .iter()
-                    .position(|k| *k == msg.kind())
-                    .expect("ALL lists every kind");
-                self.telemetry[e.vehicle][k]
+                self.telemetry[e.vehicle][msg.kind().index()]
                     .put(self.buf.clone())
                     .await
                     .map_err(|e| anyhow!("{e}"))?;

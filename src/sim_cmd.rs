@@ -92,7 +92,7 @@ pub fn run(args: &SimArgs) -> Result<()> {
                     log.write(&truth_keys[e.vehicle], e.arrival_ns, t.header.stamp_ns(), t)
                 }
                 SimEvent::Telemetry(msg) => {
-                    let k = kind_index(msg.kind());
+                    let k = TelemetryKind::index(msg.kind());
                     counts[e.vehicle][k] += 1;
                     write_telemetry(&mut log, &telemetry_keys[e.vehicle][k], e.arrival_ns, msg)
                 }
@@ -139,13 +139,6 @@ pub fn run(args: &SimArgs) -> Result<()> {
         println!("wrote {total} messages to {}", args.out.display());
     }
     Ok(())
-}
-
-fn kind_index(kind: TelemetryKind) -> usize {
-    TelemetryKind::ALL
-        .iter()
-        .position(|k| *k == kind)
-        .expect("ALL lists every kind")
 }
 
 fn write_telemetry<W: std::io::Write + std::io::Seek>(

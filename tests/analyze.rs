@@ -1094,3 +1094,44 @@ fn python_recomputes_the_rmse_from_the_mcap() {
         "python said: {said}"
     );
 }
+
+/// A live log whose senders stamp on another clock than the estimator's receive clock:
+/// fix arrivals (log times) lie far outside the plotted stamps. The plots used to
+/// overflow in plotters mapping such a tick to pixels; now off-axis ticks are left out.
+#[test]
+fn plots_survive_receive_times_on_another_clock() {
+    let dir = support::temp_dir("analyze-clocks");
+    let path = dir.join("clocks.mcap");
+    let (f, v) = (id("t"), id("v"));
+    let mut log = McapLog::create(&path, LogOptions::default()).unwrap();
+    // Wall-clock receive times (2026) against stamps that start at zero.
+    let wall_ns = 1_796_000_000 * S;
+    for i in 0..=20u64 {
+        let t = i * S / 2;
+        log.write(
+            &keys::truth(&f, &v),
+            wall_ns + t,
+            t,
+            &truth(t, [i as f64, 0.0, 5.0]),
+        )
+        .unwrap();
+        log.write(
+            &keys::estimate(&f, &v, &id("a")),
+            wall_ns + t,
+            t,
+            &estimate("a", t, [i as f64 + 0.5, 0.0, 5.0], 0.25),
+        )
+        .unwrap();
+    }
+    let key = keys::telemetry(&f, &v, TelemetryKind::Fix);
+    log.write(&key, wall_ns + 3 * S, 2 * S, &fix(2 * S, 4.0, 0.0, 1.0))
+        .unwrap();
+    log.finish().unwrap();
+    let out = dir.join("report");
+    let (stdout, stderr, ok) = analyze_cli(&path, &out);
+    assert!(ok, "{stdout}\n{stderr}");
+    let png = out.join("plots/t/v_error.png");
+    assert!(png.exists(), "{png:?} missing:\n{stdout}");
+    let m = read_metrics(&out);
+    assert_eq!(m.vehicles[0].fixes, 1);
+}

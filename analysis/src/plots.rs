@@ -481,7 +481,7 @@ impl ErrorPlot<'_> {
             .margin(20)
             .x_label_area_size(60)
             .y_label_area_size(85)
-            .build_cartesian_2d(x, y)
+            .build_cartesian_2d(x.clone(), y)
             .map_err(err)?;
         let y_desc = if log_scale {
             "horizontal position error (m, log scale)"
@@ -513,10 +513,23 @@ impl ErrorPlot<'_> {
         if !self.va.log.fixes.is_empty() {
             let fix = RGBColor(170, 170, 170);
             chart
-                .draw_series(self.va.log.fixes.iter().map(|f| {
-                    let t = self.t(f.arrival_ns);
-                    PathElement::new(vec![(t, y_lo), (t, y_hi)], fix.mix(0.5).stroke_width(1))
-                }))
+                // Arrival is the receive (log) time: in a live log whose senders stamp on
+                // another clock it can lie far outside the plotted stamps, and plotters
+                // overflows mapping such a point to pixels. Only ticks on the axis are drawn.
+                .draw_series(
+                    self.va
+                        .log
+                        .fixes
+                        .iter()
+                        .map(|f| self.t(f.arrival_ns))
+                        .filter(|t| x.contains(t))
+                        .map(|t| {
+                            PathElement::new(
+                                vec![(t, y_lo), (t, y_hi)],
+                                fix.mix(0.5).stroke_width(1),
+                            )
+                        }),
+                )
                 .map_err(err)?;
             legend.push(("position fix arrival".into(), Mark::Tick(fix)));
         }

@@ -141,6 +141,11 @@ impl TelemetryKind {
         Self::Thrusters,
     ];
 
+    /// This kind's position in [`Self::ALL`] (for per-kind tables).
+    pub const fn index(self) -> usize {
+        self as usize
+    }
+
     /// The key segment.
     pub const fn as_str(self) -> &'static str {
         match self {
@@ -447,6 +452,13 @@ mod tests {
             assert!(Id::new(bad).is_err(), "{bad:?} accepted");
         }
         assert!(Id::new("a".repeat(32)).is_ok());
+    }
+
+    #[test]
+    fn kind_index_is_the_position_in_all() {
+        for (i, kind) in TelemetryKind::ALL.into_iter().enumerate() {
+            assert_eq!(kind.index(), i, "{kind:?}");
+        }
     }
 
     #[test]

@@ -21,7 +21,8 @@ use crate::schema::{ros2_type_name, schema_text_for};
 pub struct LogOptions {
     /// Uncompressed bytes per chunk before it is compressed and written.
     pub chunk_size_bytes: u64,
-    /// zstd level (1-19); 3 is fast and compresses telemetry well.
+    /// zstd level (1-19). 1: on Shoal's logs level 3 made files 0.2 % smaller for 25 %
+    /// more of the writer's CPU (docs/performance.md).
     pub zstd_level: u32,
 }
 
@@ -29,7 +30,7 @@ impl Default for LogOptions {
     fn default() -> Self {
         Self {
             chunk_size_bytes: 1 << 20,
-            zstd_level: 3,
+            zstd_level: 1,
         }
     }
 }
@@ -102,6 +103,12 @@ impl<W: Write + Seek> McapLog<W> {
             .library(concat!("shoal ", env!("CARGO_PKG_VERSION")))
             .compression(Some(mcap::Compression::Zstd))
             .compression_level(options.zstd_level)
+            // Single-threaded zstd, on the writing thread: `mcap` defaults to one worker
+            // per physical CPU, whose per-record hand-offs cost about what the compression
+            // they move saves (the same total CPU, measured with `shoal replay`), and a
+            // busy 2-core estimator needs the CPU more than the parallelism. It also keeps
+            // files byte-identical whatever the machine's core count.
+            .compression_threads(0)
             .chunk_size(Some(options.chunk_size_bytes))
             .create(w)?;
         Ok(Self {

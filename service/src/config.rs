@@ -272,7 +272,7 @@ pub struct LogSettings {
     pub flush_interval_s: f64,
     /// Uncompressed chunk size, KiB. Default 1024.
     pub chunk_size_kib: u64,
-    /// zstd level 1-19. Default 3.
+    /// zstd level 1-19. Default 1 (3 saves 0.2 % of the size for 25 % more CPU).
     pub zstd_level: u32,
     /// Also subscribe to and log ground truth and reference paths when present. Default true.
     pub truth: bool,
@@ -292,7 +292,7 @@ impl Default for LogSettings {
             rotate_interval_s: 0.0,
             flush_interval_s: 1.0,
             chunk_size_kib: 1024,
-            zstd_level: 3,
+            zstd_level: 1,
             truth: true,
             innovations: true,
             queue_capacity: 262_144,

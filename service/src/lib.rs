@@ -35,7 +35,9 @@ pub use config::{
     ConfigError, DescriptionCache, EstimateSettings, LogSettings, NeuralSettings, OverflowPolicy,
     ServiceConfig, VehiclePattern, VehicleSettings, ZenohSettings, glob_match,
 };
-pub use logger::{LogCounters, LogItem, LogReport, LogSender, Logger, LoggerError};
+pub use logger::{
+    LOG_BATCH_ITEMS, LogBatcher, LogCounters, LogItem, LogReport, LogSender, Logger, LoggerError,
+};
 pub use ownership::{OwnAll, OwnMatching, OwnershipPolicy};
 pub use pipeline::{
     ModelKind, PipelineConfig, PipelineCounters, PipelineError, PipelineOutput, VehiclePipeline,

@@ -78,35 +78,105 @@ pub struct LogCounters {
     pub flushes: AtomicU64,
 }
 
+/// Items per batch on the logger's queue (see [`LogBatcher`]).
+pub const LOG_BATCH_ITEMS: usize = 64;
+
 /// A handle producers log through; cheap to clone.
+///
+/// The queue carries batches of up to [`LOG_BATCH_ITEMS`] items: one hand-over per
+/// message cost a wake-up of the logger thread each, which at a thousand vehicles'
+/// rates (170 000 records/s) was a large share of the logger's CPU.
 #[derive(Debug, Clone)]
 pub struct LogSender {
-    tx: SyncSender<LogItem>,
+    tx: SyncSender<Vec<LogItem>>,
     counters: Arc<LogCounters>,
 }
 
 impl LogSender {
-    /// Queues `item`, waiting for room if the queue is full. Returns false only when the
-    /// logger has stopped.
+    /// Queues `item` on its own, waiting for room if the queue is full. Returns false
+    /// only when the logger has stopped. Producers of many items use a [`LogBatcher`].
     pub fn send(&self, item: LogItem) -> bool {
-        match self.tx.try_send(item) {
+        self.send_batch(vec![item])
+    }
+
+    /// Queues a batch (at most [`LOG_BATCH_ITEMS`] items keeps the queue's bound in
+    /// messages), waiting for room if the queue is full. Returns false only when the
+    /// logger has stopped; the batch's items are then counted as lost.
+    pub fn send_batch(&self, batch: Vec<LogItem>) -> bool {
+        match self.tx.try_send(batch) {
             Ok(()) => true,
-            Err(TrySendError::Full(item)) => {
+            Err(TrySendError::Full(batch)) => {
                 self.counters
                     .queue_full_waits
                     .fetch_add(1, Ordering::Relaxed);
-                self.tx.send(item).is_ok()
+                match self.tx.send(batch) {
+                    Ok(()) => true,
+                    Err(e) => {
+                        self.counters
+                            .lost
+                            .fetch_add(e.0.len() as u64, Ordering::Relaxed);
+                        false
+                    }
+                }
             }
-            Err(TrySendError::Disconnected(_)) => {
-                self.counters.lost.fetch_add(1, Ordering::Relaxed);
+            Err(TrySendError::Disconnected(batch)) => {
+                self.counters
+                    .lost
+                    .fetch_add(batch.len() as u64, Ordering::Relaxed);
                 false
             }
+        }
+    }
+
+    /// A batcher queuing through this sender.
+    pub fn batcher(&self) -> LogBatcher {
+        LogBatcher {
+            sender: self.clone(),
+            batch: Vec::with_capacity(LOG_BATCH_ITEMS),
         }
     }
 
     /// Messages waiting in the queue are not visible; this is the written count so far.
     pub fn counters(&self) -> &LogCounters {
         &self.counters
+    }
+}
+
+/// Collects items and queues them [`LOG_BATCH_ITEMS`] at a time. The owner calls
+/// [`LogBatcher::flush`] whenever it is about to wait (a worker whose input queue is
+/// empty), so batching adds no latency to the log; dropping it flushes too.
+#[derive(Debug)]
+pub struct LogBatcher {
+    sender: LogSender,
+    batch: Vec<LogItem>,
+}
+
+impl LogBatcher {
+    /// Adds `item`, queuing the batch when it is full.
+    pub fn push(&mut self, item: LogItem) {
+        self.batch.push(item);
+        if self.batch.len() >= LOG_BATCH_ITEMS {
+            self.flush();
+        }
+    }
+
+    /// Queues what has been collected.
+    pub fn flush(&mut self) {
+        if !self.batch.is_empty() {
+            let batch = std::mem::replace(&mut self.batch, Vec::with_capacity(LOG_BATCH_ITEMS));
+            self.sender.send_batch(batch);
+        }
+    }
+
+    /// The sender's counters.
+    pub fn counters(&self) -> &LogCounters {
+        self.sender.counters()
+    }
+}
+
+impl Drop for LogBatcher {
+    fn drop(&mut self) {
+        self.flush();
     }
 }
 
@@ -151,7 +221,8 @@ impl Logger {
         };
         writer.open_next()?;
         let first_file = writer.files[0].clone();
-        let (tx, rx) = sync_channel(settings.queue_capacity);
+        // The bound is in messages; batches hold up to LOG_BATCH_ITEMS.
+        let (tx, rx) = sync_channel(settings.queue_capacity.div_ceil(LOG_BATCH_ITEMS).max(1));
         let counters = Arc::new(LogCounters::default());
         let thread_counters = counters.clone();
         let thread = std::thread::Builder::new()
@@ -299,7 +370,7 @@ impl Writer {
 
     fn run(
         mut self,
-        rx: Receiver<LogItem>,
+        rx: Receiver<Vec<LogItem>>,
         counters: &LogCounters,
     ) -> Result<LogReport, LoggerError> {
         let period = Duration::from_secs_f64(self.settings.flush_interval_s);
@@ -307,22 +378,24 @@ impl Writer {
         let mut failure: Option<LoggerError> = None;
         loop {
             let timeout = next_flush.saturating_duration_since(Instant::now());
-            let item = match rx.recv_timeout(timeout) {
-                Ok(item) => Some(item),
-                Err(RecvTimeoutError::Timeout) => None,
+            let batch = match rx.recv_timeout(timeout) {
+                Ok(batch) => batch,
+                Err(RecvTimeoutError::Timeout) => Vec::new(),
                 Err(RecvTimeoutError::Disconnected) => break,
             };
-            if let Some(item) = item {
+            let mut written = 0;
+            for item in &batch {
                 if failure.is_some() {
                     counters.lost.fetch_add(1, Ordering::Relaxed);
-                } else if let Err(e) = self.write(&item) {
+                } else if let Err(e) = self.write(item) {
                     // Reported once, at finish; everything after it is counted as lost.
                     counters.lost.fetch_add(1, Ordering::Relaxed);
                     failure = Some(e);
                 } else {
-                    counters.written.fetch_add(1, Ordering::Relaxed);
+                    written += 1;
                 }
             }
+            counters.written.fetch_add(written, Ordering::Relaxed);
             if Instant::now() >= next_flush {
                 if failure.is_none() {
                     match self.flush() {

@@ -16,7 +16,9 @@
 use std::collections::{BTreeMap, HashMap};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError, sync_channel};
+use std::sync::mpsc::{
+    Receiver, RecvTimeoutError, SyncSender, TryRecvError, TrySendError, sync_channel,
+};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
@@ -28,13 +30,13 @@ use shoal_protocol::{
 };
 use tracing::{debug, info, warn};
 use zenoh::Wait;
-use zenoh::pubsub::Publisher;
+use zenoh::key_expr::KeyExpr;
 use zenoh::qos::CongestionControl;
 use zenoh::query::Query;
 use zenoh::sample::Sample;
 
 use crate::config::{ConfigError, DescriptionCache, OverflowPolicy, ServiceConfig};
-use crate::logger::{LogItem, LogReport, LogSender, Logger, LoggerError};
+use crate::logger::{LogBatcher, LogItem, LogReport, LogSender, Logger, LoggerError};
 use crate::ownership::OwnershipPolicy;
 use crate::pipeline::{ModelKind, PipelineConfig, PipelineOutput, VehiclePipeline};
 use crate::stats::{IngestCounters, LatencyHistogram, StatsSnapshot, WorkerCounters};
@@ -228,7 +230,7 @@ impl EstimatorService {
                 session: session.clone(),
                 counters: counters.clone(),
                 latency: latency.clone(),
-                log: log_sender.clone(),
+                log: log_sender.as_ref().map(LogSender::batcher),
                 vehicles: HashMap::new(),
                 descriptions: DescriptionCache::default(),
                 evicted_late_dropped: 0,
@@ -591,7 +593,10 @@ struct VehicleState {
     estimate_topics: Vec<Arc<str>>,
     innovation_topics: Vec<Arc<str>>,
     coefficients_topic: Arc<str>,
-    publishers: Vec<Publisher<'static>>,
+    /// Estimate keys, one per model in model order (see `put`: not declared).
+    estimate_keys: Vec<KeyExpr<'static>>,
+    coefficients_key: KeyExpr<'static>,
+    stats_key: KeyExpr<'static>,
     stats_topic: Arc<str>,
     state_key: String,
     latency: LatencyHistogram,
@@ -613,7 +618,8 @@ struct Worker {
     session: zenoh::Session,
     counters: Arc<WorkerCounters>,
     latency: Arc<Mutex<LatencyHistogram>>,
-    log: Option<LogSender>,
+    /// Flushed whenever the input queue runs empty (and by housekeeping).
+    log: Option<LogBatcher>,
     vehicles: HashMap<String, Slot>,
     descriptions: DescriptionCache,
     evicted_late_dropped: u64,
@@ -625,8 +631,19 @@ impl Worker {
         let mut next_housekeeping = Instant::now() + period;
         let mut outputs = Vec::new();
         loop {
-            let timeout = next_housekeeping.saturating_duration_since(Instant::now());
-            match rx.recv_timeout(timeout) {
+            let item = match rx.try_recv() {
+                Ok(item) => Ok(item),
+                Err(TryRecvError::Empty) => {
+                    // About to wait: hand the logger what this worker has collected.
+                    if let Some(log) = &mut self.log {
+                        log.flush();
+                    }
+                    let timeout = next_housekeeping.saturating_duration_since(Instant::now());
+                    rx.recv_timeout(timeout)
+                }
+                Err(TryRecvError::Disconnected) => Err(RecvTimeoutError::Disconnected),
+            };
+            match item {
                 Ok(WorkItem::Telemetry {
                     key,
                     kind,
@@ -681,13 +698,9 @@ impl Worker {
         };
         state.last_seen = Instant::now();
         let stamp_ns = msg.stamp_ns();
-        if let Some(log) = &self.log {
-            let k = TelemetryKind::ALL
-                .iter()
-                .position(|x| *x == kind)
-                .expect("ALL lists every kind");
-            log.send(LogItem {
-                topic: state.telemetry_topics[k].clone(),
+        if let Some(log) = &mut self.log {
+            log.push(LogItem {
+                topic: state.telemetry_topics[kind.index()].clone(),
                 msg_path: Telemetry::msg_path(kind),
                 log_time_ns: receive_ns,
                 publish_time_ns: stamp_ns,
@@ -706,7 +719,7 @@ impl Worker {
                     let Ok(bytes) = encode(&estimate) else {
                         continue;
                     };
-                    if let Err(e) = state.publishers[model].put(bytes.clone()).wait() {
+                    if let Err(e) = put(&self.session, &state.estimate_keys[model], bytes.clone()) {
                         warn!(vehicle, "publishing estimate: {e}");
                     }
                     let now = wall_clock_ns();
@@ -722,8 +735,8 @@ impl Worker {
                         .expect("never poisoned: no panics while held")
                         .record(latency_ns);
                     self.counters.estimates.fetch_add(1, Ordering::Relaxed);
-                    if let Some(log) = &self.log {
-                        log.send(LogItem {
+                    if let Some(log) = &mut self.log {
+                        log.push(LogItem {
                             topic: state.estimate_topics[model].clone(),
                             msg_path: shoal_protocol::Estimate::MSG_PATH,
                             log_time_ns: now,
@@ -734,8 +747,8 @@ impl Worker {
                 }
                 // Logged only: one per update and model is too much traffic to publish.
                 PipelineOutput::Innovation { model, innovation } => {
-                    if let (Some(log), Ok(bytes)) = (&self.log, encode(&innovation)) {
-                        log.send(LogItem {
+                    if let (Some(log), Ok(bytes)) = (&mut self.log, encode(&innovation)) {
+                        log.push(LogItem {
                             topic: state.innovation_topics[model].clone(),
                             msg_path: shoal_protocol::Innovation::MSG_PATH,
                             log_time_ns: receive_ns,
@@ -748,16 +761,11 @@ impl Worker {
                     let Ok(bytes) = encode(&coefficients) else {
                         continue;
                     };
-                    if let Err(e) = self
-                        .session
-                        .put(state.coefficients_topic.as_ref(), bytes.clone())
-                        .congestion_control(CongestionControl::Block)
-                        .wait()
-                    {
+                    if let Err(e) = put(&self.session, &state.coefficients_key, bytes.clone()) {
                         warn!(vehicle, "publishing coefficients: {e}");
                     }
-                    if let Some(log) = &self.log {
-                        log.send(LogItem {
+                    if let Some(log) = &mut self.log {
+                        log.push(LogItem {
                             topic: state.coefficients_topic.clone(),
                             msg_path: shoal_protocol::Coefficients::MSG_PATH,
                             log_time_ns: wall_clock_ns(),
@@ -788,25 +796,18 @@ impl Worker {
                 return Slot::Unusable;
             }
         };
-        let mut publishers = Vec::new();
-        let mut estimate_topics = Vec::new();
-        for i in 0..pipeline.models().len() {
-            let key = keys::estimate(&self.fleet, &id, pipeline.model_id(i));
-            match self
-                .session
-                .declare_publisher(key.clone())
-                .congestion_control(CongestionControl::Block)
-                .wait()
-            {
-                Ok(p) => publishers.push(p),
-                Err(e) => {
-                    warn!("vehicle ignored: declaring {key}: {e}");
-                    return Slot::Unusable;
-                }
-            }
-            estimate_topics.push(key.into());
-        }
-        info!(models = ?pipeline.models(), worker = self.index, "new vehicle");
+        let estimate_topics: Vec<String> = (0..pipeline.models().len())
+            .map(|i| keys::estimate(&self.fleet, &id, pipeline.model_id(i)))
+            .collect();
+        let coefficients_topic = keys::coefficients(&self.fleet, &id);
+        let stats_topic = keys::vehicle_stats(&self.fleet, &id);
+        let key_expr = |key: &String| {
+            KeyExpr::try_from(key.clone()).expect("protocol::keys builds valid key expressions")
+        };
+        let estimate_keys = estimate_topics.iter().map(key_expr).collect();
+        let coefficients_key = key_expr(&coefficients_topic);
+        let stats_key = key_expr(&stats_topic);
+        debug!(models = ?pipeline.models(), worker = self.index, "new vehicle");
         self.counters.vehicles.fetch_add(1, Ordering::Relaxed);
         Slot::Running(Box::new(VehicleState {
             telemetry_topics: TelemetryKind::ALL
@@ -816,10 +817,12 @@ impl Worker {
             innovation_topics: (0..pipeline.models().len())
                 .map(|i| keys::innovation(&self.fleet, &id, pipeline.model_id(i)).into())
                 .collect(),
-            coefficients_topic: keys::coefficients(&self.fleet, &id).into(),
-            estimate_topics,
-            publishers,
-            stats_topic: keys::vehicle_stats(&self.fleet, &id).into(),
+            coefficients_topic: coefficients_topic.into(),
+            estimate_topics: estimate_topics.into_iter().map(Into::into).collect(),
+            estimate_keys,
+            coefficients_key,
+            stats_key,
+            stats_topic: stats_topic.into(),
             state_key: keys::vehicle_state(&self.fleet, &id),
             latency: LatencyHistogram::default(),
             last_seen: Instant::now(),
@@ -879,16 +882,11 @@ impl Worker {
             };
             state.stats_seq = state.stats_seq.wrapping_add(1);
             let Ok(bytes) = encode(&msg) else { continue };
-            if let Err(e) = self
-                .session
-                .put(state.stats_topic.as_ref(), bytes.clone())
-                .congestion_control(CongestionControl::Block)
-                .wait()
-            {
+            if let Err(e) = put(&self.session, &state.stats_key, bytes.clone()) {
                 warn!(vehicle, "publishing vehicle statistics: {e}");
             }
-            if let Some(log) = &self.log {
-                log.send(LogItem {
+            if let Some(log) = &mut self.log {
+                log.push(LogItem {
                     topic: state.stats_topic.clone(),
                     msg_path: VehicleStatistics::MSG_PATH,
                     log_time_ns: now,
@@ -907,7 +905,28 @@ impl Worker {
         self.counters
             .dropped_late
             .store(late_dropped, Ordering::Relaxed);
+        if let Some(log) = &mut self.log {
+            log.flush();
+        }
     }
+}
+
+/// Publishes on one of a vehicle's keys, `Block` (estimates must not be lost).
+///
+/// Why nothing per vehicle is declared to Zenoh (no `Publisher`, no declared key
+/// expression): every declaration adds a node under `vehicles/` in this session's routing
+/// tree, and Zenoh matches a key it has no cached route for (every telemetry message,
+/// since the route cache lives on resources) by visiting *all* children of each level.
+/// With a thousand vehicles declared that was 200 us per received message; declaring
+/// `Publisher`s also sent interests whose final replies dropped every cached route, and
+/// declaring input keys to get cached routes made each vehicle's arrival cost a tree walk
+/// per key. With only the fleet-wide wildcards in the tree, a match is a few steps
+/// whatever the fleet size (docs/performance.md).
+fn put(session: &zenoh::Session, key: &KeyExpr<'static>, bytes: Vec<u8>) -> zenoh::Result<()> {
+    session
+        .put(key, bytes)
+        .congestion_control(CongestionControl::Block)
+        .wait()
 }
 
 fn is_single_vehicle(selector: &str) -> bool {
