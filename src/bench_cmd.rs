@@ -55,6 +55,11 @@ pub struct BenchArgs {
     /// Run the estimator without MCAP logging.
     #[arg(long)]
     no_log: bool,
+
+    /// Estimator configuration (TOML, as for `shoal estimator --config`); the bench sets
+    /// the fleet, instance and log directory. Default: the built-in defaults.
+    #[arg(long)]
+    config: Option<PathBuf>,
 }
 
 /// Arguments of the hidden `shoal bench-load` load generator.
@@ -206,15 +211,19 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         .block_on(run_async(args))
 }
 
-fn service_config(args: &BenchArgs, phase: &str) -> ServiceConfig {
+fn service_config(args: &BenchArgs, phase: &str) -> Result<ServiceConfig> {
+    let base = match &args.config {
+        Some(path) => ServiceConfig::load(path)?,
+        None => ServiceConfig::default(),
+    };
     let mut config = ServiceConfig {
         fleet: FLEET.into(),
         instance: "bench".into(),
-        ..ServiceConfig::default()
+        ..base
     };
-    config.log.enabled = !args.no_log;
+    config.log.enabled &= !args.no_log;
     config.log.dir = args.log_dir.join(phase);
-    config
+    Ok(config)
 }
 
 async fn wait_received(service: &EstimatorService, published: u64) -> u64 {
@@ -238,18 +247,16 @@ async fn wait_received(service: &EstimatorService, published: u64) -> u64 {
 }
 
 async fn run_async(args: &BenchArgs) -> Result<()> {
+    let realistic_config = service_config(args, "realistic")?;
     // ---- phase 1: realistic ----
     let port = free_port()?;
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let session = zenoh::open(session_config(&endpoint)?)
         .await
         .map_err(|e| anyhow!("{e}"))?;
-    let service = EstimatorService::start(
-        session.clone(),
-        service_config(args, "realistic"),
-        Arc::new(OwnAll),
-    )
-    .await?;
+    let service =
+        EstimatorService::start(session.clone(), realistic_config.clone(), Arc::new(OwnAll))
+            .await?;
     info!(
         vehicles = args.vehicles,
         seconds = args.duration,
@@ -308,7 +315,7 @@ async fn run_async(args: &BenchArgs) -> Result<()> {
         .map_err(|e| anyhow!("{e}"))?;
     let service = EstimatorService::start(
         session.clone(),
-        service_config(args, "saturation"),
+        service_config(args, "saturation")?,
         Arc::new(OwnAll),
     )
     .await?;
@@ -324,7 +331,8 @@ async fn run_async(args: &BenchArgs) -> Result<()> {
 
     let results = json!({
         "vehicles": args.vehicles,
-        "mcap_logging": !args.no_log,
+        "mcap_logging": realistic_config.log.enabled,
+        "innovations_logged": realistic_config.log.enabled && realistic_config.log.innovations,
         "realistic_seconds": measured_s,
         "ingest_msgs_per_s": ingest,
         "published": published,
@@ -587,6 +595,37 @@ mod tests {
                 "vehicle {i}"
             );
         }
+    }
+
+    #[derive(clap::Parser)]
+    struct Cli {
+        #[command(flatten)]
+        bench: BenchArgs,
+    }
+
+    #[test]
+    fn config_file_settings_are_kept_and_bad_keys_named() {
+        use clap::Parser;
+        let dir = std::env::temp_dir().join(format!("shoal-bench-config-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let good = dir.join("good.toml");
+        std::fs::write(&good, "fleet = \"other\"\n[log]\ninnovations = false\n").unwrap();
+        let cli = Cli::parse_from(["bench", "--config", good.to_str().unwrap()]);
+        let c = service_config(&cli.bench, "realistic").unwrap();
+        assert!(!c.log.innovations);
+        assert!(c.log.enabled);
+        // The bench's own fleet and directories win over the file's.
+        assert_eq!(c.fleet.as_str(), FLEET);
+        assert_eq!(c.log.dir, PathBuf::from("runs/bench/realistic"));
+        let cli = Cli::parse_from(["bench", "--config", good.to_str().unwrap(), "--no-log"]);
+        assert!(!service_config(&cli.bench, "x").unwrap().log.enabled);
+
+        let bad = dir.join("bad.toml");
+        std::fs::write(&bad, "[log]\ninnovation = false\n").unwrap();
+        let cli = Cli::parse_from(["bench", "--config", bad.to_str().unwrap()]);
+        let err = format!("{:#}", service_config(&cli.bench, "x").unwrap_err());
+        assert!(err.contains("innovation"), "{err}");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
