@@ -75,6 +75,16 @@ pub struct VehicleMetrics {
     pub models: Vec<ModelMetrics>,
 }
 
+impl VehicleMetrics {
+    /// The accuracy figures of `model`, when the log has ground truth for them.
+    pub fn accuracy_of(&self, model: &str) -> Option<&Accuracy> {
+        self.models
+            .iter()
+            .find(|m| m.model == model)
+            .and_then(|m| m.accuracy.as_ref())
+    }
+}
+
 /// A time window, by measurement stamp.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Window {

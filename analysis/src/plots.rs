@@ -404,10 +404,7 @@ impl Figure for Trajectory<'_> {
                 .map_err(err)?;
             let rmse = self
                 .vm
-                .models
-                .iter()
-                .find(|m| &m.model == model)
-                .and_then(|m| m.accuracy.as_ref())
+                .accuracy_of(model)
                 .map(|a| format!(" (RMSE {:.2} m)", a.rmse_horizontal_m))
                 .unwrap_or_default();
             legend.push((format!("{model}{rmse}"), Mark::Line(c, 3)));
@@ -551,10 +548,7 @@ impl ErrorPlot<'_> {
                 .map_err(err)?;
             let label = self
                 .vm
-                .models
-                .iter()
-                .find(|m| &m.model == model)
-                .and_then(|m| m.accuracy.as_ref())
+                .accuracy_of(model)
                 .map(|a| {
                     let outage = a
                         .outage_rmse_m
