@@ -42,7 +42,7 @@ use tracing::warn;
 use crate::config::{ConfigError, DescriptionCache, ServiceConfig};
 use crate::pipeline::{PipelineConfig, PipelineOutput, VehiclePipeline};
 use crate::service::{ServiceError, pipeline_config};
-use crate::stats::LatencyHistogram;
+use crate::stats::{LatencyHistogram, estimate_latency_ns};
 
 /// Why a replay could not run.
 #[derive(Debug, thiserror::Error)]
@@ -667,10 +667,6 @@ struct WorkerReport {
     unusable: Vec<String>,
 }
 
-/// Stamps within this distance of the log clock count as synchronised with it (as the live
-/// service's latency rule, with the log time in place of the wall clock).
-const SYNCED_CLOCK_WINDOW_NS: u64 = 86_400_000_000_000;
-
 fn kind_index(kind: TelemetryKind) -> usize {
     TelemetryKind::ALL
         .iter()
@@ -834,12 +830,12 @@ impl Worker<'_> {
                     if encode_into(&estimate, &mut self.scratch).is_err() {
                         continue;
                     }
-                    let since = if out_log_ns.abs_diff(trigger_stamp_ns) < SYNCED_CLOCK_WINDOW_NS {
-                        trigger_stamp_ns
-                    } else {
-                        log_time_ns
-                    };
-                    v.latency.record(out_log_ns.saturating_sub(since));
+                    // The live rule, with the log time in place of the wall clock.
+                    v.latency.record(estimate_latency_ns(
+                        out_log_ns,
+                        trigger_stamp_ns,
+                        log_time_ns,
+                    ));
                     block.push(
                         index,
                         v.estimate_topics[model].clone(),

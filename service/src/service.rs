@@ -39,7 +39,9 @@ use crate::config::{ConfigError, DescriptionCache, OverflowPolicy, ServiceConfig
 use crate::logger::{LogBatcher, LogItem, LogReport, LogSender, Logger, LoggerError};
 use crate::ownership::OwnershipPolicy;
 use crate::pipeline::{ModelKind, PipelineConfig, PipelineOutput, VehiclePipeline};
-use crate::stats::{IngestCounters, LatencyHistogram, StatsSnapshot, WorkerCounters};
+use crate::stats::{
+    IngestCounters, LatencyHistogram, StatsSnapshot, WorkerCounters, estimate_latency_ns,
+};
 
 /// Why the service could not start or stop cleanly.
 #[derive(Debug, thiserror::Error)]
@@ -115,11 +117,6 @@ pub fn wall_clock_ns() -> u64 {
         .duration_since(UNIX_EPOCH)
         .map_or(0, |d| d.as_nanos() as u64)
 }
-
-/// Stamps within this distance of the wall clock are taken as synchronised with it, and
-/// latency is measured from the stamp; others (a simulation clock starting at 0) from the
-/// receive time.
-const SYNCED_CLOCK_WINDOW_NS: u64 = 86_400_000_000_000;
 
 enum WorkItem {
     Telemetry {
@@ -723,12 +720,7 @@ impl Worker {
                         warn!(vehicle, "publishing estimate: {e}");
                     }
                     let now = wall_clock_ns();
-                    let since = if now.abs_diff(trigger_stamp_ns) < SYNCED_CLOCK_WINDOW_NS {
-                        trigger_stamp_ns
-                    } else {
-                        receive_ns
-                    };
-                    let latency_ns = now.saturating_sub(since);
+                    let latency_ns = estimate_latency_ns(now, trigger_stamp_ns, receive_ns);
                     state.latency.record(latency_ns);
                     self.latency
                         .lock()

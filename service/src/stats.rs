@@ -7,6 +7,22 @@ use std::sync::atomic::{AtomicI64, AtomicU64, Ordering};
 
 use shoal_protocol::RejectReason;
 
+/// Stamps within this distance of the clock an estimate is published on are taken as
+/// synchronised with it, and latency is measured from the stamp; others (a simulation
+/// clock starting at 0) from the receive time.
+const SYNCED_CLOCK_WINDOW_NS: u64 = 86_400_000_000_000;
+
+/// Latency of an estimate published at `now_ns` (wall clock live, log time in replay) that
+/// the measurement stamped `trigger_stamp_ns`, received at `receive_ns`, made due.
+pub(crate) fn estimate_latency_ns(now_ns: u64, trigger_stamp_ns: u64, receive_ns: u64) -> u64 {
+    let since = if now_ns.abs_diff(trigger_stamp_ns) < SYNCED_CLOCK_WINDOW_NS {
+        trigger_stamp_ns
+    } else {
+        receive_ns
+    };
+    now_ns.saturating_sub(since)
+}
+
 /// Latency histogram with buckets 2 % wide from 1 us to about 10 min: p50/p99 to 2 %.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LatencyHistogram {
@@ -184,6 +200,23 @@ impl StatsSnapshot {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn latency_is_from_the_stamp_on_a_synchronised_clock_else_from_receipt() {
+        let wall = 1_796_000_000_000_000_000;
+        // Stamped 3 ms before publication, received 1 ms before: 3 ms.
+        assert_eq!(
+            estimate_latency_ns(wall, wall - 3_000_000, wall - 1_000_000),
+            3_000_000
+        );
+        // A simulation clock (stamp 5 s): from receipt.
+        assert_eq!(
+            estimate_latency_ns(wall, 5_000_000_000, wall - 1_000_000),
+            1_000_000
+        );
+        // A stamp in the future never gives a negative latency.
+        assert_eq!(estimate_latency_ns(wall, wall + 10, wall), 0);
+    }
 
     #[test]
     fn quantiles_within_two_percent() {
