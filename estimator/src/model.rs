@@ -75,4 +75,14 @@ pub trait ProcessModel<const N: usize>: Send {
     fn gyro_bias_index(&self) -> Option<usize> {
         None
     }
+
+    /// Whether [`derivative`](Self::derivative) reads the IMU inputs (specific force, gyro
+    /// rates, `imu_valid`). Default `true`. A model driven by thrust alone (Fossen, neural)
+    /// returns `false`, and its filter then skips IMU samples outright unless gyro updates
+    /// are on: no prediction to their stamps and nothing in the history. At 50 Hz they are
+    /// more than half of a vehicle's messages, and predicting to them changed nothing but
+    /// the integration grid.
+    fn uses_imu(&self) -> bool {
+        true
+    }
 }

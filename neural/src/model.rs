@@ -150,6 +150,10 @@ impl ProcessModel<8> for NeuralModel {
     fn process_noise(&self) -> SMatrix<f64, 8, 8> {
         self.q
     }
+
+    fn uses_imu(&self) -> bool {
+        false
+    }
 }
 
 #[cfg(test)]
@@ -199,6 +203,16 @@ mod tests {
                 }
             }
             assert!(f0.iter().all(|v| v.is_finite()));
+            // `uses_imu` is false: the filter skips IMU samples, which is only right if
+            // they cannot change the derivative.
+            assert!(!model.uses_imu());
+            let with_imu = Inputs {
+                specific_force_body_mps2: nalgebra::Vector3::new(0.4, -0.2, -9.6),
+                angular_rate_body_radps: nalgebra::Vector3::new(0.01, -0.02, 0.1),
+                imu_valid: true,
+                ..inputs
+            };
+            assert_eq!(model.derivative(&x, &with_imu), (f0, j));
         }
     }
 

@@ -440,13 +440,18 @@ impl EstimatorService {
         if let Some(t) = self.stats_thread.take() {
             panicked |= t.join().is_err();
         }
-        let stats = self.stats();
+        let mut stats = self.stats();
         let latency = self.latency();
         self.log_sender = None;
         let log = match self.logger.take() {
             Some(l) => Some(l.finish()?),
             None => None,
         };
+        // Every producer has stopped, but the logger was still writing its queue when the
+        // snapshot was taken: the written count is only final now.
+        if let Some(l) = &log {
+            stats.logged = l.messages;
+        }
         if panicked {
             return Err(ServiceError::Worker("a worker thread panicked".into()));
         }

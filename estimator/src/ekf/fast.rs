@@ -144,7 +144,45 @@ impl<const N: usize> Pattern<N> {
 /// `Phi (P + Qc h / 2) Phi^T + Qc h / 2` (the same expression regrouped: two products with a
 /// sparse Phi instead of five dense ones). Returns a symmetric result (upper triangle
 /// mirrored).
+///
+/// Compiled twice: for the baseline x86-64 (SSE2, two lanes) and with AVX2 (four lanes),
+/// chosen per call on the CPU's features (a cached atomic load). Every operation is an
+/// element-wise multiply or add in the same order, with no reduction and no FMA (Rust never
+/// contracts `a * b + c`), so both give the same bits: the filter's output does not depend
+/// on the machine (tested).
 pub(crate) fn propagate_covariance<const N: usize>(
+    p: &SMatrix<f64, N, N>,
+    f: &SMatrix<f64, N, N>,
+    qc: &SMatrix<f64, N, N>,
+    h: f64,
+    pattern: &mut Pattern<N>,
+) -> SMatrix<f64, N, N> {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the only requirement of calling a `#[target_feature]` function is that
+        // the CPU has the feature, which was just checked.
+        #[allow(unsafe_code)]
+        return unsafe { propagate_covariance_avx2(p, f, qc, h, pattern) };
+    }
+    propagate_covariance_portable(p, f, qc, h, pattern)
+}
+
+/// [`propagate_covariance`] compiled with AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn propagate_covariance_avx2<const N: usize>(
+    p: &SMatrix<f64, N, N>,
+    f: &SMatrix<f64, N, N>,
+    qc: &SMatrix<f64, N, N>,
+    h: f64,
+    pattern: &mut Pattern<N>,
+) -> SMatrix<f64, N, N> {
+    propagate_covariance_portable(p, f, qc, h, pattern)
+}
+
+/// The body of [`propagate_covariance`], inlined into each compiled variant.
+#[inline(always)]
+pub(crate) fn propagate_covariance_portable<const N: usize>(
     p: &SMatrix<f64, N, N>,
     f: &SMatrix<f64, N, N>,
     qc: &SMatrix<f64, N, N>,
@@ -166,8 +204,14 @@ pub(crate) fn propagate_covariance<const N: usize>(
         axpy(col, h, &f_cols[j]);
         col[j] += 1.0;
     }
-    let half_qd = qc * (0.5 * h);
-    let p_q = p + half_qd;
+    let mut half_qd = *qc;
+    let mut p_q = *p;
+    for (hq, pq) in half_qd.data.0.iter_mut().zip(p_q.data.0.iter_mut()) {
+        for (a, b) in hq.iter_mut().zip(pq.iter_mut()) {
+            *a *= 0.5 * h;
+            *b += *a;
+        }
+    }
     // T = P' Phi^T; U = T^T = Phi P' (P' symmetric); P_new = U Phi^T + Qc h / 2, its upper
     // triangle mirrored: symmetric by construction (whole-column axpys are cheaper than
     // computing only the triangle).

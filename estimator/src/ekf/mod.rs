@@ -53,7 +53,8 @@ pub enum UpdateOutcome {
     Initialised,
     /// A held input (IMU without gyro update, thrust) was stored.
     InputSet,
-    /// Nothing to do (DVL without bottom lock, thrusters without a thrust function).
+    /// Nothing to do (DVL without bottom lock, thrusters without a thrust function, IMU
+    /// for a model that does not read it).
     Ignored,
 }
 
@@ -163,6 +164,9 @@ pub struct Ekf<M: ProcessModel<N>, const N: usize> {
     /// Whether first-verdict updates are recorded in `innovations`.
     record_innovations: bool,
     innovations: Vec<InnovationEvent>,
+    /// IMU samples drive the model or update the filter (gyro updates); else they are
+    /// skipped ([`ProcessModel::uses_imu`]).
+    imu_matters: bool,
 }
 
 /// One measurement update as it happened (first verdict only; late re-runs do not repeat
@@ -198,7 +202,9 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
         let gyro_bias_ix = model
             .gyro_bias_index()
             .filter(|&i| i >= BASE_STATES && i < N);
+        let imu_matters = model.uses_imu() || config.gyro_updates;
         Ok(Self {
+            imu_matters,
             pattern: Pattern::default(),
             var_bound,
             gyro_bias_ix,
@@ -346,7 +352,8 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
     }
 
     /// Applies a new IMU sample at `stamp_ns`: predicts with the old held input, stores the
-    /// new one, and (if enabled) applies gyro z as a measurement of r.
+    /// new one, and (if enabled) applies gyro z as a measurement of r. Returns `Ignored`
+    /// (after the finiteness check) when neither the model nor the filter reads the IMU.
     pub fn set_imu(
         &mut self,
         stamp_ns: u64,
@@ -358,6 +365,9 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
         {
             self.counters.invalid_inputs += 1;
             return UpdateOutcome::Invalid;
+        }
+        if !self.imu_matters {
+            return UpdateOutcome::Ignored;
         }
         self.process(
             stamp_ns,

@@ -574,6 +574,65 @@ fn late_input_change_is_replayed_at_its_stamp() {
     assert!(dx < 1e-9 && dp < 1e-9, "dx {dx} dp {dp}");
 }
 
+/// `Driven` declaring that it does not read the IMU (as the Fossen and neural models).
+struct ThrustOnly(Driven);
+impl ProcessModel<8> for ThrustOnly {
+    fn name(&self) -> &str {
+        "thrust-only"
+    }
+    fn derivative(&self, x: &V8, inputs: &Inputs) -> (V8, M8) {
+        self.0.derivative(x, inputs)
+    }
+    fn process_noise(&self) -> M8 {
+        self.0.process_noise()
+    }
+    fn uses_imu(&self) -> bool {
+        false
+    }
+}
+
+#[test]
+fn imu_samples_are_skipped_by_a_model_that_does_not_read_them() {
+    let mk = |cfg: EkfConfig| {
+        let mut ekf = Ekf::new(ThrustOnly(Driven(cv_model())), cfg).unwrap();
+        ekf.initialise(x0(), V8::from_element(0.5), S);
+        ekf.set_thrust(S, Vector6::new(50.0, 0.0, 0.0, 0.0, 0.0, 3.0));
+        ekf
+    };
+    let (mut with_imu, mut without) = (mk(EkfConfig::default()), mk(EkfConfig::default()));
+    for k in 1..=200u64 {
+        let t = S + k * 20 * MS;
+        let out = with_imu.set_imu(t, Vector3::new(0.3, 0.0, -9.8), Vector3::new(0.0, 0.0, 0.1));
+        assert_eq!(out, UpdateOutcome::Ignored);
+        if k % 7 == 0 {
+            for ekf in [&mut with_imu, &mut without] {
+                assert_eq!(
+                    ekf.update_dvl(t, Vector3::new(0.8, 0.1, 0.0), 0.02),
+                    UpdateOutcome::Accepted
+                );
+            }
+        }
+    }
+    // Same integration grid, same numbers, bit for bit; the clock only moved with the DVL.
+    assert_eq!(with_imu.state(), without.state());
+    assert_eq!(with_imu.covariance(), without.covariance());
+    assert_eq!(with_imu.stamp_ns(), S + 196 * 20 * MS);
+    // Non-finite samples are still counted as invalid inputs.
+    let nan = Vector3::new(f64::NAN, 0.0, 0.0);
+    assert_eq!(
+        with_imu.set_imu(5 * S, nan, Vector3::zeros()),
+        UpdateOutcome::Invalid
+    );
+    assert_eq!(with_imu.counters().invalid_inputs, 1);
+    // With gyro updates on, the sample is a measurement again.
+    let mut cfg = EkfConfig::default();
+    cfg.gyro_updates = true;
+    let mut gyro = mk(cfg);
+    let out = gyro.set_imu(S + 20 * MS, Vector3::zeros(), Vector3::new(0.0, 0.0, 0.01));
+    assert_eq!(out, UpdateOutcome::Accepted);
+    assert_eq!(gyro.stamp_ns(), S + 20 * MS);
+}
+
 /// A random symmetric positive-definite N x N matrix with entries spread over several
 /// orders of magnitude (like a filter's covariance: metres, radians, biases).
 fn random_spd<const N: usize>(rng: &mut Lcg) -> SMatrix<f64, N, N> {
@@ -655,6 +714,15 @@ fn sparse_propagation_matches_the_dense_discretisation() {
         let fast = fast::propagate_covariance(&p, &f, &qc, h, &mut pattern);
         assert_eq!(fast, fast.transpose());
         worst = worst.max(rel_diff(&fast, &dense));
+        // The dispatched (AVX2 where the CPU has it) and the portable build agree to the
+        // bit, so estimates do not depend on the machine.
+        let portable = fast::propagate_covariance_portable(&p, &f, &qc, h, &mut pattern);
+        assert!(
+            fast.iter()
+                .zip(portable.iter())
+                .all(|(a, b)| a.to_bits() == b.to_bits()),
+            "trial {trial}: the vectorised propagation differs from the portable one"
+        );
     }
     assert!(worst < 1e-12, "sparse vs dense propagation: {worst:e}");
 }

@@ -379,6 +379,10 @@ impl ProcessModel<9> for DynamicModel {
     fn gyro_bias_index(&self) -> Option<usize> {
         Some(IX_GYRO_BIAS_Z)
     }
+
+    fn uses_imu(&self) -> bool {
+        false
+    }
 }
 
 /// Fossen 4-DOF dynamic model with the gyro z bias at index 8 and the water current
@@ -449,5 +453,9 @@ impl ProcessModel<11> for DynamicCurrentModel {
 
     fn gyro_bias_index(&self) -> Option<usize> {
         Some(IX_GYRO_BIAS_Z)
+    }
+
+    fn uses_imu(&self) -> bool {
+        false
     }
 }

@@ -98,6 +98,21 @@ fn check_all_jacobians<const N: usize>(model: &impl ProcessModel<N>, seed: u64) 
         inputs.imu_valid = trial % 5 != 4;
         inputs.thrust_valid = trial % 5 != 3;
         check_jacobian(model, &x, &inputs);
+        if !model.uses_imu() {
+            // The filter skips IMU samples for such a model: they must not matter.
+            let without = Inputs {
+                imu_valid: false,
+                specific_force_body_mps2: Vector3::zeros(),
+                angular_rate_body_radps: Vector3::zeros(),
+                ..inputs
+            };
+            assert_eq!(
+                model.derivative(&x, &inputs),
+                model.derivative(&x, &without),
+                "{} declares uses_imu() = false but reads the IMU",
+                model.name()
+            );
+        }
     }
 }
 
