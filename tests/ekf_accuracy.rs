@@ -75,6 +75,7 @@ fn spread(v: &[f64]) -> String {
 /// What the truth says about every state a filter may carry.
 struct Truth {
     base: [f64; 8],
+    pitch_rad: f64,
     gyro_bias_z_radps: f64,
     accel_bias_mps2: Vector3<f64>,
 }
@@ -82,11 +83,10 @@ struct Truth {
 impl Truth {
     fn new(t: &GroundTruth, biases: (Vector3<f64>, Vector3<f64>)) -> Self {
         let q = &t.ned_from_body;
-        let yaw = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+        let (_, pitch, yaw) = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
             q.w, q.x, q.y, q.z,
         ))
-        .euler_angles()
-        .2;
+        .euler_angles();
         let v = &t.velocity_body_mps;
         let mut base = [0.0; 8];
         base[IX_NORTH] = t.position_ned_m.x;
@@ -99,6 +99,7 @@ impl Truth {
         base[IX_R] = t.angular_rate_body_radps.z;
         Self {
             base,
+            pitch_rad: pitch,
             gyro_bias_z_radps: biases.1.z,
             accel_bias_mps2: biases.0,
         }
@@ -139,7 +140,10 @@ impl<M: ProcessModel<N>, const N: usize> Filter for Ekf<M, N> {
         if self.model().gyro_bias_index() == Some(IX_GYRO_BIAS_Z) {
             t[IX_GYRO_BIAS_Z] = truth.gyro_bias_z_radps;
         }
-        // The accelerometer biases, in the kinematic-bias model only (N = 12).
+        if let Some(ip) = self.model().pitch_index() {
+            t[ip] = truth.pitch_rad;
+        }
+        // The accelerometer biases, in the kinematic-bias model only (N = 13).
         if N > IX_BIAS_Z {
             for k in 0..3 {
                 t[IX_BIAS_X + k] = truth.accel_bias_mps2[k];
@@ -166,6 +170,10 @@ enum Model {
     Kinematic,
     KinematicBias,
     Dynamic,
+    /// The dynamic model on the nominal description (`rexrov-nominal`: the coefficients a
+    /// user starts from, tens of percent off), the condition its model-error density is
+    /// sized for.
+    DynamicNominal,
 }
 
 impl Model {
@@ -174,6 +182,7 @@ impl Model {
             Self::Kinematic => "kinematic",
             Self::KinematicBias => "kinematic-bias",
             Self::Dynamic => "dynamic",
+            Self::DynamicNominal => "dynamic-nominal",
         }
     }
 }
@@ -226,13 +235,17 @@ impl Variant {
                 )
                 .unwrap(),
             ),
-            Model::Dynamic => {
+            Model::Dynamic | Model::DynamicNominal => {
+                let d = if self.model == Model::DynamicNominal {
+                    VehicleDescription::builtin_or_file("rexrov-nominal").unwrap()
+                } else {
+                    desc.clone()
+                };
                 let mut ekf = Ekf::new(
-                    DynamicModel::new(desc, &DynamicConfig::default()).unwrap(),
+                    DynamicModel::new(&d, &DynamicConfig::default()).unwrap(),
                     cfg,
                 )
                 .unwrap();
-                let d = desc.clone();
                 ekf.set_thrust_fn(Box::new(move |cmds| generalized_thrust(&d, cmds)));
                 Box::new(ekf)
             }
@@ -665,10 +678,15 @@ fn nees_on_nominal_runs() {
     // number of states compared).
     // The default configuration of each model, and the bias models with gyro updates on
     // (where the gyro bias state is observable).
-    let mut variants: Vec<Variant> = [Model::Kinematic, Model::KinematicBias, Model::Dynamic]
-        .into_iter()
-        .map(Variant::default_of)
-        .collect();
+    let mut variants: Vec<Variant> = [
+        Model::Kinematic,
+        Model::KinematicBias,
+        Model::Dynamic,
+        Model::DynamicNominal,
+    ]
+    .into_iter()
+    .map(Variant::default_of)
+    .collect();
     for model in [Model::KinematicBias, Model::Dynamic] {
         variants.push(Variant {
             gyro_updates: !EkfConfig::default().gyro_updates,
@@ -722,14 +740,23 @@ fn nees_on_nominal_runs() {
             100.0 * inside_f
         );
         // Per state: the mean of e_i^2 / P_ii (1 for a consistent filter).
-        let per_state: Vec<String> = (0..dim)
+        let per_state: Vec<f64> = (0..dim)
             .map(|i| {
                 let s: f64 = runs.iter().map(|r| r[k].per_state[i]).sum();
                 let n: usize = runs.iter().map(|r| r[k].per_state_n).sum();
-                format!("{:.2}", s / n as f64)
+                s / n as f64
             })
             .collect();
-        println!("{name:<20} per state e^2/P: [{}]", per_state.join(", "));
+        let shown: Vec<String> = per_state.iter().map(|v| format!("{v:.2}")).collect();
+        println!("{name:<20} per state e^2/P: [{}]", shown.join(", "));
+        if v.model != Model::Kinematic {
+            // The models with a trim-pitch state: no state is overconfident. Level, depth
+            // sat at e^2/P = 11-12 (the trim read as a climb) and the surge accelerometer
+            // bias at 47 (the trim's gravity leak absorbed as bias).
+            for (i, &r) in per_state.iter().enumerate() {
+                assert!(r < 2.0, "{name}: state {i} has e^2/P = {r:.2}");
+            }
+        }
         assert!(
             (band_p.0..=band_p.1).contains(&mean_p),
             "{name}: mean position NEES {mean_p} outside {band_p:?}"

@@ -311,8 +311,9 @@ fn acceleration_errors(course: CourseSpec, desc: &VehicleDescription, models: &[
         sum.map(|v| v / n)
     };
     let fossen = |x: &[f64]| {
-        // The dynamic model's 9th state is the gyro z bias (zero here).
-        let mut state = SVector::<f64, 9>::zeros();
+        // The dynamic model's states after r are the gyro z bias and the trim pitch (zero
+        // here).
+        let mut state = SVector::<f64, { DynamicModel::N }>::zeros();
         state.fixed_rows_mut::<4>(4).copy_from_slice(&x[..4]);
         let inputs = shoal_estimator::Inputs {
             tau_body: nalgebra::Vector6::new(x[4], x[5], x[6], 0.0, 0.0, x[7]),

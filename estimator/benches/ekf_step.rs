@@ -1,6 +1,6 @@
 //! EKF hot path: one predict (20 ms, the IMU period) plus a DVL update with the dynamic
-//! model (9 states: the 8 base states and the gyro bias), the same with the kinematic-bias
-//! model (12 states), and one simulated second of a vehicle's telemetry at realistic rates
+//! model (10 states: the 8 base states, the gyro bias and the trim pitch), the same with
+//! the kinematic-bias model (13 states), and one simulated second of a vehicle's telemetry at realistic rates
 //! (IMU 50 Hz, DVL 7, depth 10, heading 10, thrusters 10, and a position fix) through
 //! `apply_telemetry`. Every step includes the history bookkeeping for late measurements.
 

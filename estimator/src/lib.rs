@@ -48,6 +48,6 @@ pub use model::{
 };
 pub use models::{
     DynamicConfig, DynamicCurrentModel, DynamicModel, IX_BIAS_X, IX_BIAS_Y, IX_BIAS_Z,
-    IX_CURRENT_E, IX_CURRENT_N, KinematicBiasModel, KinematicConfig, KinematicModel, ModelError,
-    generalized_thrust,
+    IX_CURRENT_E, IX_CURRENT_N, IX_PITCH_DYNAMIC, IX_PITCH_DYNAMIC_CURRENT, IX_PITCH_KINEMATIC,
+    KinematicBiasModel, KinematicConfig, KinematicModel, ModelError, generalized_thrust,
 };

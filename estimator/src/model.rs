@@ -1,10 +1,12 @@
 //! The process-model interface every EKF process model implements (kinematic, dynamic,
 //! later neural), and the inputs they are driven by.
 //!
-//! State layout shared by all models (NED world, SNAME body, roll and pitch taken as zero):
+//! State layout shared by all models (NED world, SNAME body, roll taken as zero):
 //! index 0..8 = north_m, east_m, down_m, yaw_rad, u_mps, v_mps, w_mps, r_radps. Models may
 //! append states after index 7; a model that carries the gyro z bias has it at index 8
-//! ([`IX_GYRO_BIAS_Z`]), then its own states (accelerometer biases, water current).
+//! ([`IX_GYRO_BIAS_Z`]), then its own states (accelerometer biases, water current), and a
+//! model with a trim-pitch state has it last ([`ProcessModel::pitch_index`]); without one,
+//! pitch is taken as zero too.
 //! Measurement models read the first eight, plus the gyro bias for the yaw-rate update.
 
 use nalgebra::{SMatrix, SVector, Vector3, Vector6};
@@ -84,5 +86,12 @@ pub trait ProcessModel<const N: usize>: Send {
     /// the integration grid.
     fn uses_imu(&self) -> bool {
         true
+    }
+
+    /// Index of the trim-pitch state (rad, nose up positive), if the model carries one:
+    /// the pose kinematics then rotate the body velocity through it, and estimates report
+    /// it. Default `None` (level: roll = pitch = 0).
+    fn pitch_index(&self) -> Option<usize> {
+        None
     }
 }

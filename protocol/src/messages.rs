@@ -120,6 +120,19 @@ impl Quaternion {
         }
     }
 
+    /// `Rz(yaw) Ry(pitch)`: yaw about down, then pitch (nose up positive) about the new
+    /// starboard axis, roll zero (ZYX Euler convention).
+    pub fn from_yaw_pitch(yaw_rad: f64, pitch_rad: f64) -> Self {
+        let (sy, cy) = (0.5 * yaw_rad).sin_cos();
+        let (sp, cp) = (0.5 * pitch_rad).sin_cos();
+        Self {
+            x: -sy * sp,
+            y: cy * sp,
+            z: sy * cp,
+            w: cy * cp,
+        }
+    }
+
     /// Yaw of this rotation (ZYX Euler convention), radians in (-pi, pi].
     pub fn yaw_rad(&self) -> f64 {
         let Self { x, y, z, w } = *self;

@@ -628,3 +628,20 @@ fn mutated_buffers_never_panic() {
         "only {decoded_ok} mutated buffers decoded"
     );
 }
+
+proptest! {
+    /// `from_yaw_pitch` is nalgebra's ZYX Euler rotation with zero roll, and `yaw_rad`
+    /// reads the yaw back.
+    #[test]
+    fn yaw_pitch_quaternion_matches_nalgebra(yaw in -3.1..3.1f64, pitch in -1.5..1.5f64) {
+        let q = Quaternion::from_yaw_pitch(yaw, pitch);
+        let r = nalgebra::UnitQuaternion::from_euler_angles(0.0, pitch, yaw);
+        let same = (q.w - r.w).abs() < 1e-12
+            && (q.x - r.i).abs() < 1e-12
+            && (q.y - r.j).abs() < 1e-12
+            && (q.z - r.k).abs() < 1e-12;
+        prop_assert!(same, "{q:?} vs {r:?}");
+        prop_assert!((q.yaw_rad() - yaw).abs() < 1e-9);
+        prop_assert_eq!(Quaternion::from_yaw_pitch(yaw, 0.0), Quaternion::from_yaw(yaw));
+    }
+}

@@ -240,7 +240,7 @@ impl<M: ProcessModel<N> + Hydro, const N: usize> VehicleFilter for Ekf<M, N> {
 }
 
 /// Pose covariance order (x, y, z, roll, pitch, yaw) and twist order (u, v, w, p, q, r) as
-/// state indices; `None` = not estimated.
+/// state indices; `None` = not estimated. Pitch is filled in for models with the state.
 const POSE_IX: [Option<usize>; 6] = [
     Some(IX_NORTH),
     Some(IX_EAST),
@@ -249,6 +249,7 @@ const POSE_IX: [Option<usize>; 6] = [
     None,
     Some(IX_YAW),
 ];
+const POSE_PITCH: usize = 4;
 const TWIST_IX: [Option<usize>; 6] = [Some(IX_U), Some(IX_V), Some(IX_W), None, None, Some(IX_R)];
 
 fn covariance6<const N: usize>(
@@ -278,6 +279,10 @@ fn estimate_from<M: ProcessModel<N>, const N: usize>(
 ) -> Estimate {
     let x: &SVector<f64, N> = ekf.state();
     let p = ekf.covariance();
+    let pitch_ix = ekf.model().pitch_index();
+    let mut pose_ix = POSE_IX;
+    pose_ix[POSE_PITCH] = pitch_ix;
+    let pitch_rad = pitch_ix.map_or(0.0, |i| x[i]);
     let stamp = Time::from_ns(ekf.stamp_ns());
     let (current_north_mps, current_east_mps) = if has_current {
         (x[IX_CURRENT_N], x[IX_CURRENT_E])
@@ -300,9 +305,9 @@ fn estimate_from<M: ProcessModel<N>, const N: usize>(
                         y: x[IX_EAST],
                         z: x[IX_DOWN],
                     },
-                    orientation: Quaternion::from_yaw(x[IX_YAW]),
+                    orientation: Quaternion::from_yaw_pitch(x[IX_YAW], pitch_rad),
                 },
-                covariance: covariance6(p, &POSE_IX),
+                covariance: covariance6(p, &pose_ix),
             },
             twist: TwistWithCovariance {
                 twist: Twist {

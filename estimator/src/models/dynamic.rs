@@ -2,8 +2,8 @@
 //!
 //! # Equations (as implemented)
 //!
-//! SNAME body frame (x forward, y starboard, z down), NED world, roll = pitch = 0 and
-//! p = q = 0. `nu = (u, v, w, r)` is the velocity over ground; with the water current
+//! SNAME body frame (x forward, y starboard, z down), NED world, roll = 0 and p = q = 0;
+//! the dynamics are those of a level vehicle (the trim pitch only enters the kinematics). `nu = (u, v, w, r)` is the velocity over ground; with the water current
 //! `(c_n, c_e)` (NED, m/s; zero for [`DynamicModel`]) the water-relative velocity is
 //!
 //! ```text
@@ -44,6 +44,11 @@
 //!   random walk that does not enter the dynamics; the gyro, applied as a measurement of
 //!   `r + b_gz`, then complements the thrust-driven prediction of r instead of pinning it to
 //!   the biased gyro.
+//! * Trim pitch `theta` (both models, the last state): a random walk that rotates the body
+//!   velocity into NED (see `pose_kinematics`: the depth rate is `-sin(theta) u +
+//!   cos(theta) w`), so a cruising vehicle's trim no longer reads as a climb. It is not fed
+//!   back into the dynamics: at a degree of trim the restoring terms it adds
+//!   (`(W - B) sin(theta)` in surge) are below a newton.
 //! * As in the simulator (and UUV Simulator), the inertia term uses `nu_dot` for the added
 //!   mass too; `M_A d(R^T v_c)/dt` of a vehicle turning in a current is neglected.
 //!
@@ -54,13 +59,14 @@
 //!
 //! position `position_psd`, yaw `yaw_psd`, u, v, w, r `accel_psd[0..4]` (the model error as
 //! a white acceleration), current `current_psd` on each axis, gyro bias the IMU's bias random
-//! walk squared (from the description's sensor suite). See [`DynamicConfig`].
+//! walk squared (from the description's sensor suite), trim pitch `pitch_psd`. See
+//! [`DynamicConfig`].
 
 use nalgebra::{Matrix3x4, Matrix4, SMatrix, SVector, UnitQuaternion, Vector4};
 use serde::{Deserialize, Serialize};
 use shoal_protocol::{HydroCoefficients, VehicleDescription};
 
-use super::{GyroBias, ModelError, check_psd, pose_kinematics};
+use super::{GyroBias, ModelError, check_pitch, check_psd, pose_kinematics};
 use crate::model::{
     IX_DOWN, IX_EAST, IX_GYRO_BIAS_Z, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW, Inputs,
     ProcessModel,
@@ -92,6 +98,11 @@ pub struct DynamicConfig {
     pub current_psd: f64,
     /// Initial sigma of each current component, m/s. Default 0.3.
     pub initial_current_sigma_mps: f64,
+    /// Random-walk PSD of the trim pitch, rad^2/s. Default 1e-6: the trim follows speed and
+    /// ballast, which move it by well under a degree a minute (0.06 deg/sqrt(s)).
+    pub pitch_psd: f64,
+    /// Initial sigma of the trim pitch, rad. Default 0.035 (2 deg).
+    pub initial_pitch_sigma_rad: f64,
 }
 
 impl Default for DynamicConfig {
@@ -102,6 +113,8 @@ impl Default for DynamicConfig {
             yaw_psd: 1e-6,
             current_psd: 1e-5,
             initial_current_sigma_mps: 0.3,
+            pitch_psd: 1e-6,
+            initial_pitch_sigma_rad: 0.035,
         }
     }
 }
@@ -120,7 +133,8 @@ impl DynamicConfig {
         check_psd("position_psd", self.position_psd)?;
         check_psd("yaw_psd", self.yaw_psd)?;
         check_psd("current_psd", self.current_psd)?;
-        check_psd("initial_current_sigma_mps", self.initial_current_sigma_mps)
+        check_psd("initial_current_sigma_mps", self.initial_current_sigma_mps)?;
+        check_pitch(self.pitch_psd, self.initial_pitch_sigma_rad)
     }
 }
 
@@ -237,18 +251,18 @@ impl DynamicCore {
         Ok(())
     }
 
-    /// f and df/dx; the current is read at 9, 10 when `N == 11` (the gyro bias at 8 has zero
-    /// f and Jacobian row).
+    /// f and df/dx; the current is read at 9, 10 when `N == 12`, the trim pitch is the last
+    /// state (the gyro bias at 8 and the pitch have zero f and Jacobian row).
     #[inline(always)]
     fn derivative<const N: usize>(
         &self,
         x: &SVector<f64, N>,
         inputs: &Inputs,
     ) -> (SVector<f64, N>, SMatrix<f64, N, N>) {
-        let with_current = N > IX_CURRENT_E;
+        let with_current = N > IX_CURRENT_E + 1;
         let mut f = SVector::<f64, N>::zeros();
         let mut j = SMatrix::<f64, N, N>::zeros();
-        let (s, c) = pose_kinematics(x, &mut f, &mut j);
+        let (s, c) = pose_kinematics(x, &mut f, &mut j, Some(N - 1));
 
         let nu = Vector4::new(x[IX_U], x[IX_V], x[IX_W], x[IX_R]);
         let (cn, ce) = if with_current {
@@ -311,23 +325,31 @@ impl DynamicCore {
             q[(i, i)] = config.accel_psd[k];
         }
         q[(IX_GYRO_BIAS_Z, IX_GYRO_BIAS_Z)] = self.gyro_bias.psd;
-        for i in IX_GYRO_BIAS_Z + 1..N {
+        for i in IX_GYRO_BIAS_Z + 1..N - 1 {
             q[(i, i)] = config.current_psd;
         }
+        q[(N - 1, N - 1)] = config.pitch_psd;
         q
     }
 }
 
-/// Fossen 4-DOF dynamic model in still water, with the gyro z bias at index 8, N = 9.
+/// Index of the trim pitch (rad, nose up positive) in [`DynamicModel`]'s state.
+pub const IX_PITCH_DYNAMIC: usize = 9;
+/// Index of the trim pitch in [`DynamicCurrentModel`]'s state (after the current).
+pub const IX_PITCH_DYNAMIC_CURRENT: usize = 11;
+
+/// Fossen 4-DOF dynamic model in still water, with the gyro z bias at index 8 and the trim
+/// pitch at 9, N = 10.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DynamicModel {
     core: DynamicCore,
-    q: SMatrix<f64, 9, 9>,
+    q: SMatrix<f64, 10, 10>,
+    pitch_sigma0: f64,
 }
 
 impl DynamicModel {
     /// State dimension.
-    pub const N: usize = 9;
+    pub const N: usize = 10;
 
     /// Builds the model from a vehicle description (rigid body, hydrodynamics, buoyancy) and
     /// the noise settings. Fails when the 4-DOF mass matrix is not positive definite.
@@ -337,80 +359,11 @@ impl DynamicModel {
     ) -> Result<Self, ModelError> {
         config.validate()?;
         let core = DynamicCore::new(description)?;
-        let q = core.process_noise::<9>(config);
-        Ok(Self { core, q })
-    }
-
-    /// Replaces added mass and damping (online identification) and re-factors `M4`. On error
-    /// the previous coefficients stay in force.
-    pub fn set_hydrodynamics(&mut self, hydro: &HydroCoefficients) -> Result<(), ModelError> {
-        self.core.set_hydrodynamics(hydro)
-    }
-
-    /// The coefficients in force.
-    pub fn hydrodynamics(&self) -> &HydroCoefficients {
-        &self.core.hydro
-    }
-}
-
-impl ProcessModel<9> for DynamicModel {
-    fn name(&self) -> &str {
-        "dynamic"
-    }
-
-    fn derivative(
-        &self,
-        x: &SVector<f64, 9>,
-        inputs: &Inputs,
-    ) -> (SVector<f64, 9>, SMatrix<f64, 9, 9>) {
-        self.core.derivative(x, inputs)
-    }
-
-    fn process_noise(&self) -> SMatrix<f64, 9, 9> {
-        self.q
-    }
-
-    fn initial_extra_sigma(&self) -> SVector<f64, 9> {
-        let mut s = SVector::<f64, 9>::zeros();
-        s[IX_GYRO_BIAS_Z] = self.core.gyro_bias.sigma0_radps;
-        s
-    }
-
-    fn gyro_bias_index(&self) -> Option<usize> {
-        Some(IX_GYRO_BIAS_Z)
-    }
-
-    fn uses_imu(&self) -> bool {
-        false
-    }
-}
-
-/// Fossen 4-DOF dynamic model with the gyro z bias at index 8 and the water current
-/// `c_n, c_e` (NED, m/s) at indices 9, 10 as random-walk states, N = 11.
-#[derive(Debug, Clone, PartialEq)]
-pub struct DynamicCurrentModel {
-    core: DynamicCore,
-    q: SMatrix<f64, 11, 11>,
-    current_sigma0: f64,
-}
-
-impl DynamicCurrentModel {
-    /// State dimension.
-    pub const N: usize = 11;
-
-    /// Builds the model from a vehicle description and the noise settings. Fails when the
-    /// 4-DOF mass matrix is not positive definite.
-    pub fn new(
-        description: &VehicleDescription,
-        config: &DynamicConfig,
-    ) -> Result<Self, ModelError> {
-        config.validate()?;
-        let core = DynamicCore::new(description)?;
-        let q = core.process_noise::<11>(config);
+        let q = core.process_noise::<10>(config);
         Ok(Self {
             core,
             q,
-            current_sigma0: config.initial_current_sigma_mps,
+            pitch_sigma0: config.initial_pitch_sigma_rad,
         })
     }
 
@@ -426,29 +379,115 @@ impl DynamicCurrentModel {
     }
 }
 
-impl ProcessModel<11> for DynamicCurrentModel {
+impl ProcessModel<10> for DynamicModel {
+    fn name(&self) -> &str {
+        "dynamic"
+    }
+
+    fn derivative(
+        &self,
+        x: &SVector<f64, 10>,
+        inputs: &Inputs,
+    ) -> (SVector<f64, 10>, SMatrix<f64, 10, 10>) {
+        self.core.derivative(x, inputs)
+    }
+
+    fn process_noise(&self) -> SMatrix<f64, 10, 10> {
+        self.q
+    }
+
+    fn initial_extra_sigma(&self) -> SVector<f64, 10> {
+        let mut s = SVector::<f64, 10>::zeros();
+        s[IX_GYRO_BIAS_Z] = self.core.gyro_bias.sigma0_radps;
+        s[IX_PITCH_DYNAMIC] = self.pitch_sigma0;
+        s
+    }
+
+    fn gyro_bias_index(&self) -> Option<usize> {
+        Some(IX_GYRO_BIAS_Z)
+    }
+
+    fn pitch_index(&self) -> Option<usize> {
+        Some(IX_PITCH_DYNAMIC)
+    }
+
+    fn uses_imu(&self) -> bool {
+        false
+    }
+}
+
+/// Fossen 4-DOF dynamic model with the gyro z bias at index 8, the water current
+/// `c_n, c_e` (NED, m/s) at indices 9, 10 as random-walk states and the trim pitch at 11,
+/// N = 12.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DynamicCurrentModel {
+    core: DynamicCore,
+    q: SMatrix<f64, 12, 12>,
+    current_sigma0: f64,
+    pitch_sigma0: f64,
+}
+
+impl DynamicCurrentModel {
+    /// State dimension.
+    pub const N: usize = 12;
+
+    /// Builds the model from a vehicle description and the noise settings. Fails when the
+    /// 4-DOF mass matrix is not positive definite.
+    pub fn new(
+        description: &VehicleDescription,
+        config: &DynamicConfig,
+    ) -> Result<Self, ModelError> {
+        config.validate()?;
+        let core = DynamicCore::new(description)?;
+        let q = core.process_noise::<12>(config);
+        Ok(Self {
+            core,
+            q,
+            current_sigma0: config.initial_current_sigma_mps,
+            pitch_sigma0: config.initial_pitch_sigma_rad,
+        })
+    }
+
+    /// Replaces added mass and damping (online identification) and re-factors `M4`. On error
+    /// the previous coefficients stay in force.
+    pub fn set_hydrodynamics(&mut self, hydro: &HydroCoefficients) -> Result<(), ModelError> {
+        self.core.set_hydrodynamics(hydro)
+    }
+
+    /// The coefficients in force.
+    pub fn hydrodynamics(&self) -> &HydroCoefficients {
+        &self.core.hydro
+    }
+}
+
+impl ProcessModel<12> for DynamicCurrentModel {
     fn name(&self) -> &str {
         "dynamic-current"
     }
 
     fn derivative(
         &self,
-        x: &SVector<f64, 11>,
+        x: &SVector<f64, 12>,
         inputs: &Inputs,
-    ) -> (SVector<f64, 11>, SMatrix<f64, 11, 11>) {
+    ) -> (SVector<f64, 12>, SMatrix<f64, 12, 12>) {
         self.core.derivative(x, inputs)
     }
 
-    fn process_noise(&self) -> SMatrix<f64, 11, 11> {
+    fn process_noise(&self) -> SMatrix<f64, 12, 12> {
         self.q
     }
 
-    fn initial_extra_sigma(&self) -> SVector<f64, 11> {
-        let mut s = SVector::<f64, 11>::zeros();
+    fn initial_extra_sigma(&self) -> SVector<f64, 12> {
+        let mut s = SVector::<f64, 12>::zeros();
         s[IX_GYRO_BIAS_Z] = self.core.gyro_bias.sigma0_radps;
         s[IX_CURRENT_N] = self.current_sigma0;
         s[IX_CURRENT_E] = self.current_sigma0;
+        s[IX_PITCH_DYNAMIC_CURRENT] = self.pitch_sigma0;
         s
+    }
+
+    fn pitch_index(&self) -> Option<usize> {
+        Some(IX_PITCH_DYNAMIC_CURRENT)
     }
 
     fn gyro_bias_index(&self) -> Option<usize> {

@@ -11,7 +11,9 @@
 //! v_b_dot = f + R^T g_n - omega x v_b
 //! ```
 //!
-//! With roll = pitch = 0 (`R^T g_n = (0, 0, g)`) and `omega = (0, 0, r)`,
+//! With roll = pitch = 0 (`R^T g_n = (0, 0, g)`; [`KinematicBiasModel`] carries a trim
+//! pitch theta, and then `R^T g_n = (-g sin(theta), 0, g cos(theta))`: u_dot gains
+//! `-g sin(theta)` and w_dot reads `g cos(theta)`) and `omega = (0, 0, r)`,
 //! `omega x v_b = (-r v, r u, 0)`, and with the measured specific force `f_m = f + b`
 //! (accelerometer bias `b`):
 //!
@@ -50,13 +52,17 @@
 //! * accelerometer biases: `accel_bias_random_walk^2` ((m/s^3)^2/Hz) from
 //!   [`ImuConfig::accel_bias_random_walk_mps3_per_sqrt_hz`];
 //! * gyro z bias: `gyro_bias_random_walk^2` ((rad/s^2)^2/Hz) from
-//!   [`ImuConfig::gyro_bias_random_walk_radps2_per_sqrt_hz`].
+//!   [`ImuConfig::gyro_bias_random_walk_radps2_per_sqrt_hz`];
+//! * trim pitch (bias model only): `pitch_psd` (rad^2/s), initial sigma
+//!   `initial_pitch_sigma_rad`. The trim is observable through depth and DVL (the depth
+//!   rate is `-sin(theta) u + cos(theta) w`), which separates it from the surge
+//!   accelerometer bias it would otherwise be confused with.
 
 use nalgebra::{SMatrix, SVector};
 use serde::{Deserialize, Serialize};
 use shoal_protocol::ImuConfig;
 
-use super::{GyroBias, ModelError, check_psd, pose_kinematics};
+use super::{GyroBias, ModelError, check_pitch, check_psd, pose_kinematics};
 use crate::model::{
     BASE_STATES, IX_DOWN, IX_EAST, IX_GYRO_BIAS_Z, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW,
     Inputs, ProcessModel,
@@ -69,6 +75,8 @@ pub const IX_BIAS_X: usize = 9;
 pub const IX_BIAS_Y: usize = 10;
 /// Index of the z accelerometer bias (m/s^2) in [`KinematicBiasModel`]'s state.
 pub const IX_BIAS_Z: usize = 11;
+/// Index of the trim pitch (rad, nose up positive) in [`KinematicBiasModel`]'s state.
+pub const IX_PITCH_KINEMATIC: usize = 12;
 
 /// Noise and model settings of the kinematic models (the IMU's own figures come from
 /// [`ImuConfig`]).
@@ -92,6 +100,11 @@ pub struct KinematicConfig {
     /// (right for the constant turn-on bias), `Some(tau)` a first-order Gauss-Markov process
     /// with correlation time `tau` s.
     pub bias_correlation_time_s: Option<f64>,
+    /// Random-walk PSD of the trim pitch of [`KinematicBiasModel`], rad^2/s. Default 1e-6
+    /// (as `DynamicConfig::pitch_psd`).
+    pub pitch_psd: f64,
+    /// Initial sigma of the trim pitch, rad. Default 0.035 (2 deg).
+    pub initial_pitch_sigma_rad: f64,
 }
 
 impl Default for KinematicConfig {
@@ -103,6 +116,8 @@ impl Default for KinematicConfig {
             position_psd: 1e-4,
             yaw_psd: 1e-6,
             bias_correlation_time_s: None,
+            pitch_psd: 1e-6,
+            initial_pitch_sigma_rad: 0.035,
         }
     }
 }
@@ -119,6 +134,7 @@ impl KinematicConfig {
         check_psd("yaw_accel_psd", self.yaw_accel_psd)?;
         check_psd("position_psd", self.position_psd)?;
         check_psd("yaw_psd", self.yaw_psd)?;
+        check_pitch(self.pitch_psd, self.initial_pitch_sigma_rad)?;
         if let Some(tau) = self.bias_correlation_time_s
             && (tau.is_nan() || tau <= 0.0)
         {
@@ -145,6 +161,9 @@ struct KinematicCore {
     bias_sigma0: f64,
     /// The gyro z-bias state (bias model only).
     gyro_bias: GyroBias,
+    /// Qc and initial sigma of the trim pitch (bias model only).
+    q_pitch: f64,
+    pitch_sigma0: f64,
 }
 
 impl KinematicCore {
@@ -185,12 +204,14 @@ impl KinematicCore {
             q_base,
             q_bias,
             bias_sigma0,
+            q_pitch: config.pitch_psd,
+            pitch_sigma0: config.initial_pitch_sigma_rad,
         })
     }
 
-    /// f and df/dx; the accelerometer biases are read at 9..12 when `N == 12` (the gyro z
-    /// bias at 8 is a random walk: zero f and Jacobian row; it enters the yaw-rate
-    /// measurement only).
+    /// f and df/dx; the accelerometer biases are read at 9..12 and the trim pitch at 12
+    /// when `N == 13` (the gyro z bias at 8 and the pitch are random walks: zero f and
+    /// Jacobian row; the gyro bias enters the yaw-rate measurement only).
     #[inline(always)]
     fn derivative<const N: usize>(
         &self,
@@ -198,12 +219,14 @@ impl KinematicCore {
         inputs: &Inputs,
     ) -> (SVector<f64, N>, SMatrix<f64, N, N>) {
         let with_bias = N > IX_BIAS_Z;
+        let pitch_ix = (N > IX_PITCH_KINEMATIC).then_some(IX_PITCH_KINEMATIC);
         let mut f = SVector::<f64, N>::zeros();
         let mut j = SMatrix::<f64, N, N>::zeros();
-        pose_kinematics(x, &mut f, &mut j);
+        pose_kinematics(x, &mut f, &mut j, pitch_ix);
         let (u, v, r) = (x[IX_U], x[IX_V], x[IX_R]);
 
-        // Specific force corrected for the bias; without IMU: level at rest.
+        // Specific force corrected for the bias, plus gravity in the body frame (level, or
+        // pitched: R^T g_n = (-g sin(theta), 0, g cos(theta))); without IMU: at rest.
         let (ax, ay, az) = if inputs.imu_valid {
             let sf = &inputs.specific_force_body_mps2;
             let (bx, by, bz) = if with_bias {
@@ -211,7 +234,19 @@ impl KinematicCore {
             } else {
                 (0.0, 0.0, 0.0)
             };
-            (sf.x - bx, sf.y - by, sf.z - bz + self.gravity)
+            match pitch_ix {
+                Some(ip) => {
+                    let (st, ct) = x[ip].sin_cos();
+                    j[(IX_U, ip)] = -self.gravity * ct;
+                    j[(IX_W, ip)] = -self.gravity * st;
+                    (
+                        sf.x - bx - self.gravity * st,
+                        sf.y - by,
+                        sf.z - bz + self.gravity * ct,
+                    )
+                }
+                None => (sf.x - bx, sf.y - by, sf.z - bz + self.gravity),
+            }
         } else {
             (0.0, 0.0, 0.0)
         };
@@ -246,8 +281,11 @@ impl KinematicCore {
         if N > BASE_STATES {
             q[(IX_GYRO_BIAS_Z, IX_GYRO_BIAS_Z)] = self.gyro_bias.psd;
         }
-        for i in IX_BIAS_X..N {
+        for i in IX_BIAS_X..N.min(IX_BIAS_Z + 1) {
             q[(i, i)] = self.q_bias;
+        }
+        if N > IX_PITCH_KINEMATIC {
+            q[(IX_PITCH_KINEMATIC, IX_PITCH_KINEMATIC)] = self.q_pitch;
         }
         q
     }
@@ -290,55 +328,60 @@ impl ProcessModel<8> for KinematicModel {
     }
 }
 
-/// Kinematic model with the gyro z bias `b_gz` (rad/s) at index 8 and accelerometer biases
-/// `b_x, b_y, b_z` (m/s^2) at indices 9..12, N = 12.
+/// Kinematic model with the gyro z bias `b_gz` (rad/s) at index 8, accelerometer biases
+/// `b_x, b_y, b_z` (m/s^2) at indices 9..12 and the trim pitch (rad) at 12, N = 13.
 #[derive(Debug, Clone, PartialEq)]
 pub struct KinematicBiasModel {
     core: KinematicCore,
-    q: SMatrix<f64, 12, 12>,
+    q: SMatrix<f64, 13, 13>,
 }
 
 impl KinematicBiasModel {
     /// State dimension.
-    pub const N: usize = 12;
+    pub const N: usize = 13;
 
     /// Builds the model from the IMU's noise figures and the model settings. The initial
     /// bias sigmas are the IMU's turn-on sigmas combined with the stationary sigmas of its
     /// Gauss-Markov biases.
     pub fn new(imu: &ImuConfig, config: &KinematicConfig) -> Result<Self, ModelError> {
         let core = KinematicCore::new(imu, config)?;
-        let q = core.process_noise::<12>();
+        let q = core.process_noise::<13>();
         Ok(Self { core, q })
     }
 }
 
-impl ProcessModel<12> for KinematicBiasModel {
+impl ProcessModel<13> for KinematicBiasModel {
     fn name(&self) -> &str {
         "kinematic-bias"
     }
 
     fn derivative(
         &self,
-        x: &SVector<f64, 12>,
+        x: &SVector<f64, 13>,
         inputs: &Inputs,
-    ) -> (SVector<f64, 12>, SMatrix<f64, 12, 12>) {
+    ) -> (SVector<f64, 13>, SMatrix<f64, 13, 13>) {
         self.core.derivative(x, inputs)
     }
 
-    fn process_noise(&self) -> SMatrix<f64, 12, 12> {
+    fn process_noise(&self) -> SMatrix<f64, 13, 13> {
         self.q
     }
 
-    fn initial_extra_sigma(&self) -> SVector<f64, 12> {
-        let mut s = SVector::<f64, 12>::zeros();
+    fn initial_extra_sigma(&self) -> SVector<f64, 13> {
+        let mut s = SVector::<f64, 13>::zeros();
         s[IX_GYRO_BIAS_Z] = self.core.gyro_bias.sigma0_radps;
         for i in IX_BIAS_X..=IX_BIAS_Z {
             s[i] = self.core.bias_sigma0;
         }
+        s[IX_PITCH_KINEMATIC] = self.core.pitch_sigma0;
         s
     }
 
     fn gyro_bias_index(&self) -> Option<usize> {
         Some(IX_GYRO_BIAS_Z)
+    }
+
+    fn pitch_index(&self) -> Option<usize> {
+        Some(IX_PITCH_KINEMATIC)
     }
 }

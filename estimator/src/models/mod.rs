@@ -4,7 +4,8 @@
 //!
 //! # Shared kinematics
 //!
-//! Every model uses the same pose kinematics (roll = pitch = 0):
+//! Every model uses the same pose kinematics. The level form (roll = pitch = 0), used by
+//! the plain kinematic baseline and the neural model:
 //!
 //! ```text
 //! north_dot = u cos(yaw) - v sin(yaw)
@@ -13,9 +14,11 @@
 //! yaw_dot   = r
 //! ```
 //!
-//! These are exact for a level vehicle; the unmodelled roll and pitch of the 6-DOF vehicle
-//! enter as a small white "model error" on position and yaw (configurable, see
-//! [`KinematicConfig`] and [`DynamicConfig`]).
+//! The bias-carrying kinematic model and both dynamic models add a trim-pitch state theta
+//! (a random walk, their last state) and rotate the body velocity through it (roll still 0;
+//! see `pose_kinematics`): a cruising ROV holds about a degree of trim, which the level form
+//! reads as a climb. The unmodelled roll enters as a small white "model error" on position
+//! and yaw (configurable, see [`KinematicConfig`] and [`DynamicConfig`]).
 //!
 //! # Units of the noise settings
 //!
@@ -31,9 +34,13 @@ mod thrust;
 #[cfg(test)]
 mod tests;
 
-pub use dynamic::{DynamicConfig, DynamicCurrentModel, DynamicModel, IX_CURRENT_E, IX_CURRENT_N};
+pub use dynamic::{
+    DynamicConfig, DynamicCurrentModel, DynamicModel, IX_CURRENT_E, IX_CURRENT_N, IX_PITCH_DYNAMIC,
+    IX_PITCH_DYNAMIC_CURRENT,
+};
 pub use kinematic::{
-    IX_BIAS_X, IX_BIAS_Y, IX_BIAS_Z, KinematicBiasModel, KinematicConfig, KinematicModel,
+    IX_BIAS_X, IX_BIAS_Y, IX_BIAS_Z, IX_PITCH_KINEMATIC, KinematicBiasModel, KinematicConfig,
+    KinematicModel,
 };
 pub use thrust::generalized_thrust;
 
@@ -117,26 +124,76 @@ pub(crate) fn check_psd(field: &'static str, value: f64) -> Result<(), ModelErro
 
 /// Fills the pose rows (north, east, down, yaw) of `f` and of the Jacobian `j`, which the
 /// caller passes zeroed. Returns `(sin(yaw), cos(yaw))` for reuse.
+///
+/// Level (`pitch_ix = None`): roll = pitch = 0. With a pitch-trim state at `pitch_ix`
+/// (roll still 0, pitch theta), the body velocity is rotated by `Rz(yaw) Ry(theta)`:
+///
+/// ```text
+/// north_dot =  cos(yaw) (cos(theta) u + sin(theta) w) - sin(yaw) v
+/// east_dot  =  sin(yaw) (cos(theta) u + sin(theta) w) + cos(yaw) v
+/// down_dot  = -sin(theta) u + cos(theta) w
+/// yaw_dot   =  r / cos(theta)
+/// theta_dot =  0                  (random walk)
+/// ```
+///
+/// A cruising ROV holds a trim pitch of about a degree, which the level model turns into a
+/// phantom climb of `u sin(theta)` (0.015 m/s at 1 m/s) that the depth updates keep
+/// pulling back: a steady depth bias. Depth and DVL together make theta observable.
 #[inline(always)]
 pub(crate) fn pose_kinematics<const N: usize>(
     x: &SVector<f64, N>,
     f: &mut SVector<f64, N>,
     j: &mut SMatrix<f64, N, N>,
+    pitch_ix: Option<usize>,
 ) -> (f64, f64) {
     let (s, c) = x[IX_YAW].sin_cos();
     let (u, v) = (x[IX_U], x[IX_V]);
-    f[IX_NORTH] = u * c - v * s;
-    f[IX_EAST] = u * s + v * c;
-    f[IX_DOWN] = x[IX_W];
-    f[IX_YAW] = x[IX_R];
+    let Some(ip) = pitch_ix else {
+        f[IX_NORTH] = u * c - v * s;
+        f[IX_EAST] = u * s + v * c;
+        f[IX_DOWN] = x[IX_W];
+        f[IX_YAW] = x[IX_R];
 
-    j[(IX_NORTH, IX_YAW)] = -u * s - v * c;
-    j[(IX_NORTH, IX_U)] = c;
+        j[(IX_NORTH, IX_YAW)] = -u * s - v * c;
+        j[(IX_NORTH, IX_U)] = c;
+        j[(IX_NORTH, IX_V)] = -s;
+        j[(IX_EAST, IX_YAW)] = u * c - v * s;
+        j[(IX_EAST, IX_U)] = s;
+        j[(IX_EAST, IX_V)] = c;
+        j[(IX_DOWN, IX_W)] = 1.0;
+        j[(IX_YAW, IX_R)] = 1.0;
+        return (s, c);
+    };
+    let (st, ct) = x[ip].sin_cos();
+    let (w, r) = (x[IX_W], x[IX_R]);
+    // Forward speed in the horizontal plane, and its derivative in theta.
+    let h = ct * u + st * w;
+    let dh = -st * u + ct * w;
+    f[IX_NORTH] = c * h - s * v;
+    f[IX_EAST] = s * h + c * v;
+    f[IX_DOWN] = -st * u + ct * w;
+    f[IX_YAW] = r / ct;
+
+    j[(IX_NORTH, IX_YAW)] = -s * h - c * v;
+    j[(IX_NORTH, IX_U)] = c * ct;
     j[(IX_NORTH, IX_V)] = -s;
-    j[(IX_EAST, IX_YAW)] = u * c - v * s;
-    j[(IX_EAST, IX_U)] = s;
+    j[(IX_NORTH, IX_W)] = c * st;
+    j[(IX_NORTH, ip)] = c * dh;
+    j[(IX_EAST, IX_YAW)] = c * h - s * v;
+    j[(IX_EAST, IX_U)] = s * ct;
     j[(IX_EAST, IX_V)] = c;
-    j[(IX_DOWN, IX_W)] = 1.0;
-    j[(IX_YAW, IX_R)] = 1.0;
+    j[(IX_EAST, IX_W)] = s * st;
+    j[(IX_EAST, ip)] = s * dh;
+    j[(IX_DOWN, IX_U)] = -st;
+    j[(IX_DOWN, IX_W)] = ct;
+    j[(IX_DOWN, ip)] = -ct * u - st * w;
+    j[(IX_YAW, IX_R)] = 1.0 / ct;
+    j[(IX_YAW, ip)] = r * st / (ct * ct);
     (s, c)
+}
+
+/// Pitch-trim settings shared by the models that carry the state.
+pub(crate) fn check_pitch(psd: f64, sigma0: f64) -> Result<(), ModelError> {
+    check_psd("pitch_psd", psd)?;
+    check_psd("initial_pitch_sigma_rad", sigma0)
 }

@@ -146,8 +146,8 @@ fn kinematic_bias_derivative_matches_hand_computation() {
     let model =
         KinematicBiasModel::new(&ImuConfig::default(), &KinematicConfig::default()).unwrap();
     // The gyro bias (index 8) does not enter the derivative: r drives yaw.
-    let x = SVector::<f64, 12>::from_column_slice(&[
-        1.0, 2.0, 3.0, 0.5, 1.0, 0.2, -0.1, 0.05, 0.004, 0.01, -0.02, 0.03,
+    let mut x = SVector::<f64, 13>::from_column_slice(&[
+        1.0, 2.0, 3.0, 0.5, 1.0, 0.2, -0.1, 0.05, 0.004, 0.01, -0.02, 0.03, 0.0,
     ]);
     let inputs = Inputs {
         specific_force_body_mps2: Vector3::new(0.3, -0.1, -9.7),
@@ -169,9 +169,32 @@ fn kinematic_bias_derivative_matches_hand_computation() {
         0.0,
         0.0,
         0.0,
+        0.0,
     ];
     for (i, e) in expected.iter().enumerate() {
         assert!((f[i] - e).abs() < 1e-12, "f[{i}] = {} expected {e}", f[i]);
+    }
+    // Pitched 2 deg nose up: the body velocity is rotated (the depth rate picks up
+    // -sin(theta) u), yaw_dot = r / cos(theta), and gravity leaks into surge.
+    let theta = 2.0f64.to_radians();
+    x[IX_PITCH_KINEMATIC] = theta;
+    let (f, _) = model.derivative(&x, &inputs);
+    let (st, ct) = theta.sin_cos();
+    let forward = ct * 1.0 + st * -0.1;
+    let pitched = [
+        (0, forward * c - 0.2 * s),
+        (1, forward * s + 0.2 * c),
+        (2, -st * 1.0 + ct * -0.1),
+        (3, 0.05 / ct),
+        (4, 0.3 - 0.01 - 9.81 * st + 0.05 * 0.2),
+        (6, -9.7 - 0.03 + 9.81 * ct),
+    ];
+    for (i, e) in pitched {
+        assert!(
+            (f[i] - e).abs() < 1e-12,
+            "pitched f[{i}] = {} expected {e}",
+            f[i]
+        );
     }
     // Level at rest, no bias: no acceleration.
     let plain = KinematicModel::new(&ImuConfig::default(), &KinematicConfig::default()).unwrap();
@@ -189,8 +212,9 @@ fn dynamic_derivative_matches_hand_computation_on_the_diagonal_model() {
     let d = nominal();
     let model = DynamicCurrentModel::new(&d, &DynamicConfig::default()).unwrap();
     let (yaw, u, v, w, r, cn, ce) = (0.7, 1.2, -0.3, 0.2, 0.1, 0.25, -0.15);
-    let x =
-        SVector::<f64, 11>::from_column_slice(&[0.0, 0.0, 10.0, yaw, u, v, w, r, 0.003, cn, ce]);
+    let x = SVector::<f64, 12>::from_column_slice(&[
+        0.0, 0.0, 10.0, yaw, u, v, w, r, 0.003, cn, ce, 0.0,
+    ]);
     let tau = Vector6::new(800.0, -200.0, 150.0, 30.0, -40.0, 90.0);
     let inputs = Inputs {
         tau_body: tau,
@@ -223,6 +247,7 @@ fn dynamic_derivative_matches_hand_computation_on_the_diagonal_model() {
         0.0,
         0.0,
         0.0,
+        0.0,
     ];
     for (i, e) in expected.iter().enumerate() {
         assert!(
@@ -240,7 +265,7 @@ fn dynamic_derivative_matches_six_dof_equations_on_the_full_model() {
     let model = DynamicCurrentModel::new(&d, &DynamicConfig::default()).unwrap();
     let mut rng = Lcg(99);
     for _ in 0..5 {
-        let x = random_state::<11>(&mut rng);
+        let x = random_state::<12>(&mut rng);
         let inputs = random_inputs(&mut rng);
         let (f, _) = model.derivative(&x, &inputs);
 
@@ -284,7 +309,7 @@ fn dynamic_derivative_matches_six_dof_equations_on_the_full_model() {
 fn at_rest_without_thrust_only_buoyancy_accelerates_upward() {
     let d = nominal();
     let model = DynamicModel::new(&d, &DynamicConfig::default()).unwrap();
-    let x = SVector::<f64, 9>::zeros();
+    let x = SVector::<f64, 10>::zeros();
     let (f, _) = model.derivative(&x, &Inputs::default());
     let net = d.net_buoyancy_n();
     assert!(net > 0.0, "RexROV floats slightly");
@@ -298,7 +323,7 @@ fn at_rest_without_thrust_only_buoyancy_accelerates_upward() {
         f[6] < 0.0,
         "positive buoyancy accelerates toward negative z (up)"
     );
-    for i in [0, 1, 2, 3, 4, 5, 7, 8] {
+    for i in [0, 1, 2, 3, 4, 5, 7, 8, 9] {
         assert!(f[i].abs() < 1e-12, "f[{i}] = {}", f[i]);
     }
     // Thrust is ignored when no thruster state was received.
@@ -316,7 +341,7 @@ fn steady_surge_at_the_root_of_the_damping_balance() {
     for thrust in [100.0, 800.0, 2500.0] {
         // -70 u - 700 u^2 + T = 0 for u > 0.
         let u = (-70.0 + (70.0f64 * 70.0 + 4.0 * 700.0 * thrust).sqrt()) / (2.0 * 700.0);
-        let mut x = SVector::<f64, 9>::zeros();
+        let mut x = SVector::<f64, 10>::zeros();
         x[3] = 1.0;
         x[4] = u;
         let inputs = Inputs {
@@ -343,7 +368,7 @@ fn set_hydrodynamics_matches_a_fresh_model_and_rejects_bad_inertia() {
     fresh_desc.hydrodynamics = t.hydrodynamics.clone();
     let fresh = DynamicCurrentModel::new(&fresh_desc, &config).unwrap();
     let mut rng = Lcg(5);
-    let x = random_state::<11>(&mut rng);
+    let x = random_state::<12>(&mut rng);
     let inputs = random_inputs(&mut rng);
     let (fa, ja) = model.derivative(&x, &inputs);
     let (fb, jb) = fresh.derivative(&x, &inputs);
