@@ -305,6 +305,7 @@ impl<const M: usize> Selector<M> {
 /// instead of two N x N x N products. No optimality of K is assumed (that would reduce it to
 /// the non-Joseph `P - K C^T`), so the Joseph form's robustness to an inexact K is kept:
 /// `K S - C` is the gain's own error. Returns a symmetric result (upper triangle mirrored).
+#[inline(always)]
 pub(crate) fn joseph_update<const N: usize, const M: usize>(
     p: &SMatrix<f64, N, N>,
     c: &SMatrix<f64, N, M>,

@@ -661,6 +661,15 @@ fn check_fast_update<const N: usize, const M: usize>(rng: &mut Lcg, h: &fast::Se
         panic!("the update was not applied");
     };
     assert_eq!(p_fast, p_fast.transpose());
+    // The dispatched (AVX2 where the CPU has it) and the portable build agree to the bit.
+    let update::RawOutcome::Accepted(x_port, p_port, _) =
+        update::kalman_update_portable(&x, &p, &z, h, &r, [false; M], f64::INFINITY)
+    else {
+        panic!("the portable update was not applied");
+    };
+    let bits = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(u, v)| u.to_bits() == v.to_bits());
+    assert!(bits(x_fast.as_slice(), x_port.as_slice()));
+    assert!(bits(p_fast.as_slice(), p_port.as_slice()));
     rel_diff(&p_fast, &p_ref).max(rel_diff(&x_fast, &x_ref))
 }
 

@@ -246,7 +246,47 @@ fn scalar<const N: usize>(
 /// covariance uses the Joseph form (I - K H) P (I - K H)^T + K R K^T, evaluated as rank-m
 /// corrections ([`joseph_update`]), and is symmetrised. Measurements with
 /// d^2 = nu^T S^-1 nu above `gate` are rejected.
+///
+/// Dispatched like [`propagate_covariance`](super::fast::propagate_covariance): compiled
+/// for AVX2 as well, with the same bits (element-wise operations and in-order reductions
+/// only; tested).
 pub(crate) fn kalman_update<const N: usize, const M: usize>(
+    x: &SVector<f64, N>,
+    p: &SMatrix<f64, N, N>,
+    z: &SVector<f64, M>,
+    h: &Selector<M>,
+    r: &SMatrix<f64, M, M>,
+    angle: [bool; M],
+    gate: f64,
+) -> RawOutcome<N> {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the only requirement of calling a `#[target_feature]` function is that
+        // the CPU has the feature, which was just checked.
+        #[allow(unsafe_code)]
+        return unsafe { kalman_update_avx2(x, p, z, h, r, angle, gate) };
+    }
+    kalman_update_portable(x, p, z, h, r, angle, gate)
+}
+
+/// [`kalman_update`] compiled with AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn kalman_update_avx2<const N: usize, const M: usize>(
+    x: &SVector<f64, N>,
+    p: &SMatrix<f64, N, N>,
+    z: &SVector<f64, M>,
+    h: &Selector<M>,
+    r: &SMatrix<f64, M, M>,
+    angle: [bool; M],
+    gate: f64,
+) -> RawOutcome<N> {
+    kalman_update_portable(x, p, z, h, r, angle, gate)
+}
+
+/// The body of [`kalman_update`], inlined into each compiled variant.
+#[inline(always)]
+pub(crate) fn kalman_update_portable<const N: usize, const M: usize>(
     x: &SVector<f64, N>,
     p: &SMatrix<f64, N, N>,
     z: &SVector<f64, M>,
