@@ -338,6 +338,10 @@ pub const IX_PITCH_DYNAMIC: usize = 9;
 /// Index of the trim pitch in [`DynamicCurrentModel`]'s state (after the current).
 pub const IX_PITCH_DYNAMIC_CURRENT: usize = 11;
 
+// `DynamicCore::derivative` reads the pitch as the last state.
+const _: () = assert!(IX_PITCH_DYNAMIC == DynamicModel::N - 1);
+const _: () = assert!(IX_PITCH_DYNAMIC_CURRENT == DynamicCurrentModel::N - 1);
+
 /// Fossen 4-DOF dynamic model in still water, with the gyro z bias at index 8 and the trim
 /// pitch at 9, N = 10.
 #[derive(Debug, Clone, PartialEq)]

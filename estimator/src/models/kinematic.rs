@@ -328,6 +328,9 @@ impl ProcessModel<8> for KinematicModel {
     }
 }
 
+// `KinematicCore::derivative` finds the pitch at this index when the state is long enough.
+const _: () = assert!(IX_PITCH_KINEMATIC == KinematicBiasModel::N - 1);
+
 /// Kinematic model with the gyro z bias `b_gz` (rad/s) at index 8, accelerometer biases
 /// `b_x, b_y, b_z` (m/s^2) at indices 9..12 and the trim pitch (rad) at 12, N = 13.
 #[derive(Debug, Clone, PartialEq)]
