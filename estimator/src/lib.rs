@@ -50,4 +50,5 @@ pub use models::{
     DynamicConfig, DynamicCurrentModel, DynamicModel, IX_BIAS_X, IX_BIAS_Y, IX_BIAS_Z,
     IX_CURRENT_E, IX_CURRENT_N, IX_PITCH_DYNAMIC, IX_PITCH_DYNAMIC_CURRENT, IX_PITCH_KINEMATIC,
     KinematicBiasModel, KinematicConfig, KinematicModel, ModelError, generalized_thrust,
+    pose_kinematics,
 };

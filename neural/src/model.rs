@@ -5,6 +5,7 @@ use std::path::Path;
 use nalgebra::{SMatrix, SVector};
 use shoal_estimator::{
     IX_DOWN, IX_EAST, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW, Inputs, ProcessModel,
+    pose_kinematics,
 };
 
 use crate::error::NeuralError;
@@ -110,21 +111,8 @@ impl ProcessModel<8> for NeuralModel {
     ) -> (SVector<f64, 8>, SMatrix<f64, 8, 8>) {
         let mut f = SVector::<f64, 8>::zeros();
         let mut j = SMatrix::<f64, 8, 8>::zeros();
-        // Level pose kinematics, as every estimator model (shoal_estimator::models).
-        let (s, c) = x[IX_YAW].sin_cos();
-        let (u, v) = (x[IX_U], x[IX_V]);
-        f[IX_NORTH] = u * c - v * s;
-        f[IX_EAST] = u * s + v * c;
-        f[IX_DOWN] = x[IX_W];
-        f[IX_YAW] = x[IX_R];
-        j[(IX_NORTH, IX_YAW)] = -u * s - v * c;
-        j[(IX_NORTH, IX_U)] = c;
-        j[(IX_NORTH, IX_V)] = -s;
-        j[(IX_EAST, IX_YAW)] = u * c - v * s;
-        j[(IX_EAST, IX_U)] = s;
-        j[(IX_EAST, IX_V)] = c;
-        j[(IX_DOWN, IX_W)] = 1.0;
-        j[(IX_YAW, IX_R)] = 1.0;
+        // The estimator models' pose kinematics, level (no pitch state).
+        pose_kinematics(x, &mut f, &mut j, None);
 
         let t = &inputs.tau_body;
         let tau = if inputs.thrust_valid {

@@ -43,6 +43,7 @@ pub use kinematic::{
     KinematicModel,
 };
 pub use thrust::generalized_thrust;
+// `pose_kinematics` (below) is public too: the neural model shares it.
 
 use nalgebra::{SMatrix, SVector};
 use shoal_protocol::ImuConfig;
@@ -140,7 +141,7 @@ pub(crate) fn check_psd(field: &'static str, value: f64) -> Result<(), ModelErro
 /// phantom climb of `u sin(theta)` (0.015 m/s at 1 m/s) that the depth updates keep
 /// pulling back: a steady depth bias. Depth and DVL together make theta observable.
 #[inline(always)]
-pub(crate) fn pose_kinematics<const N: usize>(
+pub fn pose_kinematics<const N: usize>(
     x: &SVector<f64, N>,
     f: &mut SVector<f64, N>,
     j: &mut SMatrix<f64, N, N>,
