@@ -164,9 +164,6 @@ pub struct Ekf<M: ProcessModel<N>, const N: usize> {
     /// Whether first-verdict updates are recorded in `innovations`.
     record_innovations: bool,
     innovations: Vec<InnovationEvent>,
-    /// IMU samples drive the model or update the filter (gyro updates); else they are
-    /// skipped ([`ProcessModel::uses_imu`]).
-    imu_matters: bool,
 }
 
 /// One measurement update as it happened (first verdict only; late re-runs do not repeat
@@ -202,9 +199,7 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
         let gyro_bias_ix = model
             .gyro_bias_index()
             .filter(|&i| i >= BASE_STATES && i < N);
-        let imu_matters = model.uses_imu() || config.gyro_updates;
         Ok(Self {
-            imu_matters,
             pattern: Pattern::default(),
             var_bound,
             gyro_bias_ix,
@@ -366,7 +361,8 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
             self.counters.invalid_inputs += 1;
             return UpdateOutcome::Invalid;
         }
-        if !self.imu_matters {
+        // IMU samples matter only if they drive the model or update the filter.
+        if !(self.model.uses_imu() || self.config.gyro_updates) {
             return UpdateOutcome::Ignored;
         }
         self.process(
