@@ -12,6 +12,11 @@
 //!   lockstep through each layer (four independent add chains per step), and the backward
 //!   pass runs one stream per output (the per-DOF networks, or the four seeds of the joint
 //!   network, which then share each weight load).
+//! - **Cache-line aligned weights** (an [`Arena`] of 64-byte lines, every section on a line
+//!   boundary). In a `Vec<f64>` (8- or 16-byte aligned) three of four
+//!   AVX-512 loads straddle two lines; aligning them made the per-DOF predict + Jacobian
+//!   about 30 % faster (2.0 -> 1.4 us, fastest batches of `eval_loop`, same run). The
+//!   instruction count does not change, so callgrind does not show it.
 //! - **Reverse mode, one seed per output.** For a per-DOF network (one output) a single
 //!   backward pass gives the whole input gradient, for about the cost of the forward pass;
 //!   forward mode would propagate 8 tangents through the 32 x 32 layer (8x the work). The
@@ -24,12 +29,15 @@
 //!   polynomial exp, within 2 ulp of `f64::exp`, vectorisable) on `min(x, 0)` for a whole
 //!   layer and select, instead of a data-dependent branch and a libm call per negative unit.
 //! - **SIMD level chosen at run time** on x86-64: the same code compiled with AVX-512F
-//!   (`B` = 16), AVX2 (`B` = 8) or the SSE2 baseline (`B` = 4). No FMA at any level: the
-//!   products and sums are the same IEEE operations in the same order everywhere, so the
-//!   results do not depend on the CPU (FMA measured no faster here).
+//!   (`B` = 16), AVX2 (`B` = 8) or the SSE2 baseline (`B` = 4). The AVX levels fuse the
+//!   multiply-adds (and the exp polynomial's), the baseline does not, so the last bits
+//!   differ between the baseline and the AVX levels (both within 1e-12 relative of the
+//!   reference, test); the summation order is the same at every level.
 //! - Networks the fast path does not cover (more than [`MAX_FAST_HIDDEN`] hidden layers,
 //!   more than 8 inputs, i.e. rotor-command models with more than four thrusters) take
 //!   [`eval_reference`], which allocates.
+
+use std::ops::Range;
 
 use crate::activation::{Activation, LEAKY_SLOPE, SELU_ALPHA, SELU_SCALE};
 use crate::network::{Architecture, MAX_INPUTS, MAX_WIDTH, Mlp, OUTPUTS, Scratch};
@@ -182,21 +190,63 @@ pub(crate) struct Fast {
     act: Activation,
     cap: usize,
     depth: usize,
+    /// Every weight block below, each section starting on a cache line.
+    arena: Arena,
     /// Per hidden layer: `[cb][k][net][B]` (k < 8 for layer 0, else `cap`).
-    fwd: Vec<Vec<f64>>,
+    fwd: Vec<Range<usize>>,
     /// Per hidden layer: `[cb][net][B]`.
-    bias: Vec<Vec<f64>>,
+    bias: Vec<Range<usize>>,
     /// Output layer: `[k][net][outs]`, k < `cap`.
-    out_w: Vec<f64>,
+    out_w: Range<usize>,
     /// `[net][outs]`.
-    out_b: Vec<f64>,
+    out_b: Range<usize>,
     /// Backward seeds: `[q][cap]`, row `q % outs` of the output layer of network `q / outs`.
-    seed: Vec<f64>,
+    seed: Range<usize>,
     /// Hidden layer `l` (1..depth) at index `l - 1`: `[cb][o][ws][B]`, `o < cap` its
     /// outputs, the columns its inputs; `ws` over the weight streams (4 per-DOF, 1 joint).
-    bwd: Vec<Vec<f64>>,
+    bwd: Vec<Range<usize>>,
     /// Layer 0: `[o][ws][8]`.
-    bwd0: Vec<f64>,
+    bwd0: Range<usize>,
+}
+
+/// One 64-byte cache line of weights.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[repr(C, align(64))]
+struct Line([f64; 8]);
+
+/// Weight storage aligned to cache lines. A `Vec<f64>` is only 8- or 16-byte aligned, so
+/// most 64-byte AVX-512 loads of a block would straddle two lines (a split load costs
+/// about twice a plain one); with every section on a line boundary none does.
+#[derive(Debug, Clone, PartialEq, Default)]
+struct Arena {
+    lines: Vec<Line>,
+}
+
+impl Arena {
+    /// Appends `v` on a fresh line (the tail padded with zeros) and returns its range.
+    fn push(&mut self, v: &[f64]) -> Range<usize> {
+        let start = self.lines.len() * 8;
+        for chunk in v.chunks(8) {
+            let mut line = [0.0; 8];
+            line[..chunk.len()].copy_from_slice(chunk);
+            self.lines.push(Line(line));
+        }
+        start..start + v.len()
+    }
+
+    fn get(&self, r: &Range<usize>) -> &[f64] {
+        &self.as_slice()[r.clone()]
+    }
+
+    fn as_slice(&self) -> &[f64] {
+        // SAFETY: `Line` is `repr(C)` around `[f64; 8]` with size 64 and alignment 64, so
+        // it has no padding and `lines.len()` lines are exactly `8 * lines.len()`
+        // initialised, properly aligned `f64`s, borrowed for the lifetime of `&self`.
+        #[allow(unsafe_code)]
+        unsafe {
+            std::slice::from_raw_parts(self.lines.as_ptr().cast::<f64>(), self.lines.len() * 8)
+        }
+    }
 }
 
 impl Fast {
@@ -235,6 +285,7 @@ impl Fast {
                 0.0
             }
         };
+        let mut arena = Arena::default();
         let mut fwd = Vec::new();
         let mut bias = Vec::new();
         for l in 0..depth {
@@ -251,8 +302,8 @@ impl Fast {
                     bv.extend((0..b).map(|j| bias_of(s, l, cb * b + j)));
                 }
             }
-            fwd.push(v);
-            bias.push(bv);
+            fwd.push(arena.push(&v));
+            bias.push(arena.push(&bv));
         }
         let mut out_w = Vec::with_capacity(cap * count * outs);
         for k in 0..cap {
@@ -260,14 +311,17 @@ impl Fast {
                 out_w.extend((0..outs).map(|o| w(s, depth, o, k)));
             }
         }
-        let out_b = (0..count)
+        let out_w = arena.push(&out_w);
+        let out_b: Vec<f64> = (0..count)
             .flat_map(|s| (0..outs).map(move |o| (s, o)))
             .map(|(s, o)| bias_of(s, depth, o))
             .collect();
-        let seed = (0..OUTPUTS)
+        let out_b = arena.push(&out_b);
+        let seed: Vec<f64> = (0..OUTPUTS)
             .flat_map(|q| (0..cap).map(move |i| (q, i)))
             .map(|(q, i)| w(q / outs, depth, q % outs, i))
             .collect();
+        let seed = arena.push(&seed);
         let mut bwd = Vec::new();
         for l in 1..depth {
             let mut v = Vec::with_capacity(cap * cap * ws);
@@ -278,7 +332,7 @@ impl Fast {
                     }
                 }
             }
-            bwd.push(v);
+            bwd.push(arena.push(&v));
         }
         let mut bwd0 = Vec::with_capacity(cap * ws * NI);
         for o in 0..cap {
@@ -286,12 +340,14 @@ impl Fast {
                 bwd0.extend((0..NI).map(|i| w(q / outs, 0, o, i)));
             }
         }
+        let bwd0 = arena.push(&bwd0);
         Some(Self {
             level,
             arch,
             act,
             cap,
             depth,
+            arena,
             fwd,
             bias,
             out_w,
@@ -438,8 +494,8 @@ fn eval_fast<
     };
     for (l, dl) in d.iter_mut().enumerate().take(depth) {
         let k_n = if l == 0 { NI } else { CAP };
-        let w = blocks::<NETS, B>(&fast.fwd[l]);
-        let bias = blocks::<NETS, B>(&fast.bias[l]);
+        let w = blocks::<NETS, B>(fast.arena.get(&fast.fwd[l]));
+        let bias = blocks::<NETS, B>(fast.arena.get(&fast.bias[l]));
         for (cb, (wb, b)) in w.chunks_exact(k_n).zip(bias).enumerate() {
             let mut acc = *b;
             if l == 0 {
@@ -455,12 +511,12 @@ fn eval_fast<
         }
         std::mem::swap(&mut cur, &mut nxt);
     }
-    let mut y: [[f64; OUTS]; NETS] = *blocks::<NETS, OUTS>(&fast.out_b)
+    let mut y: [[f64; OUTS]; NETS] = *blocks::<NETS, OUTS>(fast.arena.get(&fast.out_b))
         .first()
         .expect("output bias");
     let input: &[[f64; CAP]; NETS] = cur[..NETS].try_into().expect("NETS <= 4");
     gemv_block::<NETS, NETS, NETS, CAP, OUTS, FMA>(
-        blocks::<NETS, OUTS>(&fast.out_w),
+        blocks::<NETS, OUTS>(fast.arena.get(&fast.out_w)),
         input,
         &mut y,
     );
@@ -471,14 +527,14 @@ fn eval_fast<
         return;
     };
     // Backward: stream q is output q (network q / OUTS, seed q % OUTS).
-    let seeds = fast.seed.as_chunks::<CAP>().0;
+    let seeds = fast.arena.get(&fast.seed).as_chunks::<CAP>().0;
     for (q, (c, seed)) in cur.iter_mut().zip(seeds).enumerate() {
         for ((c, &w), &dv) in c.iter_mut().zip(seed).zip(&d[depth - 1][q / OUTS]) {
             *c = w * dv;
         }
     }
     for l in (1..depth).rev() {
-        let w = blocks::<WS, B>(&fast.bwd[l - 1]);
+        let w = blocks::<WS, B>(fast.arena.get(&fast.bwd[l - 1]));
         for (cb, wb) in w.chunks_exact(CAP).enumerate() {
             let mut acc = [[0.0; B]; OUTPUTS];
             gemv_block::<OUTPUTS, OUTPUTS, WS, CAP, B, FMA>(wb, &cur, &mut acc);
@@ -494,7 +550,11 @@ fn eval_fast<
         std::mem::swap(&mut cur, &mut nxt);
     }
     let mut acc = [[0.0; NI]; OUTPUTS];
-    gemv_block::<OUTPUTS, OUTPUTS, WS, CAP, NI, FMA>(blocks::<WS, NI>(&fast.bwd0), &cur, &mut acc);
+    gemv_block::<OUTPUTS, OUTPUTS, WS, CAP, NI, FMA>(
+        blocks::<WS, NI>(fast.arena.get(&fast.bwd0)),
+        &cur,
+        &mut acc,
+    );
     for (r, a) in rows.iter_mut().zip(&acc) {
         r[..NI].copy_from_slice(a);
     }
@@ -663,6 +723,25 @@ mod tests {
             }
         }
         assert!(worst < 1e-12, "{worst}");
+    }
+
+    /// Every weight section starts on a cache line, also in a clone (the split loads the
+    /// arena exists to avoid), and reads back exactly what was pushed.
+    #[test]
+    fn arena_sections_are_cache_line_aligned() {
+        let mut arena = Arena::default();
+        let data: Vec<Vec<f64>> = (1..40)
+            .map(|n| (0..n).map(|i| i as f64 * 0.5).collect())
+            .collect();
+        let ranges: Vec<_> = data.iter().map(|v| arena.push(v)).collect();
+        let copy = arena.clone();
+        for a in [&arena, &copy] {
+            for (r, v) in ranges.iter().zip(&data) {
+                let s = a.get(r);
+                assert_eq!(s, v.as_slice());
+                assert_eq!(s.as_ptr().align_offset(64), 0, "section {r:?}");
+            }
+        }
     }
 
     /// The public Jacobian (raw units) against central differences of `predict`.
