@@ -63,7 +63,7 @@ pub fn run(args: &AgentsArgs) -> Result<()> {
 }
 
 async fn run_async(args: &AgentsArgs) -> Result<()> {
-    let config = args.fleet.fleet_config()?;
+    let config = args.fleet.fleet_config(args.duration)?;
     let mut sim = FleetSim::new(&config)?;
     let session = args.zenoh.open().await?;
     let fleet = &args.fleet.fleet;

@@ -37,18 +37,31 @@ pub struct FleetArgs {
     #[arg(long, default_value = "rexrov")]
     pub vehicle: String,
 
+    /// Seconds between set-point changes of the `random` course (the thesis' 1 s by
+    /// default; longer periods give more near-steady stretches).
+    #[arg(long, default_value_t = 1.0)]
+    pub random_period: f64,
+
     /// Mean water current north,east in m/s (default still water).
     #[arg(long, value_delimiter = ',', num_args = 2, value_names = ["NORTH", "EAST"])]
     pub current: Option<Vec<f64>>,
 }
 
 impl FleetArgs {
-    /// The simulation configuration these arguments describe.
-    pub fn fleet_config(&self) -> Result<FleetConfig> {
+    /// The simulation configuration these arguments describe, for a run of `duration_s`.
+    /// The `random` course lasts the whole run (its own default is 300 s, after which a
+    /// vehicle holds station): `--duration 600` means 600 s of random set points.
+    pub fn fleet_config(&self, duration_s: f64) -> Result<FleetConfig> {
         let description = VehicleDescription::builtin_or_file(&self.vehicle)
             .with_context(|| format!("vehicle description {:?}", self.vehicle))?;
         let vehicles = layout_fleet(&self.id_prefix, self.vehicles, &self.course, self.scenario)?;
         let mut config = FleetConfig::new(vehicles, self.scenario, self.seed, description);
+        config.guidance.course.random.duration_s = duration_s;
+        config.guidance.course.random.period_s = self.random_period;
+        anyhow::ensure!(
+            config.guidance.course.random.is_valid(),
+            "--random-period must be a positive number of seconds"
+        );
         if let Some(c) = &self.current {
             config.current = CurrentConfig {
                 mean_ned_mps: [c[0], c[1], 0.0],

@@ -34,7 +34,7 @@ pub fn run(args: &SimArgs) -> Result<()> {
         args.duration.is_finite() && args.duration > 0.0,
         "--duration must be a positive number of seconds"
     );
-    let config = args.fleet.fleet_config()?;
+    let config = args.fleet.fleet_config(args.duration)?;
     let mut sim = FleetSim::new(&config)?;
     let fleet = &args.fleet.fleet;
     let ids = sim.ids().to_vec();

@@ -1,5 +1,5 @@
 //! The neural process model end to end: `shoal sim` -> `shoal train` (bit-reproducible
-//! weights) -> `NeuralModel::load` -> `Ekf<NeuralModel, 8>` on simulated telemetry, and the
+//! weights) -> `NeuralModel::load` -> `Ekf<NeuralModel, 10>` on simulated telemetry, and the
 //! full evaluation against the dynamic and kinematic filters (ignored: it takes trained
 //! models; docs/neural.md has the commands and the figures).
 
@@ -253,7 +253,8 @@ fn neural_ekf_against_dynamic_and_kinematic_on_dvl_outage() {
             ),
         ];
         for m in &models {
-            let model = NeuralModel::load(m).unwrap_or_else(|e| panic!("{m}: {e}"));
+            let mut model = NeuralModel::load(m).unwrap_or_else(|e| panic!("{m}: {e}"));
+            model.set_imu(&desc.sensors.imu).unwrap();
             filters.push((m.clone(), with_thrust(model, &desc)));
         }
         let results = run(course.clone(), SensorPreset::DvlOutage, 7, 300, filters);

@@ -133,3 +133,54 @@ fn a_bad_vehicle_file_is_refused_naming_the_key() {
         "{stderr}"
     );
 }
+
+/// `--duration` is the length of the `random` course too: its own default (300 s) would
+/// otherwise end the set points and hold station for the rest of a longer run, and a
+/// training log of "600 s of random course" would be half station keeping.
+#[test]
+fn the_random_course_lasts_the_whole_duration() {
+    let dir = support::temp_dir("sim-random-duration");
+    let out = dir.join("random.mcap");
+    let run = Command::new(env!("CARGO_BIN_EXE_shoal"))
+        .args(["sim", "--course", "random", "--duration", "400", "--quiet"])
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .expect("run shoal sim");
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    // Surge speed in the first and in the last 80 s: a random course keeps changing it,
+    // a vehicle holding station sits at zero.
+    let (mut early, mut late) = (Vec::new(), Vec::new());
+    shoal_protocol::read_log(&out, |r| {
+        if let shoal_protocol::LogEntry::Truth { truth, .. } = r.entry {
+            let t_s = r.publish_time_ns as f64 * 1e-9;
+            let u = truth.velocity_body_mps.x;
+            if (20.0..100.0).contains(&t_s) {
+                early.push(u);
+            } else if t_s >= 320.0 {
+                late.push(u);
+            }
+        }
+    })
+    .unwrap();
+    let spread = |v: &[f64]| {
+        let m = v.iter().sum::<f64>() / v.len() as f64;
+        (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / v.len() as f64).sqrt()
+    };
+    assert!(
+        early.len() > 500 && late.len() > 500,
+        "{} {}",
+        early.len(),
+        late.len()
+    );
+    let (s_early, s_late) = (spread(&early), spread(&late));
+    assert!(s_early > 0.1, "early surge sd {s_early}");
+    assert!(
+        s_late > 0.5 * s_early,
+        "surge sd {s_late} m/s after 320 s against {s_early} before 100 s"
+    );
+}

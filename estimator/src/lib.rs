@@ -23,8 +23,9 @@
 //! standard deviations, and a rate-limited hand-over validated on held-out recent rows.
 //! Message by message like the filters; see `docs/identification.md`.
 //!
-//! Still to come here: the neural model, the fleet service, MCAP logging,
-//! replay and analysis. This crate depends on `shoal-protocol` only, never on
+//! The neural process model lives in `shoal-neural` (it implements [`ProcessModel`] with
+//! [`pose_kinematics`] and [`GyroBias`] from here), the fleet service, MCAP logging and
+//! replay in `shoal-service`. This crate depends on `shoal-protocol` only, never on
 //! `shoal-agents`.
 
 mod ekf;
@@ -47,7 +48,7 @@ pub use model::{
     Inputs, ProcessModel,
 };
 pub use models::{
-    DynamicConfig, DynamicCurrentModel, DynamicModel, IX_BIAS_X, IX_BIAS_Y, IX_BIAS_Z,
+    DynamicConfig, DynamicCurrentModel, DynamicModel, GyroBias, IX_BIAS_X, IX_BIAS_Y, IX_BIAS_Z,
     IX_CURRENT_E, IX_CURRENT_N, IX_PITCH_DYNAMIC, IX_PITCH_DYNAMIC_CURRENT, IX_PITCH_KINEMATIC,
     KinematicBiasModel, KinematicConfig, KinematicModel, ModelError, generalized_thrust,
     pose_kinematics,

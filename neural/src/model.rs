@@ -1,15 +1,20 @@
-//! [`NeuralModel`]: a trained network as the EKF's process model, `ProcessModel<8>`.
+//! [`NeuralModel`]: a trained network as the EKF's process model, `ProcessModel<10>`.
 
 use std::path::Path;
 
 use nalgebra::{SMatrix, SVector};
 use shoal_estimator::{
-    IX_DOWN, IX_EAST, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW, Inputs, ProcessModel,
-    pose_kinematics,
+    GyroBias, IX_DOWN, IX_EAST, IX_GYRO_BIAS_Z, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW, Inputs,
+    ModelError, ProcessModel, pose_kinematics,
 };
+use shoal_protocol::ImuConfig;
 
 use crate::error::NeuralError;
 use crate::network::{InputKind, Network, OUTPUTS};
+
+/// Index of the trim pitch (rad, nose up positive) in [`NeuralModel`]'s state, the last one
+/// as in `shoal_estimator::DynamicModel`.
+pub const IX_PITCH_NEURAL: usize = 9;
 
 /// Noise settings of the neural model. The defaults are the dynamic model's
 /// (`shoal_estimator::DynamicConfig::default()`), so that a comparison of the two filters
@@ -23,6 +28,10 @@ pub struct NeuralConfig {
     pub position_psd: f64,
     /// White rate noise on yaw, rad^2/s. Default 1e-6.
     pub yaw_psd: f64,
+    /// Random-walk PSD of the trim pitch, rad^2/s. Default 1e-6.
+    pub pitch_psd: f64,
+    /// Initial sigma of the trim pitch, rad. Default 0.035 (2 deg).
+    pub initial_pitch_sigma_rad: f64,
 }
 
 impl Default for NeuralConfig {
@@ -31,24 +40,32 @@ impl Default for NeuralConfig {
             accel_psd: [5e-3, 5e-3, 5e-3, 1e-3],
             position_psd: 1e-4,
             yaw_psd: 1e-6,
+            pitch_psd: 1e-6,
+            initial_pitch_sigma_rad: 0.035,
         }
     }
 }
 
-/// The neural process model (8 states: north, east, down, yaw, u, v, w, r). Pose rows are
-/// the shared level kinematics; the velocity rows are the network's accelerations at
-/// `(u, v, w, r, X, Y, Z, N)` with the held generalized thrust (zero before the first
-/// thruster state), and their Jacobian is the network's exact input Jacobian (reverse mode,
-/// no allocation per call).
+/// The neural process model, with the state layout of `shoal_estimator::DynamicModel` (10
+/// states: north, east, down, yaw, u, v, w, r, the gyro z bias `b_gz`, the trim pitch), so
+/// that the two filters differ in the acceleration model only. Pose rows are the shared
+/// kinematics (body velocity rotated through yaw and the trim pitch); the velocity rows are
+/// the network's accelerations at `(u, v, w, r, X, Y, Z, N)` with the held generalized
+/// thrust (zero before the first thruster state), and their Jacobian is the network's exact
+/// input Jacobian (reverse mode, no allocation per call). `b_gz` and the pitch are random
+/// walks, as in the dynamic model; the gyro bias figures come from an IMU description
+/// ([`NeuralModel::set_imu`]; the default sensor suite's until then).
 #[derive(Debug, Clone)]
 pub struct NeuralModel {
     network: Network,
-    q: SMatrix<f64, 8, 8>,
+    config: NeuralConfig,
+    gyro_bias: GyroBias,
+    q: SMatrix<f64, 10, 10>,
 }
 
 impl NeuralModel {
     /// State dimension.
-    pub const N: usize = 8;
+    pub const N: usize = 10;
 
     /// Wraps a network. Fails for networks fed rotor commands (the filter's `Inputs` carry
     /// the generalized thrust) and for negative or non-finite noise settings.
@@ -60,24 +77,51 @@ impl NeuralModel {
                 network.spec().input_kind
             )));
         }
-        let psds = config
-            .accel_psd
-            .iter()
-            .chain([&config.position_psd, &config.yaw_psd]);
+        let psds = config.accel_psd.iter().chain([
+            &config.position_psd,
+            &config.yaw_psd,
+            &config.pitch_psd,
+            &config.initial_pitch_sigma_rad,
+        ]);
         if psds.clone().any(|q| !q.is_finite() || *q < 0.0) {
             return Err(NeuralError::Unsupported(format!(
-                "noise densities must be finite and >= 0: {config:?}"
+                "noise densities and sigmas must be finite and >= 0: {config:?}"
             )));
         }
-        let mut q = SMatrix::<f64, 8, 8>::zeros();
-        q[(IX_NORTH, IX_NORTH)] = config.position_psd;
-        q[(IX_EAST, IX_EAST)] = config.position_psd;
-        q[(IX_DOWN, IX_DOWN)] = config.position_psd;
-        q[(IX_YAW, IX_YAW)] = config.yaw_psd;
+        let gyro_bias = GyroBias::new(&ImuConfig::default())
+            .map_err(|e| NeuralError::Unsupported(e.to_string()))?;
+        let mut model = Self {
+            network,
+            config: config.clone(),
+            gyro_bias,
+            q: SMatrix::zeros(),
+        };
+        model.q = model.noise();
+        Ok(model)
+    }
+
+    /// Takes the gyro bias figures (random walk, turn-on sigma) of a vehicle's IMU, as
+    /// `DynamicModel::new` does from the vehicle description. On error (a negative or
+    /// non-finite figure) the model is unchanged.
+    pub fn set_imu(&mut self, imu: &ImuConfig) -> Result<(), ModelError> {
+        self.gyro_bias = GyroBias::new(imu)?;
+        self.q = self.noise();
+        Ok(())
+    }
+
+    fn noise(&self) -> SMatrix<f64, 10, 10> {
+        let c = &self.config;
+        let mut q = SMatrix::<f64, 10, 10>::zeros();
+        q[(IX_NORTH, IX_NORTH)] = c.position_psd;
+        q[(IX_EAST, IX_EAST)] = c.position_psd;
+        q[(IX_DOWN, IX_DOWN)] = c.position_psd;
+        q[(IX_YAW, IX_YAW)] = c.yaw_psd;
         for (k, i) in [IX_U, IX_V, IX_W, IX_R].into_iter().enumerate() {
-            q[(i, i)] = config.accel_psd[k];
+            q[(i, i)] = c.accel_psd[k];
         }
-        Ok(Self { network, q })
+        q[(IX_GYRO_BIAS_Z, IX_GYRO_BIAS_Z)] = self.gyro_bias.psd;
+        q[(IX_PITCH_NEURAL, IX_PITCH_NEURAL)] = c.pitch_psd;
+        q
     }
 
     /// Loads a safetensors model (see [`Network::load`]) with the default noise settings.
@@ -99,20 +143,23 @@ impl NeuralModel {
     }
 }
 
-impl ProcessModel<8> for NeuralModel {
+// `pose_kinematics` is given the pitch as the last state.
+const _: () = assert!(IX_PITCH_NEURAL == NeuralModel::N - 1);
+
+impl ProcessModel<10> for NeuralModel {
     fn name(&self) -> &str {
         "neural"
     }
 
     fn derivative(
         &self,
-        x: &SVector<f64, 8>,
+        x: &SVector<f64, 10>,
         inputs: &Inputs,
-    ) -> (SVector<f64, 8>, SMatrix<f64, 8, 8>) {
-        let mut f = SVector::<f64, 8>::zeros();
-        let mut j = SMatrix::<f64, 8, 8>::zeros();
-        // The estimator models' pose kinematics, level (no pitch state).
-        pose_kinematics(x, &mut f, &mut j, None);
+    ) -> (SVector<f64, 10>, SMatrix<f64, 10, 10>) {
+        let mut f = SVector::<f64, 10>::zeros();
+        let mut j = SMatrix::<f64, 10, 10>::zeros();
+        // The estimator models' pose kinematics, through the trim pitch.
+        pose_kinematics(x, &mut f, &mut j, Some(IX_PITCH_NEURAL));
 
         let t = &inputs.tau_body;
         let tau = if inputs.thrust_valid {
@@ -135,8 +182,23 @@ impl ProcessModel<8> for NeuralModel {
         (f, j)
     }
 
-    fn process_noise(&self) -> SMatrix<f64, 8, 8> {
+    fn process_noise(&self) -> SMatrix<f64, 10, 10> {
         self.q
+    }
+
+    fn initial_extra_sigma(&self) -> SVector<f64, 10> {
+        let mut s = SVector::<f64, 10>::zeros();
+        s[IX_GYRO_BIAS_Z] = self.gyro_bias.sigma0_radps;
+        s[IX_PITCH_NEURAL] = self.config.initial_pitch_sigma_rad;
+        s
+    }
+
+    fn gyro_bias_index(&self) -> Option<usize> {
+        Some(IX_GYRO_BIAS_Z)
+    }
+
+    fn pitch_index(&self) -> Option<usize> {
+        Some(IX_PITCH_NEURAL)
     }
 
     fn uses_imu(&self) -> bool {
@@ -165,8 +227,8 @@ mod tests {
                 &NeuralConfig::default(),
             )
             .unwrap();
-            let x = SVector::<f64, 8>::from_column_slice(&[
-                3.0, -2.0, 20.0, 0.7, 0.8, -0.1, 0.05, 0.02,
+            let x = SVector::<f64, 10>::from_column_slice(&[
+                3.0, -2.0, 20.0, 0.7, 0.8, -0.1, 0.05, 0.02, 0.003, 0.04,
             ]);
             let inputs = Inputs {
                 tau_body: Vector6::new(300.0, -50.0, 20.0, 0.0, 0.0, 40.0),
@@ -174,14 +236,14 @@ mod tests {
                 ..Inputs::default()
             };
             let (f0, j) = model.derivative(&x, &inputs);
-            for col in 0..8 {
+            for col in 0..10 {
                 let h = 1e-6;
                 let (mut xp, mut xm) = (x, x);
                 xp[col] += h;
                 xm[col] -= h;
                 let fd = (model.derivative(&xp, &inputs).0 - model.derivative(&xm, &inputs).0)
                     / (2.0 * h);
-                for row in 0..8 {
+                for row in 0..10 {
                     assert!(
                         (fd[row] - j[(row, col)]).abs() < 1e-6 * (1.0 + fd[row].abs()),
                         "{arch} J[{row},{col}] {} vs {}",
@@ -202,6 +264,39 @@ mod tests {
             };
             assert_eq!(model.derivative(&x, &with_imu), (f0, j));
         }
+    }
+
+    #[test]
+    fn gyro_bias_figures_follow_the_vehicle_imu() {
+        let spec = NetworkSpec {
+            hidden: vec![4],
+            ..NetworkSpec::default()
+        };
+        let net = Network::new(spec, Normalisation::identity(8), 1).unwrap();
+        let mut model = NeuralModel::new(net, &NeuralConfig::default()).unwrap();
+        let default = GyroBias::new(&ImuConfig::default()).unwrap();
+        assert_eq!(model.process_noise()[(8, 8)], default.psd);
+        assert_eq!(model.initial_extra_sigma()[8], default.sigma0_radps);
+        assert_eq!(model.initial_extra_sigma()[9], 0.035);
+        let imu = ImuConfig {
+            gyro_bias_random_walk_radps2_per_sqrt_hz: 1e-3,
+            ..ImuConfig::default()
+        };
+        model.set_imu(&imu).unwrap();
+        assert_eq!(model.process_noise()[(8, 8)], 1e-6);
+        let bad = ImuConfig {
+            gyro_turn_on_bias_sigma_radps: -1.0,
+            ..ImuConfig::default()
+        };
+        let err = model.set_imu(&bad).unwrap_err();
+        assert!(
+            err.to_string().contains("gyro_turn_on_bias_sigma_radps"),
+            "{err}"
+        );
+        // Unchanged by the refused figures.
+        assert_eq!(model.process_noise()[(8, 8)], 1e-6);
+        assert_eq!(model.gyro_bias_index(), Some(IX_GYRO_BIAS_Z));
+        assert_eq!(model.pitch_index(), Some(IX_PITCH_NEURAL));
     }
 
     #[test]

@@ -634,7 +634,8 @@ fn build_filter(
             Box::new(ekf)
         }
         ModelKind::Neural => {
-            let network = config.neural.clone().ok_or(PipelineError::NoNetwork)?;
+            let mut network = config.neural.clone().ok_or(PipelineError::NoNetwork)?;
+            network.set_imu(imu).map_err(model_err)?;
             let mut ekf = Ekf::new(network, config.filter.clone())?;
             ekf.set_thrust_fn(thrust());
             Box::new(ekf)

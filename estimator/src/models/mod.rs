@@ -55,9 +55,9 @@ use crate::model::{IX_DOWN, IX_EAST, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW};
 /// density is the IMU's bias random walk, and whose initial sigma covers the turn-on bias
 /// plus the stationary part of the simulator's Gauss-Markov bias. A random walk rather than
 /// the IMU's 1000 s Gauss-Markov process: over a run the turn-on bias dominates and does not
-/// decay.
+/// decay. Public so that models outside this crate (the neural one) carry the same state.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub(crate) struct GyroBias {
+pub struct GyroBias {
     /// Qc entry, (rad/s)^2/s.
     pub psd: f64,
     /// Initial sigma, rad/s.
@@ -65,7 +65,8 @@ pub(crate) struct GyroBias {
 }
 
 impl GyroBias {
-    pub(crate) fn new(imu: &ImuConfig) -> Result<Self, ModelError> {
+    /// The state's figures from the IMU's; fails on a negative or non-finite figure.
+    pub fn new(imu: &ImuConfig) -> Result<Self, ModelError> {
         check_psd(
             "imu.gyro_bias_random_walk_radps2_per_sqrt_hz",
             imu.gyro_bias_random_walk_radps2_per_sqrt_hz,
