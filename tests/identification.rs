@@ -888,3 +888,60 @@ fn diagnose_the_added_mass_bias_with_ground_truth_rows() {
         }
     }
 }
+
+/// Which of the six off-diagonal added-mass terms among (u, v, w, r) the outage error
+/// depends on: the dynamic filter with the true coefficients minus one term, and with the
+/// true diagonal plus one term, on BE1-BE3 `dvl-outage` (docs/identification.md, section 7).
+/// Asserts the finding: `A_uv` (-6.9 kg, through the Coriolis yaw moment `A_uv (u^2 - v^2)`)
+/// is the term whose removal costs the most on every course. Prints the table with
+/// `--nocapture`.
+#[test]
+fn the_off_diagonal_added_mass_that_matters_is_a_uv() {
+    let truth = truth_desc().hydrodynamics;
+    let dofs = [0usize, 1, 2, 5];
+    let names = ["u", "v", "w", "r"];
+    let pairs: Vec<(usize, usize)> = (0..4)
+        .flat_map(|a| (a + 1..4).map(move |b| (a, b)))
+        .collect();
+    let with = |base: &HydroCoefficients, (a, b): (usize, usize), value: f64| {
+        let mut h = base.clone();
+        h.added_mass[dofs[a]][dofs[b]] = value;
+        h.added_mass[dofs[b]][dofs[a]] = value;
+        h
+    };
+    let diag = diagonal_truth_desc().hydrodynamics;
+    let mut sets: Vec<(String, HydroCoefficients)> = vec![("true".into(), truth.clone())];
+    for &(a, b) in &pairs {
+        sets.push((
+            format!("no A_{}{}", names[a], names[b]),
+            with(&truth, (a, b), 0.0),
+        ));
+    }
+    for &(a, b) in &pairs {
+        let v = truth.added_mass[dofs[a]][dofs[b]];
+        sets.push((
+            format!("diag+A_{}{}", names[a], names[b]),
+            with(&diag, (a, b), v),
+        ));
+    }
+    sets.push(("true-diag".into(), diag.clone()));
+    let refs: Vec<(&str, HydroCoefficients)> =
+        sets.iter().map(|(n, h)| (n.as_str(), h.clone())).collect();
+    println!(
+        "{:<6} {:<12} {:>8} {:>8}",
+        "course", "coeffs", "outage", "run"
+    );
+    for course in [CourseSpec::Be1, CourseSpec::Be2, CourseSpec::Be3] {
+        let r = outage_rmse(course.clone(), &refs);
+        for (name, outage, all) in &r {
+            println!(
+                "{:<6} {:<12} {outage:>8.3} {all:>8.3}",
+                course.to_string(),
+                name
+            );
+        }
+        // r[1..=6]: the true set minus one term, in `pairs` order (A_uv first).
+        let worst = (1..=6).max_by(|&i, &j| r[i].1.total_cmp(&r[j].1)).unwrap();
+        assert_eq!(worst, 1, "{course}: removing {} costs most", r[worst].0);
+    }
+}
