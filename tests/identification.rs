@@ -12,9 +12,9 @@ use shoal_agents::{
     CourseSpec, FleetConfig, FleetSim, RandomCourseConfig, SensorPreset, SimEvent, layout_fleet,
 };
 use shoal_estimator::{
-    AccelerationSource, CoefficientEstimate, DynamicConfig, DynamicModel, Ekf, EkfConfig, IX_EAST,
-    IX_HEAVE_BIAS, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IdentConfig, Identifier, N_PARAMS,
-    PARAM_NAMES, VelocitySource, generalized_thrust, status_name,
+    AccelerationSource, CoefficientEstimate, DynamicConfig, DynamicModel, Ekf, EkfConfig,
+    IX_ADDED_MASS_UV, IX_EAST, IX_HEAVE_BIAS, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IdentConfig,
+    Identifier, N_PARAMS, PARAM_NAMES, VelocitySource, generalized_thrust, status_name,
 };
 use shoal_protocol::{CoefficientStatus, GroundTruth, HydroCoefficients, VehicleDescription};
 
@@ -40,8 +40,8 @@ fn nominal_desc() -> VehicleDescription {
     VehicleDescription::builtin_or_file("rexrov-nominal").unwrap()
 }
 
-/// The true values of the 13 coefficients: the diagonal of the true added mass, the
-/// damping on (u, v, w, r), and `Z_0 = W - B`.
+/// The true values of the 14 coefficients: the diagonal of the true added mass, the
+/// damping on (u, v, w, r), `Z_0 = W - B` and the surge-sway added mass `X_vdot`.
 fn true_params() -> [f64; N_PARAMS] {
     let d = truth_desc();
     let a = d.hydrodynamics.added_mass_matrix();
@@ -52,6 +52,7 @@ fn true_params() -> [f64; N_PARAMS] {
         p[8 + k] = d.hydrodynamics.quadratic_damping[i];
     }
     p[IX_HEAVE_BIAS] = d.weight_n() - d.buoyancy_n();
+    p[IX_ADDED_MASS_UV] = a[(0, 1)];
     p
 }
 
@@ -88,8 +89,11 @@ fn sim_of(
     FleetSim::new(&cfg).unwrap()
 }
 
-/// Relative error in percent.
+/// Relative error in percent (0 for an exact zero, NaN for a value off a zero truth).
 fn err_pct(value: f64, truth: f64) -> f64 {
+    if truth == 0.0 {
+        return if value == 0.0 { 0.0 } else { f64::NAN };
+    }
     100.0 * (value - truth) / truth.abs()
 }
 
@@ -217,7 +221,7 @@ fn write_svg(path: &str, trace: &Trace, truth: &[f64; N_PARAMS], title: &str) {
     let y = |e: f64| mt + (h - mt - mb) * (e_max - e.clamp(e_min, e_max)) / (e_max - e_min);
     let colors = [
         "#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f",
-        "#bcbd22", "#17becf", "#393b79", "#637939", "#843c39",
+        "#bcbd22", "#17becf", "#393b79", "#637939", "#843c39", "#7b4173",
     ];
     let mut s = format!(
         "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{w}\" height=\"{h}\" font-family=\"sans-serif\" font-size=\"12\">\n\
@@ -395,10 +399,13 @@ fn random_course_identifies_the_well_excited_coefficients_within_180_s() {
     );
     let (diag_runs, _) = run_identifiers(&mut s, 180.0, &[IdentConfig::default()]);
     let diag = &diag_runs[0];
+    // That truth's X_vdot is zero.
+    let mut diag_truth = truth;
+    diag_truth[IX_ADDED_MASS_UV] = 0.0;
     print_coefficients(
         "\nat 180 s, truth without off-diagonal added mass:",
         &diag.ident.coefficients(),
-        &truth,
+        &diag_truth,
     );
     for e in diag
         .ident
@@ -592,11 +599,37 @@ fn block_path_matches_the_full_window_path_on_the_random_course() {
     let (runs, _) = run_these(&mut s, 240.0, vec![blocks, full]);
     assert_eq!(runs[0].trace.len(), runs[1].trace.len());
     let (mut worst_sd, mut worst_rel) = (0.0f64, 0.0f64);
+    let mut flips = Vec::new();
     for ((t, b), (_, f)) in runs[0].trace.iter().zip(&runs[1].trace) {
         for (eb, ef) in b.iter().zip(f) {
-            assert_eq!(eb.status, ef.status, "{} at {t} s", eb.name);
+            if eb.status != ef.status {
+                // A verdict may differ only where it sits on a decision boundary: the held
+                // side's data-only std within 1 % of the excitation threshold or of the
+                // 3x threshold above which coefficients are held at once (the paths differ
+                // by the gyro-bias tolerance, about 1e-4 relative).
+                let held = if eb.status == CoefficientStatus::NotExcited {
+                    eb
+                } else {
+                    ef
+                };
+                let thr = IdentConfig::default().excitation_threshold;
+                let on_boundary = [thr, 3.0 * thr]
+                    .iter()
+                    .any(|b| (held.excitation_ratio / b - 1.0).abs() < 0.01);
+                assert!(
+                    on_boundary,
+                    "{} at {t} s: {:?} ({}) vs {:?} ({})",
+                    eb.name, eb.status, eb.excitation_ratio, ef.status, ef.excitation_ratio
+                );
+                flips.push(format!("{} at {t:.0} s", eb.name));
+                continue;
+            }
             let d = (eb.value - ef.value).abs();
-            worst_rel = worst_rel.max(d / ef.value.abs().max(1e-9));
+            // Relative to the value where the value is well away from zero (X_vdot, -3 kg
+            // against a 3 kg std, is measured in standard deviations only).
+            if ef.value.abs() > 10.0 * ef.std_dev {
+                worst_rel = worst_rel.max(d / ef.value.abs());
+            }
             if ef.status != CoefficientStatus::NotExcited {
                 worst_sd = worst_sd.max(d / ef.std_dev);
             }
@@ -604,9 +637,10 @@ fn block_path_matches_the_full_window_path_on_the_random_course() {
     }
     println!(
         "block vs full window over {} refits: worst difference {worst_rel:.2e} relative, \
-         {worst_sd:.2e} standard deviations",
+         {worst_sd:.2e} standard deviations; verdicts on a boundary that differ: {flips:?}",
         runs[0].trace.len()
     );
+    assert!(flips.len() <= 2, "{flips:?}");
     assert_eq!(
         runs[0].ident.stats().adoptions,
         runs[1].ident.stats().adoptions

@@ -3,9 +3,9 @@
 //!
 //! Each fit row is regressed once, when it enters the fit part of the window, into its
 //! scaled, sparse form: per DOF `d` the regressor entries on the columns that DOF can touch
-//! ([`DOF_COLS`], at most 5 of the 13) times the prior sigmas, and the target
+//! ([`DOF_COLS`], at most 6 of the 14) times the prior sigmas, and the target
 //! `b = y - phi theta0`. Rows are grouped in blocks of [`BLOCK_ROWS`]; a block caches, per
-//! DOF, `S_d = sum v v^T` (6 x 6, the target as the last column) and `sum acc_var` over its
+//! DOF, `S_d = sum v v^T` (7 x 7, the target as the last column) and `sum acc_var` over its
 //! Huber *inliers*, i.e. with Huber weight exactly 1.
 //!
 //! The refit weight of a row is `h / (sigma_d sqrt(infl_d))` with `h` the Huber weight of
@@ -34,19 +34,19 @@ pub(crate) const BLOCK_ROWS: usize = 16;
 /// the `N_rr` bias the correction removes).
 pub(crate) const BIAS_TOL_RADPS: f64 = 2e-5;
 
-/// Local columns of one DOF: up to 5 coefficients and the target.
-pub(crate) const NL: usize = 6;
+/// Local columns of one DOF: up to 6 coefficients and the target.
+pub(crate) const NL: usize = 7;
 
 /// The coefficients each DOF's regressor row can touch (`usize::MAX` = unused), and how
 /// many: see the table in `regressor`.
-pub(crate) const DOF_COLS: [[usize; 5]; 4] = [
-    [0, 1, 4, 8, usize::MAX],
-    [0, 1, 5, 9, usize::MAX],
-    [2, 6, 10, 12, usize::MAX],
-    [0, 1, 3, 7, 11],
+pub(crate) const DOF_COLS: [[usize; 6]; 4] = [
+    [0, 1, 4, 8, 13, usize::MAX],
+    [0, 1, 5, 9, 13, usize::MAX],
+    [2, 6, 10, 12, usize::MAX, usize::MAX],
+    [0, 1, 3, 7, 11, 13],
 ];
 /// Number of used entries of each row of [`DOF_COLS`].
-pub(crate) const DOF_NC: [usize; 4] = [4, 4, 4, 5];
+pub(crate) const DOF_NC: [usize; 4] = [5, 5, 4, 6];
 
 /// One fit row, regressed and scaled.
 #[derive(Debug, Clone, Copy)]

@@ -19,7 +19,7 @@
 //!    per-block sums ([`blocks`]: each row is regressed once and only rows crossing the
 //!    Huber threshold, entering or leaving are re-summed, so a refit costs
 //!    O(blocks x params^2) plus a residual pass), corrected for the acceleration noise and
-//!    factored. On the 13 x 13 factor, QR marginals give each coefficient's data-only
+//!    factored. On the 14 x 14 factor, QR marginals give each coefficient's data-only
 //!    uncertainty (in units of its prior sigma; the SVD's singular values on demand).
 //!    Coefficients the data does not pin down are held (`NotExcited`); the rest are solved
 //!    with ridge rows toward the nominal values; a coefficient on the wrong side of its
@@ -36,8 +36,8 @@
 //! `shoal identify` runs the same identifier over a log with [`IdentConfig::offline`].
 //!
 //! Assumptions: still water (the velocity over ground is the water-relative velocity),
-//! small roll and pitch (the 4-DOF reduction), off-diagonal added mass held at the
-//! description's values. See `docs/identification.md`.
+//! small roll and pitch (the 4-DOF reduction), off-diagonal added mass other than the
+//! surge-sway coupling `X_vdot` held at the description's values. See `docs/identification.md`.
 
 // Index loops over parallel per-coefficient / per-DOF arrays read better than zips.
 #![allow(clippy::needless_range_loop)]
@@ -59,7 +59,7 @@ use shoal_protocol::{
     CoefficientStatus, Coefficients, HydroCoefficients, MsgHeader, Telemetry, VehicleDescription,
 };
 
-pub use regressor::{IX_HEAVE_BIAS, N_PARAMS, PARAM_NAMES, PARAM_UNITS, Sample};
+pub use regressor::{IX_ADDED_MASS_UV, IX_HEAVE_BIAS, N_PARAMS, PARAM_NAMES, PARAM_UNITS, Sample};
 
 use blocks::{BlockCache, DOF_COLS, DOF_NC};
 use regressor::{Physics, hydro_with, params_of};
@@ -812,6 +812,7 @@ impl Identifier {
                 id: self.next_row_id,
                 t_s: t_c,
                 sample,
+                // The same variance on u, v, w: the block path's X_vdot noise term uses it.
                 acc_var: [lin_var, lin_var, lin_var, gyro_var],
                 r_from_gyro,
             });
@@ -1031,7 +1032,10 @@ impl Identifier {
         // Errors in variables: the acceleration a_d of DOF d is a regressor (column d) and,
         // times the known inertia m_d, part of the left-hand side, with the same noise n_d.
         // Least squares would shrink the added mass by about (m_d + A_d) var(n) / var(a);
-        // the expected noise terms are removed from the normal equations instead.
+        // the expected noise terms are removed from the normal equations instead. The
+        // surge-sway coupling X_vdot has the *other* DOF's acceleration in the surge and sway
+        // rows (v_dot, u_dot): its own noise term, correlated with the target only through
+        // the prior's X_vdot.
         let m_known = self.physics.known_inertia_diag();
         let mut eiv_d = [0.0; N_PARAMS];
         let mut eiv_c = [0.0; N_PARAMS];
@@ -1053,6 +1057,12 @@ impl Identifier {
                 let nv = w * w * r.acc_var[d];
                 eiv_d[d] += self.scale[d] * self.scale[d] * nv;
                 eiv_c[d] += self.scale[d] * (m_known[d] + self.nominal[d]) * nv;
+                if d < 2 {
+                    let nv = w * w * r.acc_var[1 - d];
+                    let j = IX_ADDED_MASS_UV;
+                    eiv_d[j] += self.scale[j] * self.scale[j] * nv;
+                    eiv_c[j] += self.scale[j] * self.nominal[j] * nv;
+                }
                 i += 1;
             }
         }
@@ -1110,6 +1120,14 @@ impl Identifier {
             let nv = c * av;
             eiv_d[d] += self.scale[d] * self.scale[d] * nv;
             eiv_c[d] += self.scale[d] * (m_known[d] + self.nominal[d]) * nv;
+            if d < 2 {
+                // X_vdot's noise is the other axis' (u_dot in the sway row, v_dot in the
+                // surge row); every row gives u, v and w the same variance, so the sums of
+                // this DOF's own serve.
+                let j = IX_ADDED_MASS_UV;
+                eiv_d[j] += self.scale[j] * self.scale[j] * nv;
+                eiv_c[j] += self.scale[j] * self.nominal[j] * nv;
+            }
         }
         // DOF_COLS rows are ascending: the sums filled the upper triangle; mirror it.
         for i in 0..N_PARAMS {

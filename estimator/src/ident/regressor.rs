@@ -8,19 +8,23 @@
 //! tau4 - M_RB4 a - c(M_RB, nu) - A_off4 a - c(A_off, nu) - g4_xyn = Phi(nu, a) theta
 //! ```
 //!
-//! where the left-hand side is known, `A_off` is the prior added mass with the four
-//! identified diagonal entries zeroed (held), and the rows of `Phi theta` are
+//! where the left-hand side is known, `A_off` is the prior added mass with the identified
+//! entries (the four diagonal ones and the surge-sway coupling `X_vdot`) zeroed (held), and
+//! the rows of `Phi theta` are
 //!
 //! ```text
-//! X:  X_udot u_dot - Y_vdot r v                   - X_u u - X_uu |u| u
-//! Y:  Y_vdot v_dot + X_udot r u                   - Y_v v - Y_vv |v| v
-//! Z:  Z_wdot w_dot                                - Z_w w - Z_ww |w| w - Z_0
-//! N:  N_rdot r_dot + (Y_vdot - X_udot) u v        - N_r r - N_rr |r| r
+//! X:  X_udot u_dot - Y_vdot r v             + X_vdot (v_dot - r u)   - X_u u - X_uu |u| u
+//! Y:  Y_vdot v_dot + X_udot r u             + X_vdot (u_dot + r v)   - Y_v v - Y_vv |v| v
+//! Z:  Z_wdot w_dot                                                   - Z_w w - Z_ww |w| w - Z_0
+//! N:  N_rdot r_dot + (Y_vdot - X_udot) u v  + X_vdot (u^2 - v^2)     - N_r r - N_rr |r| r
 //! ```
 //!
-//! Values follow the vehicle description's conventions: added mass positive (the diagonal of
-//! `M_A`), damping negative, `Z_0` the constant heave force `W - B` (plus any ballast error)
-//! on the right-hand side of the model. See `docs/identification.md` for the derivation.
+//! Values follow the vehicle description's conventions: added mass as the entries of `M_A`
+//! (the diagonal positive; `X_vdot` = `M_A[u][v]` = `M_A[v][u]`, any sign), damping
+//! negative, `Z_0` the constant heave force `W - B` (plus any ballast error) on the
+//! right-hand side of the model. `X_vdot` is small (-6.9 kg on RexROV) but its Coriolis yaw
+//! moment `X_vdot (u^2 - v^2)` is what the outage error depends on most of all the coupling
+//! terms. See `docs/identification.md` for the derivation.
 
 // Index loops over parallel per-coefficient / per-DOF arrays read better than zips.
 #![allow(clippy::needless_range_loop)]
@@ -29,12 +33,12 @@ use nalgebra::{Matrix3x4, Matrix4, Matrix6, UnitQuaternion, Vector4};
 use shoal_protocol::{HydroCoefficients, VehicleDescription};
 
 /// Number of identified coefficients.
-pub const N_PARAMS: usize = 13;
+pub const N_PARAMS: usize = 14;
 
 /// Coefficient names, in parameter order (as published in `Coefficients.names`).
 pub const PARAM_NAMES: [&str; N_PARAMS] = [
     "X_udot", "Y_vdot", "Z_wdot", "N_rdot", "X_u", "Y_v", "Z_w", "N_r", "X_uu", "Y_vv", "Z_ww",
-    "N_rr", "Z_0",
+    "N_rr", "Z_0", "X_vdot",
 ];
 
 /// SI units of each coefficient, for tables.
@@ -52,10 +56,13 @@ pub const PARAM_UNITS: [&str; N_PARAMS] = [
     "N s^2/m^2",
     "N m s^2/rad^2",
     "N",
+    "kg",
 ];
 
 /// Index of the heave bias `Z_0` (not part of [`HydroCoefficients`]).
 pub const IX_HEAVE_BIAS: usize = 12;
+/// Index of the surge-sway added-mass coupling `X_vdot` (`M_A[u][v]`, symmetric).
+pub const IX_ADDED_MASS_UV: usize = 13;
 
 /// The 6-DOF index of each of the four retained DOF (u, v, w, r).
 pub(crate) const DOF4: [usize; 4] = [0, 1, 2, 5];
@@ -63,11 +70,11 @@ pub(crate) const DOF4: [usize; 4] = [0, 1, 2, 5];
 /// Physical sign constraint of a coefficient.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum Bound {
-    /// Added mass: `>= 0`.
+    /// Added mass on the diagonal: `>= 0`.
     NonNegative,
     /// Damping: `<= 0` (opposes motion).
     NonPositive,
-    /// Heave bias: any sign.
+    /// Heave bias and the off-diagonal added mass: any sign.
     Free,
 }
 
@@ -79,8 +86,8 @@ pub(crate) fn bound(j: usize) -> Bound {
     }
 }
 
-/// Coefficient vector of a description: diagonal added mass, damping on (u, v, w, r), and
-/// `Z_0 = W - B` from the rigid body.
+/// Coefficient vector of a description: diagonal added mass, damping on (u, v, w, r),
+/// `Z_0 = W - B` from the rigid body and the surge-sway added mass.
 pub(crate) fn params_of(desc: &VehicleDescription) -> [f64; N_PARAMS] {
     let h = &desc.hydrodynamics;
     let a = h.added_mass_matrix();
@@ -92,12 +99,13 @@ pub(crate) fn params_of(desc: &VehicleDescription) -> [f64; N_PARAMS] {
         p[8 + k] = h.quadratic_damping[i];
     }
     p[IX_HEAVE_BIAS] = -g[2];
+    p[IX_ADDED_MASS_UV] = a[(0, 1)];
     p
 }
 
 /// `base` with the identified entries replaced by `params` (the heave bias is not part of
 /// the hydrodynamic coefficients and is left out). The added-mass matrix is written
-/// symmetrically, so `added_mass_matrix()` returns the identified diagonal exactly.
+/// symmetrically, so `added_mass_matrix()` returns the identified entries exactly.
 pub(crate) fn hydro_with(base: &HydroCoefficients, params: &[f64; N_PARAMS]) -> HydroCoefficients {
     let mut h = base.clone();
     for (k, &i) in DOF4.iter().enumerate() {
@@ -105,6 +113,8 @@ pub(crate) fn hydro_with(base: &HydroCoefficients, params: &[f64; N_PARAMS]) -> 
         h.linear_damping[i] = params[4 + k];
         h.quadratic_damping[i] = params[8 + k];
     }
+    h.added_mass[0][1] = params[IX_ADDED_MASS_UV];
+    h.added_mass[1][0] = params[IX_ADDED_MASS_UV];
     h
 }
 
@@ -153,6 +163,8 @@ impl Physics {
         for i in DOF4 {
             a_off[(i, i)] = 0.0;
         }
+        a_off[(0, 1)] = 0.0;
+        a_off[(1, 0)] = 0.0;
         let g = desc.restoring_force(&UnitQuaternion::identity());
         Self {
             m_rb4: block4(&m_rb),
@@ -169,7 +181,7 @@ impl Physics {
         std::array::from_fn(|d| self.m_rb4[(d, d)] + self.a_off4[(d, d)])
     }
 
-    /// Left-hand side `y` (4) and regressor rows `phi` (4 x 13) of one sample.
+    /// Left-hand side `y` (4) and regressor rows `phi` (4 x 14) of one sample.
     pub(crate) fn regress(&self, s: &Sample) -> ([f64; 4], [[f64; N_PARAMS]; 4]) {
         let nu = Vector4::from(s.nu);
         let a = Vector4::from(s.acc);
@@ -195,11 +207,13 @@ impl Physics {
         phi[0][1] = -r * v;
         phi[0][4] = -u;
         phi[0][8] = -u.abs() * u;
+        phi[0][IX_ADDED_MASS_UV] = dv - r * u;
         // Sway.
         phi[1][0] = r * u;
         phi[1][1] = dv;
         phi[1][5] = -v;
         phi[1][9] = -v.abs() * v;
+        phi[1][IX_ADDED_MASS_UV] = du + r * v;
         // Heave.
         phi[2][2] = dw;
         phi[2][6] = -w;
@@ -211,6 +225,7 @@ impl Physics {
         phi[3][3] = dr;
         phi[3][7] = -r;
         phi[3][11] = -r.abs() * r;
+        phi[3][IX_ADDED_MASS_UV] = u * u - v * v;
         (y, phi)
     }
 }

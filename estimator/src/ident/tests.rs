@@ -24,7 +24,8 @@ fn truth() -> VehicleDescription {
     VehicleDescription::builtin_or_file("rexrov").unwrap()
 }
 
-/// The truth with its identified diagonal entries scaled: same off-diagonals, so the held
+/// The truth with its identified entries scaled (the surge-sway coupling `X_vdot` moved by
+/// 40 kg, six times its true size): the other off-diagonals are the truth's, so the held
 /// part of the model is exact.
 fn perturbed(desc: &VehicleDescription, factor: f64) -> VehicleDescription {
     let mut d = desc.clone();
@@ -35,6 +36,9 @@ fn perturbed(desc: &VehicleDescription, factor: f64) -> VehicleDescription {
         h.linear_damping[i] *= 2.0 - f;
         h.quadratic_damping[i] *= f;
     }
+    let uv = h.added_mass[0][1] + 40.0 * (factor - 1.0).signum();
+    h.added_mass[0][1] = uv;
+    h.added_mass[1][0] = uv;
     d
 }
 
@@ -116,6 +120,13 @@ fn noise_free_data_recovers_the_true_coefficients_exactly() {
         h.added_mass[0][0]
     );
     assert!((h.quadratic_damping[5] - -523.27).abs() < 1e-4);
+    // The surge-sway coupling, 40 kg off in the prior, symmetric in force.
+    assert!(
+        (h.added_mass[0][1] - -6.8773).abs() < 1e-4,
+        "{}",
+        h.added_mass[0][1]
+    );
+    assert_eq!(h.added_mass[0][1], h.added_mass[1][0]);
     // Untouched entries stay those of the prior.
     assert_eq!(h.added_mass[0][2], prior.hydrodynamics.added_mass[0][2]);
     assert_eq!(h.linear_damping[3], prior.hydrodynamics.linear_damping[3]);
