@@ -7,8 +7,14 @@ use std::path::Path;
 use std::process::Command;
 
 fn sim(out: &Path, seed: u64, extra: &[&str]) -> std::process::Output {
+    sim_for(60, out, seed, extra)
+}
+
+fn sim_for(duration_s: u32, out: &Path, seed: u64, extra: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_shoal"))
-        .args(["sim", "--duration", "60", "--quiet", "--seed"])
+        .args(["sim", "--quiet", "--duration"])
+        .arg(duration_s.to_string())
+        .arg("--seed")
         .arg(seed.to_string())
         .arg("--out")
         .arg(out)
@@ -141,12 +147,7 @@ fn a_bad_vehicle_file_is_refused_naming_the_key() {
 fn the_random_course_lasts_the_whole_duration() {
     let dir = support::temp_dir("sim-random-duration");
     let out = dir.join("random.mcap");
-    let run = Command::new(env!("CARGO_BIN_EXE_shoal"))
-        .args(["sim", "--course", "random", "--duration", "400", "--quiet"])
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .expect("run shoal sim");
+    let run = sim_for(400, &out, 1, &["--course", "random"]);
     assert!(
         run.status.success(),
         "{}",
