@@ -13,10 +13,13 @@ use shoal_agents::{
 };
 use shoal_estimator::{
     AccelerationSource, CoefficientEstimate, DynamicConfig, DynamicModel, Ekf, EkfConfig,
-    IX_ADDED_MASS_UV, IX_EAST, IX_HEAVE_BIAS, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IdentConfig,
-    Identifier, N_PARAMS, PARAM_NAMES, VelocitySource, generalized_thrust, status_name,
+    IX_ADDED_MASS_UV, IX_ADDED_MASS_VR, IX_EAST, IX_HEAVE_BIAS, IX_NORTH, IX_R, IX_U, IX_V, IX_W,
+    IdentConfig, Identifier, N_PARAMS, PARAM_NAMES, VelocitySource, generalized_thrust,
+    status_name,
 };
-use shoal_protocol::{CoefficientStatus, GroundTruth, HydroCoefficients, VehicleDescription};
+use shoal_protocol::{
+    CoefficientStatus, GroundTruth, HydroCoefficients, Telemetry, Time, VehicleDescription,
+};
 
 fn truth_desc() -> VehicleDescription {
     VehicleDescription::builtin_or_file("rexrov").unwrap()
@@ -40,8 +43,9 @@ fn nominal_desc() -> VehicleDescription {
     VehicleDescription::builtin_or_file("rexrov-nominal").unwrap()
 }
 
-/// The true values of the 14 coefficients: the diagonal of the true added mass, the
-/// damping on (u, v, w, r), `Z_0 = W - B` and the surge-sway added mass `X_vdot`.
+/// The true values of the 15 coefficients: the diagonal of the true added mass, the
+/// damping on (u, v, w, r), `Z_0 = W - B`, the surge-sway added mass `X_vdot` and the
+/// sway-yaw added mass `Y_rdot`.
 fn true_params() -> [f64; N_PARAMS] {
     let d = truth_desc();
     let a = d.hydrodynamics.added_mass_matrix();
@@ -53,6 +57,7 @@ fn true_params() -> [f64; N_PARAMS] {
     }
     p[IX_HEAVE_BIAS] = d.weight_n() - d.buoyancy_n();
     p[IX_ADDED_MASS_UV] = a[(0, 1)];
+    p[IX_ADDED_MASS_VR] = a[(1, 5)];
     p
 }
 
@@ -221,7 +226,7 @@ fn write_svg(path: &str, trace: &Trace, truth: &[f64; N_PARAMS], title: &str) {
     let y = |e: f64| mt + (h - mt - mb) * (e_max - e.clamp(e_min, e_max)) / (e_max - e_min);
     let colors = [
         "#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f",
-        "#bcbd22", "#17becf", "#393b79", "#637939", "#843c39", "#7b4173",
+        "#bcbd22", "#17becf", "#393b79", "#637939", "#843c39", "#7b4173", "#e6550d",
     ];
     let mut s = format!(
         "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{w}\" height=\"{h}\" font-family=\"sans-serif\" font-size=\"12\">\n\
@@ -399,9 +404,10 @@ fn random_course_identifies_the_well_excited_coefficients_within_180_s() {
     );
     let (diag_runs, _) = run_identifiers(&mut s, 180.0, &[IdentConfig::default()]);
     let diag = &diag_runs[0];
-    // That truth's X_vdot is zero.
+    // That truth's X_vdot and Y_rdot are zero.
     let mut diag_truth = truth;
     diag_truth[IX_ADDED_MASS_UV] = 0.0;
+    diag_truth[IX_ADDED_MASS_VR] = 0.0;
     print_coefficients(
         "\nat 180 s, truth without off-diagonal added mass:",
         &diag.ident.coefficients(),
@@ -535,17 +541,87 @@ fn outage_rmse(course: CourseSpec, hydro: &[(&str, HydroCoefficients)]) -> Vec<(
         .collect()
 }
 
-/// Issue 6's adaptive-filter target. Not met yet (see docs/identification.md): even the
-/// true diagonal coefficients leave the 4-DOF diagonal model well above the true full
-/// added mass, and the learned set is not better than nominal on BE1. Run with
-/// `--ignored` to see the numbers.
-#[test]
-#[ignore = "issue-6 target not met yet: see docs/identification.md"]
-fn learned_coefficients_bring_the_outage_error_close_to_the_true_ones() {
-    // Identification phase: 180 s of the random course (nominal sensors), prior nominal.
-    let mut s = sim(CourseSpec::Random, SensorPreset::Nominal, 21, None);
+/// The identification phase of section 7: 180 s of the random course (nominal sensors),
+/// prior nominal, default configuration.
+fn identification_phase(seed: u64) -> Identifier {
+    let mut s = sim(CourseSpec::Random, SensorPreset::Nominal, seed, None);
     let (runs, _) = run_identifiers(&mut s, 180.0, &[IdentConfig::default()]);
-    let learned = runs[0].ident.hydrodynamics_in_force();
+    runs.into_iter().next().unwrap().ident
+}
+
+/// `msg` with its stamp moved `dt_ns` later: the course run starts its clock at zero, and
+/// the identifier continuing from the identification phase needs stamps after that phase's.
+fn shifted(msg: &Telemetry, dt_ns: u64) -> Telemetry {
+    let mut m = msg.clone();
+    let h = match &mut m {
+        Telemetry::Imu(x) => &mut x.header,
+        Telemetry::Dvl(x) => &mut x.header,
+        Telemetry::Depth(x) => &mut x.header,
+        Telemetry::Heading(x) => &mut x.header,
+        Telemetry::Fix(x) => &mut x.header,
+        Telemetry::Thrusters(x) => &mut x.header,
+    };
+    h.stamp = Time::from_ns(h.stamp.as_ns() + dt_ns);
+    m
+}
+
+/// Outage RMSE (m) of the dynamic filter on `course` (`dvl-outage`, seed 7) when the
+/// identifier of the identification phase keeps running on the course, as it does live:
+/// the filter starts from the set in force and takes every set the identifier adopts
+/// (`IdentUpdate::adopted`). Rows in the outage are excluded by the identifier itself.
+fn continuing_outage_rmse(course: CourseSpec, mut ident: Identifier) -> f64 {
+    let mut d = nominal_desc();
+    d.hydrodynamics = ident.hydrodynamics_in_force();
+    let mut f = Ekf::new(
+        DynamicModel::new(&d, &DynamicConfig::default()).unwrap(),
+        EkfConfig::default(),
+    )
+    .unwrap();
+    let desc = d.clone();
+    f.set_thrust_fn(Box::new(move |cmds| generalized_thrust(&desc, cmds)));
+    // 10 s after the identification phase's last stamp.
+    let shift_ns = 190_000_000_000;
+    let mut s = sim(course, SensorPreset::DvlOutage, 7, None);
+    let mut out = Vec::new();
+    let (mut se, mut n) = (0.0, 0.0);
+    while s.now_ns() < 300_000_000_000 {
+        out.clear();
+        s.step(&mut out);
+        let mut truth = None;
+        for e in &out {
+            match &e.event {
+                SimEvent::Telemetry(msg) => {
+                    f.apply_telemetry(msg);
+                    ident.observe(&shifted(msg, shift_ns), None);
+                }
+                SimEvent::Truth(t) => truth = Some(*t),
+            }
+        }
+        if let Some(u) = ident.refit_if_due(s.now_ns() + shift_ns)
+            && u.adopted
+        {
+            f.model_mut()
+                .set_hydrodynamics(&ident.hydrodynamics_in_force())
+                .unwrap();
+        }
+        // As in `outage_rmse`: the error after all of the step's telemetry.
+        if let Some(t) = truth
+            && f.is_initialised()
+            && (120.0..210.0).contains(&t.header.stamp.as_secs_f64())
+        {
+            let x = f.state();
+            let p = Vector2::new(t.position_ned_m.x, t.position_ned_m.y);
+            se += (Vector2::new(x[IX_NORTH], x[IX_EAST]) - p).norm_squared();
+            n += 1.0;
+        }
+    }
+    (se / n).sqrt()
+}
+
+/// Section 7's table for one identification seed: outage RMSE (m) per course of the
+/// nominal, phase-learned (fixed after the phase), continuing, true and true-diagonal sets.
+fn adaptive_table(seed: u64) -> Vec<(CourseSpec, [f64; 5])> {
+    let learned = identification_phase(seed).hydrodynamics_in_force();
     let hydro = [
         ("nominal", nominal_desc().hydrodynamics),
         ("learned", learned),
@@ -553,36 +629,70 @@ fn learned_coefficients_bring_the_outage_error_close_to_the_true_ones() {
         ("true-diag", diagonal_truth_desc().hydrodynamics),
     ];
     println!(
-        "{:<6} {:<8} {:>12} {:>10}",
-        "course", "coeffs", "outage_rmse", "run_rmse"
+        "seed {seed}: {:<6} {:>8} {:>8} {:>10} {:>8} {:>9}",
+        "course", "nominal", "learned", "continuing", "true", "true-diag"
     );
-    let results: Vec<_> = [CourseSpec::Be1, CourseSpec::Be2, CourseSpec::Be3]
+    [CourseSpec::Be1, CourseSpec::Be2, CourseSpec::Be3]
         .into_iter()
         .map(|course| {
             let r = outage_rmse(course.clone(), &hydro);
-            for (name, outage, all) in &r {
-                println!(
-                    "{:<6} {:<9} {:>12.3} {:>10.3}",
-                    course.to_string(),
-                    name,
-                    outage,
-                    all
-                );
-            }
-            (course, r)
+            let cont = continuing_outage_rmse(course.clone(), identification_phase(seed));
+            let row = [r[0].1, r[1].1, cont, r[2].1, r[3].1];
+            println!(
+                "seed {seed}: {:<6} {:>8.3} {:>8.3} {:>10.3} {:>8.3} {:>9.3}",
+                course.to_string(),
+                row[0],
+                row[1],
+                row[2],
+                row[3],
+                row[4]
+            );
+            (course, row)
         })
-        .collect();
-    for (course, r) in results {
-        let (nominal, learned, truth) = (r[0].1, r[1].1, r[2].1);
-        assert!(
-            learned <= 1.15 * truth,
-            "{course}: learned {learned:.3} m vs true {truth:.3} m"
-        );
+        .collect()
+}
+
+/// What holds of the adaptive filter (docs/identification.md, section 7), seed 21: the
+/// learned set beats the nominal one on every course, and the identifier continuing on
+/// the course (the live behaviour) beats the set fixed after the phase.
+#[test]
+fn learned_coefficients_beat_the_nominal_ones_and_improve_on_the_course() {
+    for (course, [nominal, learned, continuing, truth, _]) in adaptive_table(21) {
         assert!(
             learned < nominal,
             "{course}: learned {learned:.3} m not better than nominal {nominal:.3} m"
         );
+        assert!(
+            continuing < learned,
+            "{course}: continuing {continuing:.3} m not better than the phase's set {learned:.3} m"
+        );
+        // Regression guard at the measured level (1.13x on BE1), not the issue's 1.15x over
+        // every seed (`learned_coefficients_bring_the_outage_error_close_to_the_true_ones`).
+        assert!(
+            continuing < 1.3 * truth,
+            "{course}: continuing {continuing:.3} m vs true {truth:.3} m"
+        );
     }
+}
+
+/// Issue 6's adaptive-filter target, on three identification seeds: the continuing
+/// identifier within 15 % of the true coefficients on every course. Not met on every seed
+/// (BE1 1.13-1.17x, see docs/identification.md); run with `--ignored`.
+#[test]
+#[ignore = "issue-6 target not met on every seed yet: see docs/identification.md"]
+fn learned_coefficients_bring_the_outage_error_close_to_the_true_ones() {
+    let mut failures = Vec::new();
+    for seed in [11, 21, 31] {
+        for (course, [_, _, continuing, truth, _]) in adaptive_table(seed) {
+            if continuing > 1.15 * truth {
+                failures.push(format!(
+                    "seed {seed} {course}: {continuing:.3} m vs true {truth:.3} m ({:.2}x)",
+                    continuing / truth
+                ));
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
 }
 
 /// The block path (default) against the full-window reference path on simulator data:

@@ -3,9 +3,9 @@
 //!
 //! Each fit row is regressed once, when it enters the fit part of the window, into its
 //! scaled, sparse form: per DOF `d` the regressor entries on the columns that DOF can touch
-//! ([`DOF_COLS`], at most 6 of the 14) times the prior sigmas, and the target
+//! ([`DOF_COLS`], at most 7 of the 15) times the prior sigmas, and the target
 //! `b = y - phi theta0`. Rows are grouped in blocks of [`BLOCK_ROWS`]; a block caches, per
-//! DOF, `S_d = sum v v^T` (7 x 7, the target as the last column) and `sum acc_var` over its
+//! DOF, `S_d = sum v v^T` (8 x 8, the target as the last column) and `sum acc_var` over its
 //! Huber *inliers*, i.e. with Huber weight exactly 1.
 //!
 //! The refit weight of a row is `h / (sigma_d sqrt(infl_d))` with `h` the Huber weight of
@@ -34,19 +34,19 @@ pub(crate) const BLOCK_ROWS: usize = 16;
 /// the `N_rr` bias the correction removes).
 pub(crate) const BIAS_TOL_RADPS: f64 = 2e-5;
 
-/// Local columns of one DOF: up to 6 coefficients and the target.
-pub(crate) const NL: usize = 7;
+/// Local columns of one DOF: up to 7 coefficients and the target.
+pub(crate) const NL: usize = 8;
 
 /// The coefficients each DOF's regressor row can touch (`usize::MAX` = unused), and how
 /// many: see the table in `regressor`.
-pub(crate) const DOF_COLS: [[usize; 6]; 4] = [
-    [0, 1, 4, 8, 13, usize::MAX],
-    [0, 1, 5, 9, 13, usize::MAX],
-    [2, 6, 10, 12, usize::MAX, usize::MAX],
-    [0, 1, 3, 7, 11, 13],
+pub(crate) const DOF_COLS: [[usize; 7]; 4] = [
+    [0, 1, 4, 8, 13, 14, usize::MAX],
+    [0, 1, 5, 9, 13, 14, usize::MAX],
+    [2, 6, 10, 12, usize::MAX, usize::MAX, usize::MAX],
+    [0, 1, 3, 7, 11, 13, 14],
 ];
 /// Number of used entries of each row of [`DOF_COLS`].
-pub(crate) const DOF_NC: [usize; 4] = [5, 5, 4, 6];
+pub(crate) const DOF_NC: [usize; 4] = [6, 6, 4, 7];
 
 /// One fit row, regressed and scaled.
 #[derive(Debug, Clone, Copy)]
@@ -78,17 +78,19 @@ impl CachedRow {
     }
 }
 
-/// Per-DOF sums `S_d = sum h^2 v v^T` (upper triangle used) and `sum h^2 acc_var`.
+/// Per-DOF sums `S_d = sum h^2 v v^T` (upper triangle used) and, per acceleration `k`,
+/// `av[d][k] = sum h^2 acc_var[k]` (the off-diagonal added masses carry another axis'
+/// acceleration noise in row `d`).
 #[derive(Debug, Clone, Copy, Default)]
 pub(crate) struct DofSums {
     pub s: [[[f64; NL]; NL]; 4],
-    pub av: [f64; 4],
+    pub av: [[f64; 4]; 4],
 }
 
 impl DofSums {
     /// Adds `h2 v v^T` of one DOF row.
     #[inline]
-    pub fn add(&mut self, d: usize, v: &[f64; NL], acc_var: f64, h2: f64) {
+    pub fn add(&mut self, d: usize, v: &[f64; NL], acc_var: &[f64; 4], h2: f64) {
         let n = DOF_NC[d] + 1;
         let s = &mut self.s[d];
         for i in 0..n {
@@ -97,7 +99,9 @@ impl DofSums {
                 s[i][j] += hv * v[j];
             }
         }
-        self.av[d] += h2 * acc_var;
+        for k in 0..4 {
+            self.av[d][k] += h2 * acc_var[k];
+        }
     }
 
     fn accumulate(&mut self, other: &DofSums) {
@@ -108,7 +112,9 @@ impl DofSums {
                     self.s[d][i][j] += other.s[d][i][j];
                 }
             }
-            self.av[d] += other.av[d];
+            for k in 0..4 {
+                self.av[d][k] += other.av[d][k];
+            }
         }
     }
 }
@@ -133,7 +139,7 @@ impl Block {
         for r in &self.rows {
             for d in 0..4 {
                 if r.inlier[d] {
-                    self.inliers.add(d, &r.v[d], r.acc_var[d], 1.0);
+                    self.inliers.add(d, &r.v[d], &r.acc_var, 1.0);
                 }
             }
         }
@@ -335,7 +341,7 @@ impl BlockCache {
                         // Move the row between the cached inlier sums and the outliers.
                         if !b.dirty {
                             let sign = if inlier { 1.0 } else { -1.0 };
-                            b.inliers.add(d, &r.v[d], r.acc_var[d], sign);
+                            b.inliers.add(d, &r.v[d], &r.acc_var, sign);
                             b.updates += 1;
                             if b.updates >= MAX_UPDATES {
                                 b.dirty = true;
@@ -345,7 +351,7 @@ impl BlockCache {
                     if !inlier {
                         let h = huber_weight(res[i][d] / sigma[d], k);
                         if h / (sigma[d] * infl[d].sqrt()) >= tiny {
-                            out.add(d, &r.v[d], r.acc_var[d], h * h);
+                            out.add(d, &r.v[d], &r.acc_var, h * h);
                         }
                     }
                 }

@@ -19,7 +19,7 @@
 //!    per-block sums ([`blocks`]: each row is regressed once and only rows crossing the
 //!    Huber threshold, entering or leaving are re-summed, so a refit costs
 //!    O(blocks x params^2) plus a residual pass), corrected for the acceleration noise and
-//!    factored. On the 14 x 14 factor, QR marginals give each coefficient's data-only
+//!    factored. On the 15 x 15 factor, QR marginals give each coefficient's data-only
 //!    uncertainty (in units of its prior sigma; the SVD's singular values on demand).
 //!    Coefficients the data does not pin down are held (`NotExcited`); the rest are solved
 //!    with ridge rows toward the nominal values; a coefficient on the wrong side of its
@@ -59,10 +59,12 @@ use shoal_protocol::{
     CoefficientStatus, Coefficients, HydroCoefficients, MsgHeader, Telemetry, VehicleDescription,
 };
 
-pub use regressor::{IX_ADDED_MASS_UV, IX_HEAVE_BIAS, N_PARAMS, PARAM_NAMES, PARAM_UNITS, Sample};
+pub use regressor::{
+    IX_ADDED_MASS_UV, IX_ADDED_MASS_VR, IX_HEAVE_BIAS, N_PARAMS, PARAM_NAMES, PARAM_UNITS, Sample,
+};
 
 use blocks::{BlockCache, DOF_COLS, DOF_NC};
-use regressor::{Physics, hydro_with, params_of};
+use regressor::{CROSS_NOISE, Physics, hydro_with, params_of};
 use signals::{GyroBias, Stream};
 use solve::{Factor, QrWorkspace, SolveSettings};
 
@@ -510,15 +512,17 @@ impl Identifier {
             }
         }
         // Prior sigma: a fraction of the nominal, floored at 5 % of the rigid-body inertia of
-        // the DOF in the coefficient's units (so a zero nominal is still free to move).
+        // the DOF in the coefficient's units (so a zero nominal is still free to move); for
+        // the couplings, of the mass (X_vdot, kg) and of sqrt(m I_zz) (Y_rdot, kg m).
         let m_rb = desc.mass_matrix_rigid_body();
         let inertia = [m_rb[(0, 0)], m_rb[(1, 1)], m_rb[(2, 2)], m_rb[(5, 5)]];
         let mut scale = [0.0; N_PARAMS];
         for j in 0..N_PARAMS {
-            let floor = if j == IX_HEAVE_BIAS {
-                0.01 * desc.weight_n()
-            } else {
-                0.05 * inertia[j % 4]
+            let floor = match j {
+                IX_HEAVE_BIAS => 0.01 * desc.weight_n(),
+                IX_ADDED_MASS_UV => 0.05 * inertia[1],
+                IX_ADDED_MASS_VR => 0.05 * (inertia[1] * inertia[3]).sqrt(),
+                _ => 0.05 * inertia[j % 4],
             };
             scale[j] = (config.prior_relative_sigma * nominal[j].abs()).max(floor);
         }
@@ -812,7 +816,6 @@ impl Identifier {
                 id: self.next_row_id,
                 t_s: t_c,
                 sample,
-                // The same variance on u, v, w: the block path's X_vdot noise term uses it.
                 acc_var: [lin_var, lin_var, lin_var, gyro_var],
                 r_from_gyro,
             });
@@ -1033,9 +1036,9 @@ impl Identifier {
         // times the known inertia m_d, part of the left-hand side, with the same noise n_d.
         // Least squares would shrink the added mass by about (m_d + A_d) var(n) / var(a);
         // the expected noise terms are removed from the normal equations instead. The
-        // surge-sway coupling X_vdot has the *other* DOF's acceleration in the surge and sway
-        // rows (v_dot, u_dot): its own noise term, correlated with the target only through
-        // the prior's X_vdot.
+        // couplings X_vdot and Y_rdot carry *another* DOF's acceleration in their rows
+        // (`CROSS_NOISE`): their own noise terms, correlated with the target through the
+        // prior's value and the known inertia between the two DOF.
         let m_known = self.physics.known_inertia_diag();
         let mut eiv_d = [0.0; N_PARAMS];
         let mut eiv_c = [0.0; N_PARAMS];
@@ -1057,11 +1060,14 @@ impl Identifier {
                 let nv = w * w * r.acc_var[d];
                 eiv_d[d] += self.scale[d] * self.scale[d] * nv;
                 eiv_c[d] += self.scale[d] * (m_known[d] + self.nominal[d]) * nv;
-                if d < 2 {
-                    let nv = w * w * r.acc_var[1 - d];
-                    let j = IX_ADDED_MASS_UV;
-                    eiv_d[j] += self.scale[j] * self.scale[j] * nv;
-                    eiv_c[j] += self.scale[j] * self.nominal[j] * nv;
+                for &(j, row, kk) in &CROSS_NOISE {
+                    if row == d {
+                        let nv = w * w * r.acc_var[kk];
+                        eiv_d[j] += self.scale[j] * self.scale[j] * nv;
+                        eiv_c[j] += self.scale[j]
+                            * (self.physics.known_inertia(d, kk) + self.nominal[j])
+                            * nv;
+                    }
                 }
                 i += 1;
             }
@@ -1116,17 +1122,19 @@ impl Identifier {
                 }
                 gb[ji] += c * sum(i, nc);
             }
-            let av = outliers.av[d] + if use_inliers { inliers.av[d] } else { 0.0 };
-            let nv = c * av;
+            let av = |kk: usize| {
+                c * (outliers.av[d][kk] + if use_inliers { inliers.av[d][kk] } else { 0.0 })
+            };
+            let nv = av(d);
             eiv_d[d] += self.scale[d] * self.scale[d] * nv;
             eiv_c[d] += self.scale[d] * (m_known[d] + self.nominal[d]) * nv;
-            if d < 2 {
-                // X_vdot's noise is the other axis' (u_dot in the sway row, v_dot in the
-                // surge row); every row gives u, v and w the same variance, so the sums of
-                // this DOF's own serve.
-                let j = IX_ADDED_MASS_UV;
-                eiv_d[j] += self.scale[j] * self.scale[j] * nv;
-                eiv_c[j] += self.scale[j] * self.nominal[j] * nv;
+            for &(j, row, kk) in &CROSS_NOISE {
+                if row == d {
+                    let nv = av(kk);
+                    eiv_d[j] += self.scale[j] * self.scale[j] * nv;
+                    eiv_c[j] +=
+                        self.scale[j] * (self.physics.known_inertia(d, kk) + self.nominal[j]) * nv;
+                }
             }
         }
         // DOF_COLS rows are ascending: the sums filled the upper triangle; mirror it.

@@ -9,22 +9,24 @@
 //! ```
 //!
 //! where the left-hand side is known, `A_off` is the prior added mass with the identified
-//! entries (the four diagonal ones and the surge-sway coupling `X_vdot`) zeroed (held), and
-//! the rows of `Phi theta` are
+//! entries (the four diagonal ones, the surge-sway coupling `X_vdot` and the sway-yaw
+//! coupling `Y_rdot`) zeroed (held), and the rows of `Phi theta` are
 //!
 //! ```text
-//! X:  X_udot u_dot - Y_vdot r v             + X_vdot (v_dot - r u)   - X_u u - X_uu |u| u
-//! Y:  Y_vdot v_dot + X_udot r u             + X_vdot (u_dot + r v)   - Y_v v - Y_vv |v| v
-//! Z:  Z_wdot w_dot                                                   - Z_w w - Z_ww |w| w - Z_0
-//! N:  N_rdot r_dot + (Y_vdot - X_udot) u v  + X_vdot (u^2 - v^2)     - N_r r - N_rr |r| r
+//! X:  X_udot u_dot - Y_vdot r v            + X_vdot (v_dot - r u) - Y_rdot r^2         - X_u u - X_uu |u| u
+//! Y:  Y_vdot v_dot + X_udot r u            + X_vdot (u_dot + r v) + Y_rdot r_dot       - Y_v v - Y_vv |v| v
+//! Z:  Z_wdot w_dot                                                                     - Z_w w - Z_ww |w| w - Z_0
+//! N:  N_rdot r_dot + (Y_vdot - X_udot) u v + X_vdot (u^2 - v^2)   + Y_rdot (v_dot + u r) - N_r r - N_rr |r| r
 //! ```
 //!
 //! Values follow the vehicle description's conventions: added mass as the entries of `M_A`
-//! (the diagonal positive; `X_vdot` = `M_A[u][v]` = `M_A[v][u]`, any sign), damping
-//! negative, `Z_0` the constant heave force `W - B` (plus any ballast error) on the
-//! right-hand side of the model. `X_vdot` is small (-6.9 kg on RexROV) but its Coriolis yaw
-//! moment `X_vdot (u^2 - v^2)` is what the outage error depends on most of all the coupling
-//! terms. See `docs/identification.md` for the derivation.
+//! (the diagonal positive; `X_vdot` = `M_A[u][v]` = `M_A[v][u]` and `Y_rdot` = `M_A[v][r]`
+//! = `M_A[r][v]`, any sign), damping negative, `Z_0` the constant heave force `W - B`
+//! (plus any ballast error) on the right-hand side of the model. `X_vdot` is small (-6.9 kg
+//! on RexROV) but its Coriolis yaw moment `X_vdot (u^2 - v^2)` is what the outage error
+//! depends on most of all the coupling terms; `Y_rdot` (62.7 kg m) is the next, and left
+//! out it is also what makes `X_vdot` five times less certain (docs/identification.md,
+//! section 7). See `docs/identification.md` for the derivation.
 
 // Index loops over parallel per-coefficient / per-DOF arrays read better than zips.
 #![allow(clippy::needless_range_loop)]
@@ -33,12 +35,12 @@ use nalgebra::{Matrix3x4, Matrix4, Matrix6, UnitQuaternion, Vector4};
 use shoal_protocol::{HydroCoefficients, VehicleDescription};
 
 /// Number of identified coefficients.
-pub const N_PARAMS: usize = 14;
+pub const N_PARAMS: usize = 15;
 
 /// Coefficient names, in parameter order (as published in `Coefficients.names`).
 pub const PARAM_NAMES: [&str; N_PARAMS] = [
     "X_udot", "Y_vdot", "Z_wdot", "N_rdot", "X_u", "Y_v", "Z_w", "N_r", "X_uu", "Y_vv", "Z_ww",
-    "N_rr", "Z_0", "X_vdot",
+    "N_rr", "Z_0", "X_vdot", "Y_rdot",
 ];
 
 /// SI units of each coefficient, for tables.
@@ -57,12 +59,26 @@ pub const PARAM_UNITS: [&str; N_PARAMS] = [
     "N m s^2/rad^2",
     "N",
     "kg",
+    "kg m",
 ];
 
 /// Index of the heave bias `Z_0` (not part of [`HydroCoefficients`]).
 pub const IX_HEAVE_BIAS: usize = 12;
 /// Index of the surge-sway added-mass coupling `X_vdot` (`M_A[u][v]`, symmetric).
 pub const IX_ADDED_MASS_UV: usize = 13;
+/// Index of the sway-yaw added-mass coupling `Y_rdot` (`M_A[v][r]`, symmetric).
+pub const IX_ADDED_MASS_VR: usize = 14;
+
+/// The off-diagonal added masses' errors-in-variables terms: (coefficient, DOF row,
+/// acceleration whose noise that row's regressor carries). `X_vdot` has `v_dot` in the surge
+/// row and `u_dot` in the sway row; `Y_rdot` has `r_dot` in the sway row and `v_dot` in the
+/// yaw row.
+pub(crate) const CROSS_NOISE: [(usize, usize, usize); 4] = [
+    (IX_ADDED_MASS_UV, 0, 1),
+    (IX_ADDED_MASS_UV, 1, 0),
+    (IX_ADDED_MASS_VR, 1, 3),
+    (IX_ADDED_MASS_VR, 3, 1),
+];
 
 /// The 6-DOF index of each of the four retained DOF (u, v, w, r).
 pub(crate) const DOF4: [usize; 4] = [0, 1, 2, 5];
@@ -87,7 +103,7 @@ pub(crate) fn bound(j: usize) -> Bound {
 }
 
 /// Coefficient vector of a description: diagonal added mass, damping on (u, v, w, r),
-/// `Z_0 = W - B` from the rigid body and the surge-sway added mass.
+/// `Z_0 = W - B` from the rigid body and the surge-sway and sway-yaw added masses.
 pub(crate) fn params_of(desc: &VehicleDescription) -> [f64; N_PARAMS] {
     let h = &desc.hydrodynamics;
     let a = h.added_mass_matrix();
@@ -100,6 +116,7 @@ pub(crate) fn params_of(desc: &VehicleDescription) -> [f64; N_PARAMS] {
     }
     p[IX_HEAVE_BIAS] = -g[2];
     p[IX_ADDED_MASS_UV] = a[(0, 1)];
+    p[IX_ADDED_MASS_VR] = a[(1, 5)];
     p
 }
 
@@ -115,6 +132,8 @@ pub(crate) fn hydro_with(base: &HydroCoefficients, params: &[f64; N_PARAMS]) -> 
     }
     h.added_mass[0][1] = params[IX_ADDED_MASS_UV];
     h.added_mass[1][0] = params[IX_ADDED_MASS_UV];
+    h.added_mass[1][5] = params[IX_ADDED_MASS_VR];
+    h.added_mass[5][1] = params[IX_ADDED_MASS_VR];
     h
 }
 
@@ -163,8 +182,10 @@ impl Physics {
         for i in DOF4 {
             a_off[(i, i)] = 0.0;
         }
-        a_off[(0, 1)] = 0.0;
-        a_off[(1, 0)] = 0.0;
+        for (i, j) in [(0, 1), (1, 5)] {
+            a_off[(i, j)] = 0.0;
+            a_off[(j, i)] = 0.0;
+        }
         let g = desc.restoring_force(&UnitQuaternion::identity());
         Self {
             m_rb4: block4(&m_rb),
@@ -178,10 +199,15 @@ impl Physics {
     /// The inertia that multiplies each DOF's own acceleration on the known side
     /// (`M_RB4 + A_off4` diagonal): the errors-in-variables correction needs it.
     pub(crate) fn known_inertia_diag(&self) -> [f64; 4] {
-        std::array::from_fn(|d| self.m_rb4[(d, d)] + self.a_off4[(d, d)])
+        std::array::from_fn(|d| self.known_inertia(d, d))
     }
 
-    /// Left-hand side `y` (4) and regressor rows `phi` (4 x 14) of one sample.
+    /// The known inertia multiplying DOF `k`'s acceleration in DOF `d`'s row.
+    pub(crate) fn known_inertia(&self, d: usize, k: usize) -> f64 {
+        self.m_rb4[(d, k)] + self.a_off4[(d, k)]
+    }
+
+    /// Left-hand side `y` (4) and regressor rows `phi` (4 x 15) of one sample.
     pub(crate) fn regress(&self, s: &Sample) -> ([f64; 4], [[f64; N_PARAMS]; 4]) {
         let nu = Vector4::from(s.nu);
         let a = Vector4::from(s.acc);
@@ -208,12 +234,14 @@ impl Physics {
         phi[0][4] = -u;
         phi[0][8] = -u.abs() * u;
         phi[0][IX_ADDED_MASS_UV] = dv - r * u;
+        phi[0][IX_ADDED_MASS_VR] = -r * r;
         // Sway.
         phi[1][0] = r * u;
         phi[1][1] = dv;
         phi[1][5] = -v;
         phi[1][9] = -v.abs() * v;
         phi[1][IX_ADDED_MASS_UV] = du + r * v;
+        phi[1][IX_ADDED_MASS_VR] = dr;
         // Heave.
         phi[2][2] = dw;
         phi[2][6] = -w;
@@ -226,6 +254,7 @@ impl Physics {
         phi[3][7] = -r;
         phi[3][11] = -r.abs() * r;
         phi[3][IX_ADDED_MASS_UV] = u * u - v * v;
+        phi[3][IX_ADDED_MASS_VR] = dv + u * r;
         (y, phi)
     }
 }

@@ -23,7 +23,7 @@ use super::regressor::{Bound, N_PARAMS, bound};
 /// Columns of the augmented matrix `[A | b]`.
 const NA: usize = N_PARAMS + 1;
 
-/// The upper-triangular factor `[R | z]` of the weighted, scaled window (`R` 14 x 14, `z`
+/// The upper-triangular factor `[R | z]` of the weighted, scaled window (`R` 15 x 15, `z`
 /// = Q^T b): all the later steps need.
 #[derive(Debug, Clone)]
 pub(crate) struct Factor {
@@ -59,7 +59,7 @@ impl Default for QrWorkspace {
 }
 
 impl QrWorkspace {
-    /// Mutable access to the `rows x 14` matrix `[A | b]` to fill (contents unspecified).
+    /// Mutable access to the `rows x 16` matrix `[A | b]` to fill (contents unspecified).
     pub(crate) fn matrix(&mut self, rows: usize) -> &mut Mat<f64> {
         // Never fewer rows than columns, so that R is square; extra rows are zero.
         let rows = rows.max(NA);
@@ -106,14 +106,14 @@ impl QrWorkspace {
     }
 }
 
-/// Rows of the small dense problems: the 14 rows of `R` and up to 14 ridge rows.
+/// Rows of the small dense problems: the 15 rows of `R` and up to 15 ridge rows.
 const MR: usize = 2 * N_PARAMS;
 /// A small dense matrix, row-major, at most `MR x NA` (fixed size: no allocation).
 type Small = [[f64; NA]; MR];
 
 /// In-place Householder QR of the leading `m x n` block of `a`, applying the reflections to
 /// the columns up to `nc` (right-hand sides after column `n`). Leaves `R` in the upper
-/// triangle and `Q^T b` in the extra columns. At 14 x 14 a fixed-size loop costs a
+/// triangle and `Q^T b` in the extra columns. At 15 x 15 a fixed-size loop costs a
 /// fraction of faer's dispatch and workspace set-up for the same arithmetic.
 fn householder_qr(a: &mut Small, m: usize, n: usize, nc: usize) {
     for k in 0..n.min(m) {
@@ -213,7 +213,7 @@ pub(crate) struct Solution {
     pub data_std_prior_units: [f64; N_PARAMS],
 }
 
-/// A symmetric 14 x 14 matrix (normal equations; upper triangle authoritative).
+/// A symmetric 15 x 15 matrix (normal equations; upper triangle authoritative).
 pub(crate) type Normal = [[f64; N_PARAMS]; N_PARAMS];
 
 /// Cholesky `G = R^T R` and `z = R^-T b`. Strict: `None` on a non-positive pivot. With

@@ -25,8 +25,8 @@ fn truth() -> VehicleDescription {
 }
 
 /// The truth with its identified entries scaled (the surge-sway coupling `X_vdot` moved by
-/// 40 kg, six times its true size): the other off-diagonals are the truth's, so the held
-/// part of the model is exact.
+/// 40 kg, six times its true size, and the sway-yaw coupling `Y_rdot` by 80 kg m): the other
+/// off-diagonals are the truth's, so the held part of the model is exact.
 fn perturbed(desc: &VehicleDescription, factor: f64) -> VehicleDescription {
     let mut d = desc.clone();
     let h = &mut d.hydrodynamics;
@@ -39,6 +39,9 @@ fn perturbed(desc: &VehicleDescription, factor: f64) -> VehicleDescription {
     let uv = h.added_mass[0][1] + 40.0 * (factor - 1.0).signum();
     h.added_mass[0][1] = uv;
     h.added_mass[1][0] = uv;
+    let vr = h.added_mass[1][5] + 80.0 * (factor - 1.0).signum();
+    h.added_mass[1][5] = vr;
+    h.added_mass[5][1] = vr;
     d
 }
 
