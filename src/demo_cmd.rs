@@ -56,8 +56,8 @@ pub struct DemoArgs {
 
     /// Identify each vehicle's hydrodynamic coefficients online and hand them to the dynamic
     /// filter (see docs/identification.md); pair with `--estimator-vehicle rexrov-nominal`.
-    /// The BE courses alone do not excite the added masses: on them identification makes
-    /// the outage error worse (docs/identification.md, section 7).
+    /// The BE courses alone excite few coefficients: most stay held at the description's
+    /// values (docs/identification.md, section 7).
     #[arg(long)]
     identify: bool,
 

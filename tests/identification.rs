@@ -916,6 +916,28 @@ fn offline_identify_writes_a_fragment_that_parses_as_hydrodynamics() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// The ground truth's (u, v, w, r) and their slopes at a row stamp, smoothed with the rows'
+/// kernel (weighted mean with weight h^2 - dt^2, least-squares slope, h = 0.5 s) from the
+/// 10 Hz truth; `None` near the ends of the run.
+fn truth_row(truth: &BTreeMap<u64, GroundTruth>, stamp: u64) -> Option<([f64; 4], [f64; 4])> {
+    let (mut w_sum, mut v, mut stt, mut sxt) = (0.0, [0.0; 4], 0.0, [0.0; 4]);
+    for k in -5i64..=5 {
+        let s = stamp as i64 + k * 100_000_000;
+        let t = truth.get(&(s as u64))?;
+        let dt = k as f64 * 0.1;
+        let b = &t.velocity_body_mps;
+        let x = [b.x, b.y, b.z, t.angular_rate_body_radps.z];
+        let w = 0.25 - dt * dt;
+        w_sum += w;
+        stt += dt * dt;
+        for i in 0..4 {
+            v[i] += w * x[i];
+            sxt[i] += dt * x[i];
+        }
+    }
+    Some((v.map(|x| x / w_sum), sxt.map(|x| x / stt)))
+}
+
 /// Diagnosis of the surge/sway added-mass bias (docs/identification.md, section 6): the
 /// same 200 s of rows fitted offline (whole window, no errors-in-variables correction, which
 /// needs the row noise variances that `observe_sample` does not carry) with the velocities
@@ -926,28 +948,6 @@ fn offline_identify_writes_a_fragment_that_parses_as_hydrodynamics() {
 #[ignore = "diagnostic: prints the table of docs/identification.md, section 6"]
 fn diagnose_the_added_mass_bias_with_ground_truth_rows() {
     let truth_p = true_params();
-    let nu_of = |t: &GroundTruth| {
-        let v = &t.velocity_body_mps;
-        [v.x, v.y, v.z, t.angular_rate_body_radps.z]
-    };
-    // Kernel-matched truth (value, slope) at a row stamp from the 10 Hz truth.
-    let truth_row = |truth: &BTreeMap<u64, GroundTruth>, stamp: u64| {
-        let (mut w_sum, mut v, mut stt, mut sxt) = (0.0, [0.0; 4], 0.0, [0.0; 4]);
-        for k in -5i64..=5 {
-            let s = stamp as i64 + k * 100_000_000;
-            let t = truth.get(&(s as u64))?;
-            let dt = k as f64 * 0.1;
-            let x = nu_of(t);
-            let w = 0.25 - dt * dt;
-            w_sum += w;
-            stt += dt * dt;
-            for i in 0..4 {
-                v[i] += w * x[i];
-                sxt[i] += dt * x[i];
-            }
-        }
-        Some((v.map(|x| x / w_sum), sxt.map(|x| x / stt)))
-    };
     println!("offline fits of the same rows (errors %, * = not-excited)");
     println!(
         "{:<10} {:<16} {:>7} {:>7} {:>7} {:>7} {:>7} {:>7} {:>7}",
@@ -1087,5 +1087,131 @@ fn the_off_diagonal_added_mass_that_matters_is_a_uv() {
         // r[1..=6]: the true set minus one term, in `pairs` order (A_uv first).
         let worst = (1..=6).max_by(|&i, &j| r[i].1.total_cmp(&r[j].1)).unwrap();
         assert_eq!(worst, 1, "{course}: removing {} costs most", r[worst].0);
+    }
+}
+
+/// Outage RMSE (m) on `course` (`dvl-outage`, seed 7) after the identifier, started from
+/// `prior`, has run on the course itself up to the outage (120 s): the set in force then,
+/// for the whole run. Returns it with the identifier.
+fn course_only_identification(course: CourseSpec, prior: &VehicleDescription) -> (f64, Identifier) {
+    let mut ident = Identifier::new(prior, IdentConfig::default()).unwrap();
+    let mut s = sim(course.clone(), SensorPreset::DvlOutage, 7, None);
+    let mut out = Vec::new();
+    while s.now_ns() < 120_000_000_000 {
+        out.clear();
+        s.step(&mut out);
+        for e in &out {
+            if let SimEvent::Telemetry(msg) = &e.event {
+                ident.observe(msg, None);
+            }
+        }
+        ident.refit_if_due(s.now_ns());
+    }
+    let r = outage_rmse(course, &[("learned", ident.hydrodynamics_in_force())]);
+    (r[0].1, ident)
+}
+
+/// Straight runs at cruise excite no added mass: the sway speed (5e-5 m/s) and the
+/// accelerations are below the rows' noise, and the Munk moment's regressor `u v` is all
+/// velocity noise. Started from the truth on BE1-BE3, the identifier must hold the surge
+/// and sway added masses exactly and leave the outage error near the truth's (before the
+/// velocity-noise hold rule: 0.86 / 0.93 / 1.28 m against 0.36 / 0.30 / 0.35). Prints the
+/// same from the nominal prior (`shoal demo --identify`'s situation).
+#[test]
+fn straight_runs_hold_the_added_masses() {
+    let truth_d = truth_desc();
+    for course in [CourseSpec::Be1, CourseSpec::Be2, CourseSpec::Be3] {
+        let truth = outage_rmse(course.clone(), &[("true", truth_d.hydrodynamics.clone())])[0].1;
+        let (from_truth, ident) = course_only_identification(course.clone(), &truth_d);
+        let (from_nominal, _) = course_only_identification(course.clone(), &nominal_desc());
+        let nominal =
+            outage_rmse(course.clone(), &[("nominal", nominal_desc().hydrodynamics)])[0].1;
+        println!(
+            "{course}: outage RMSE, true {truth:.3}, identified from the truth {from_truth:.3}, \
+             nominal {nominal:.3}, identified from nominal {from_nominal:.3} m"
+        );
+        let c = ident.coefficients();
+        for name in ["X_udot", "Y_vdot"] {
+            let e = c.iter().find(|e| e.name == name).unwrap();
+            assert_eq!(e.status, CoefficientStatus::NotExcited, "{course}: {name}");
+            assert_eq!(e.in_force, e.nominal, "{course}: {name} moved");
+        }
+        // Guard at the measured level (1.16x on BE1, from a 1.3 % surge damping change).
+        assert!(
+            from_truth < 1.25 * truth,
+            "{course}: {from_truth:.3} m identified vs {truth:.3} m true"
+        );
+    }
+}
+
+/// Diagnosis of identification on straight runs (docs/identification.md, section 7): 200 s
+/// of BE1 and BE3 (and the random course for comparison) on the plant without off-diagonal
+/// added mass, prior = that plant, fitted offline with the sensor rows and with their
+/// velocities and/or accelerations replaced by the ground truth's. Prints the row errors
+/// and the added masses and yaw damping of each fit.
+#[test]
+#[ignore = "diagnostic: prints the figures of docs/identification.md, section 7"]
+fn diagnose_straight_runs_with_ground_truth_rows() {
+    let plant = diagonal_truth_desc();
+    for course in [CourseSpec::Be1, CourseSpec::Be3, CourseSpec::Random] {
+        let mut s = sim_of(
+            plant.clone(),
+            course.clone(),
+            SensorPreset::Nominal,
+            7,
+            None,
+        );
+        let idents = vec![Identifier::new(&plant, IdentConfig::offline(200.0)).unwrap()];
+        let (runs, gt) = run_these(&mut s, 200.0, idents);
+        let samples: Vec<_> = runs[0].ident.window_samples().collect();
+        let (mut err, mut mag, mut n) = ([0.0f64; 8], [0.0f64; 8], 0.0);
+        for (stamp, x) in &samples {
+            if let Some((v, a)) = truth_row(&gt, *stamp) {
+                for i in 0..4 {
+                    err[i] += (x.nu[i] - v[i]).powi(2);
+                    err[4 + i] += (x.acc[i] - a[i]).powi(2);
+                    mag[i] += v[i].abs();
+                    mag[4 + i] += a[i].abs();
+                }
+                n += 1.0;
+            }
+        }
+        println!(
+            "{course}: row error RMS (u, v, w, r; u_dot, v_dot, w_dot, r_dot) {:.4?}, mean |truth| {:.4?}",
+            err.map(|e| (e / n).sqrt()),
+            mag.map(|m| m / n)
+        );
+        for variant in [
+            "sensor",
+            "truth nu, acc",
+            "truth nu",
+            "truth acc",
+            "truth v",
+        ] {
+            let mut id = Identifier::new(&plant, IdentConfig::offline(200.0)).unwrap();
+            for (stamp, sample) in &samples {
+                let mut x = *sample;
+                if let Some((v, a)) = truth_row(&gt, *stamp) {
+                    match variant {
+                        "truth nu, acc" => (x.nu, x.acc) = (v, a),
+                        "truth nu" => x.nu = v,
+                        "truth acc" => x.acc = a,
+                        "truth v" => x.nu[1] = v[1],
+                        _ => {}
+                    }
+                }
+                id.observe_sample(*stamp, &x);
+            }
+            for _ in 0..3 {
+                id.refit(samples.last().unwrap().0);
+            }
+            let c = id.coefficients();
+            print!("{course:<7} {variant:<14}");
+            for name in ["X_udot", "Y_vdot", "N_rdot", "N_r", "Y_rdot"] {
+                let e = c.iter().find(|e| e.name == name).unwrap();
+                print!(" {name} {:>7.1} {:<12}", e.value, status_name(e.status));
+            }
+            println!();
+        }
     }
 }

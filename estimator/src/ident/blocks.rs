@@ -58,6 +58,10 @@ pub(crate) struct CachedRow {
     /// `y[d] - phi[d] theta0` at index `DOF_NC[d]` (rest zero).
     pub v: [[f64; NL]; 4],
     pub acc_var: [f64; 4],
+    /// Per DOF: the velocity-noise power of each local column, scaled like `v`
+    /// (`Physics::velocity_noise_power` times `scale^2`). `f32`: it only feeds the hold
+    /// test, and it is the largest part of a cached row otherwise.
+    pub vel_noise: [[f32; NL]; 4],
     /// Huber inlier (weight exactly 1) at the last classification.
     pub inlier: [bool; 4],
     /// Gyro bias removed from the yaw rate when regressed (0 when not from the gyro).
@@ -78,19 +82,22 @@ impl CachedRow {
     }
 }
 
-/// Per-DOF sums `S_d = sum h^2 v v^T` (upper triangle used) and, per acceleration `k`,
+/// Per-DOF sums `S_d = sum h^2 v v^T` (upper triangle used), per acceleration `k`
 /// `av[d][k] = sum h^2 acc_var[k]` (the off-diagonal added masses carry another axis'
-/// acceleration noise in row `d`).
+/// acceleration noise in row `d`), and the local columns' velocity-noise power
+/// `vn[d][k] = sum h^2 vel_noise[d][k]`.
 #[derive(Debug, Clone, Copy, Default)]
 pub(crate) struct DofSums {
     pub s: [[[f64; NL]; NL]; 4],
     pub av: [[f64; 4]; 4],
+    pub vn: [[f64; NL]; 4],
 }
 
 impl DofSums {
-    /// Adds `h2 v v^T` of one DOF row.
+    /// Adds `h2 v v^T` of DOF `d` of `row`, and its noise terms.
     #[inline]
-    pub fn add(&mut self, d: usize, v: &[f64; NL], acc_var: &[f64; 4], h2: f64) {
+    pub fn add(&mut self, d: usize, row: &CachedRow, h2: f64) {
+        let v = &row.v[d];
         let n = DOF_NC[d] + 1;
         let s = &mut self.s[d];
         for i in 0..n {
@@ -100,7 +107,10 @@ impl DofSums {
             }
         }
         for k in 0..4 {
-            self.av[d][k] += h2 * acc_var[k];
+            self.av[d][k] += h2 * row.acc_var[k];
+        }
+        for k in 0..DOF_NC[d] {
+            self.vn[d][k] += h2 * f64::from(row.vel_noise[d][k]);
         }
     }
 
@@ -114,6 +124,9 @@ impl DofSums {
             }
             for k in 0..4 {
                 self.av[d][k] += other.av[d][k];
+            }
+            for k in 0..DOF_NC[d] {
+                self.vn[d][k] += other.vn[d][k];
             }
         }
     }
@@ -139,7 +152,7 @@ impl Block {
         for r in &self.rows {
             for d in 0..4 {
                 if r.inlier[d] {
-                    self.inliers.add(d, &r.v[d], &r.acc_var, 1.0);
+                    self.inliers.add(d, r, 1.0);
                 }
             }
         }
@@ -160,6 +173,12 @@ pub(crate) struct BlockCache {
     pub resummed: u64,
 }
 
+/// A regressor's velocity-noise power in prior units, rounded as the cache stores it
+/// (both solve paths use this, so that their hold decisions agree).
+pub(crate) fn scaled_noise(power: f64, scale: f64) -> f32 {
+    (power * scale * scale) as f32
+}
+
 /// Regresses and scales one window row.
 pub(crate) fn cache_row(
     row: &Row,
@@ -172,7 +191,9 @@ pub(crate) fn cache_row(
     let bias = if row.r_from_gyro { bias } else { 0.0 };
     s.nu[3] -= bias;
     let (y, phi) = physics.regress(&s);
+    let noise = physics.velocity_noise_power(&s.nu, &row.vel_var);
     let mut v = [[0.0; NL]; 4];
+    let mut vel_noise = [[0.0; NL]; 4];
     for d in 0..4 {
         let mut b = y[d];
         for j in 0..N_PARAMS {
@@ -181,6 +202,7 @@ pub(crate) fn cache_row(
         for k in 0..DOF_NC[d] {
             let j = DOF_COLS[d][k];
             v[d][k] = phi[d][j] * scale[j];
+            vel_noise[d][k] = scaled_noise(noise[d][j], scale[j]);
         }
         v[d][DOF_NC[d]] = b;
     }
@@ -189,6 +211,7 @@ pub(crate) fn cache_row(
         t_s: row.t_s,
         v,
         acc_var: row.acc_var,
+        vel_noise,
         inlier: [true; 4],
         bias,
         r_from_gyro: row.r_from_gyro,
@@ -341,7 +364,7 @@ impl BlockCache {
                         // Move the row between the cached inlier sums and the outliers.
                         if !b.dirty {
                             let sign = if inlier { 1.0 } else { -1.0 };
-                            b.inliers.add(d, &r.v[d], &r.acc_var, sign);
+                            b.inliers.add(d, r, sign);
                             b.updates += 1;
                             if b.updates >= MAX_UPDATES {
                                 b.dirty = true;
@@ -351,7 +374,7 @@ impl BlockCache {
                     if !inlier {
                         let h = huber_weight(res[i][d] / sigma[d], k);
                         if h / (sigma[d] * infl[d].sqrt()) >= tiny {
-                            out.add(d, &r.v[d], &r.acc_var, h * h);
+                            out.add(d, r, h * h);
                         }
                     }
                 }

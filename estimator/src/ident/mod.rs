@@ -66,7 +66,7 @@ pub use regressor::{
 use blocks::{BlockCache, DOF_COLS, DOF_NC};
 use regressor::{CROSS_NOISE, Physics, hydro_with, params_of};
 use signals::{GyroBias, Stream};
-use solve::{Factor, QrWorkspace, SolveSettings};
+use solve::{Factor, Noise, QrWorkspace, SolveSettings};
 
 use crate::generalized_thrust;
 
@@ -376,17 +376,22 @@ struct Row {
     /// Noise variance of each acceleration (from the fit geometry and the sensor sigma),
     /// for the errors-in-variables correction.
     acc_var: [f64; 4],
+    /// Noise variance of each velocity (the kernel mean of the sensor's samples; zero
+    /// when unknown, e.g. filter velocities), for the velocity-noise hold rule.
+    vel_var: [f64; 4],
     /// Whether `sample.nu[3]` is the raw gyro (bias removed at refit time).
     r_from_gyro: bool,
 }
 
-/// One row regressed: left-hand side, regressor rows, time, acceleration noise variances.
+/// One row regressed: left-hand side, regressor rows, time, acceleration noise variances
+/// and the velocity-noise power of each regressor (unscaled).
 #[derive(Debug, Clone, Copy)]
 struct Regressed {
     y: [f64; 4],
     phi: [[f64; N_PARAMS]; 4],
     t_s: f64,
     acc_var: [f64; 4],
+    vel_noise: [[f64; N_PARAMS]; 4],
 }
 
 /// Latest fit, per coefficient.
@@ -690,6 +695,7 @@ impl Identifier {
                 t_s: t,
                 sample: *sample,
                 acc_var: [0.0; 4],
+                vel_var: [0.0; 4],
                 r_from_gyro: false,
             });
             self.stats.rows += 1;
@@ -761,9 +767,9 @@ impl Identifier {
         let (
             Some(dvl),
             Some(imu),
-            Some((dvl_k, dvl_stt)),
-            Some((imu_k, imu_stt)),
-            Some((thr_k, _)),
+            Some((dvl_k, dvl_stt, dvl_mean_f)),
+            Some((imu_k, imu_stt, imu_mean_f)),
+            Some((thr_k, _, _)),
         ) = (
             self.dvl.fit(t_c, h),
             self.imu.fit(t_c, h),
@@ -778,12 +784,21 @@ impl Identifier {
         // Values with the slope's kernel (see `Stream::kernel_mean`), slopes as derivatives.
         let mut r_from_gyro = true;
         let mut nu = [dvl_k[0], dvl_k[1], dvl_k[2], imu_k[5]];
+        let dvl_mean_var = self.dvl_sigma_mps.powi(2) * dvl_mean_f;
+        let mut vel_var = [
+            dvl_mean_var,
+            dvl_mean_var,
+            dvl_mean_var,
+            self.gyro_sigma_radps.powi(2) * imu_mean_f,
+        ];
         if self.config.velocity_source == VelocitySource::Filter
             && self.filtered.covers(t_c, h, gap)
-            && let Some((f, _)) = self.filtered.kernel_mean(t_c, h)
+            && let Some((f, _, _)) = self.filtered.kernel_mean(t_c, h)
         {
             nu = f;
             r_from_gyro = false;
+            // The filter reports no covariance here: no velocity-noise hold.
+            vel_var = [0.0; 4];
         }
         let dvl_var = self.dvl_sigma_mps.powi(2) / dvl_stt.max(1e-9);
         let (acc_lin, lin_var) = match self.config.acceleration_source {
@@ -817,6 +832,7 @@ impl Identifier {
                 t_s: t_c,
                 sample,
                 acc_var: [lin_var, lin_var, lin_var, gyro_var],
+                vel_var,
                 r_from_gyro,
             });
             self.stats.rows += 1;
@@ -858,6 +874,7 @@ impl Identifier {
                 phi,
                 t_s: row.t_s,
                 acc_var: row.acc_var,
+                vel_noise: self.physics.velocity_noise_power(&s.nu, &row.vel_var),
             }
         };
         self.holdout.clear();
@@ -1040,8 +1057,7 @@ impl Identifier {
         // (`CROSS_NOISE`): their own noise terms, correlated with the target through the
         // prior's value and the known inertia between the two DOF.
         let m_known = self.physics.known_inertia_diag();
-        let mut eiv_d = [0.0; N_PARAMS];
-        let mut eiv_c = [0.0; N_PARAMS];
+        let mut noise = Noise::default();
         let a = self.qr.matrix(4 * n_fit);
         let mut i = 0;
         for (r, res) in self.scratch.iter().zip(&self.res) {
@@ -1058,16 +1074,21 @@ impl Identifier {
                 }
                 a[(i, N_PARAMS)] = b * w;
                 let nv = w * w * r.acc_var[d];
-                eiv_d[d] += self.scale[d] * self.scale[d] * nv;
-                eiv_c[d] += self.scale[d] * (m_known[d] + self.nominal[d]) * nv;
+                noise.acc[d] += self.scale[d] * self.scale[d] * nv;
+                noise.acc_target[d] += self.scale[d] * (m_known[d] + self.nominal[d]) * nv;
                 for &(j, row, kk) in &CROSS_NOISE {
                     if row == d {
                         let nv = w * w * r.acc_var[kk];
-                        eiv_d[j] += self.scale[j] * self.scale[j] * nv;
-                        eiv_c[j] += self.scale[j]
+                        noise.acc[j] += self.scale[j] * self.scale[j] * nv;
+                        noise.acc_target[j] += self.scale[j]
                             * (self.physics.known_inertia(d, kk) + self.nominal[j])
                             * nv;
                     }
+                }
+                for k in 0..DOF_NC[d] {
+                    let j = DOF_COLS[d][k];
+                    let p = blocks::scaled_noise(r.vel_noise[d][j], self.scale[j]);
+                    noise.vel[j] += w * w * f64::from(p);
                 }
                 i += 1;
             }
@@ -1078,8 +1099,8 @@ impl Identifier {
             }
         }
         let factor = self.qr.factor();
-        // Hold an added mass whose acceleration is more than half noise.
-        factor.corrected(&eiv_d, &eiv_c, 0.5)
+        // Holds a coefficient whose regressor is mostly noise.
+        factor.corrected(&noise)
     }
 
     /// The block path (default): the same weights as [`Identifier::factor_window`] from
@@ -1105,8 +1126,7 @@ impl Identifier {
         let m_known = self.physics.known_inertia_diag();
         let mut g = [[0.0; N_PARAMS]; N_PARAMS];
         let mut gb = [0.0; N_PARAMS];
-        let mut eiv_d = [0.0; N_PARAMS];
-        let mut eiv_c = [0.0; N_PARAMS];
+        let mut noise = Noise::default();
         for d in 0..4 {
             let w_inlier = 1.0 / (self.sigma[d] * inflation[d].sqrt());
             let c = w_inlier * w_inlier;
@@ -1126,15 +1146,19 @@ impl Identifier {
                 c * (outliers.av[d][kk] + if use_inliers { inliers.av[d][kk] } else { 0.0 })
             };
             let nv = av(d);
-            eiv_d[d] += self.scale[d] * self.scale[d] * nv;
-            eiv_c[d] += self.scale[d] * (m_known[d] + self.nominal[d]) * nv;
+            noise.acc[d] += self.scale[d] * self.scale[d] * nv;
+            noise.acc_target[d] += self.scale[d] * (m_known[d] + self.nominal[d]) * nv;
             for &(j, row, kk) in &CROSS_NOISE {
                 if row == d {
                     let nv = av(kk);
-                    eiv_d[j] += self.scale[j] * self.scale[j] * nv;
-                    eiv_c[j] +=
+                    noise.acc[j] += self.scale[j] * self.scale[j] * nv;
+                    noise.acc_target[j] +=
                         self.scale[j] * (self.physics.known_inertia(d, kk) + self.nominal[j]) * nv;
                 }
+            }
+            for k in 0..nc {
+                let vn = outliers.vn[d][k] + if use_inliers { inliers.vn[d][k] } else { 0.0 };
+                noise.vel[DOF_COLS[d][k]] += c * vn;
             }
         }
         // DOF_COLS rows are ascending: the sums filled the upper triangle; mirror it.
@@ -1143,8 +1167,8 @@ impl Identifier {
                 g[i][j] = g[j][i];
             }
         }
-        // Hold an added mass whose acceleration is more than half noise.
-        Factor::from_normal(&g, &gb, &eiv_d, &eiv_c, 0.5)
+        // Holds a coefficient whose regressor is mostly noise.
+        Factor::from_normal(&g, &gb, &noise)
     }
 
     /// Huber cost of the held-out rows with coefficients `theta`, in residual sigmas.

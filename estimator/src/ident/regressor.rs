@@ -207,6 +207,47 @@ impl Physics {
         self.m_rb4[(d, k)] + self.a_off4[(d, k)]
     }
 
+    /// Velocity-noise power of every regressor entry, `sum_i var_i (d phi[d][j] / d nu_i)^2`
+    /// to first order, for velocity noise variances `vel_var` on (u, v, w, r). Where a
+    /// velocity is near zero and its noise is not (the sway speed on a straight run), a
+    /// regressor such as the Munk moment's `u v` is mostly noise, and least squares would
+    /// shrink its coefficient toward zero; the solve holds such a coefficient instead.
+    /// (Not a correction: its cross terms would have to be carried per row and refit.)
+    pub(crate) fn velocity_noise_power(
+        &self,
+        nu: &[f64; 4],
+        vel_var: &[f64; 4],
+    ) -> [[f64; N_PARAMS]; 4] {
+        let [u, v, _w, r] = *nu;
+        let [vu, vv, vw, vr] = *vel_var;
+        // Power of an entry with partial derivatives (du, dv, dr) or dw.
+        let p3 = |du: f64, dv: f64, dr: f64| vu * du * du + vv * dv * dv + vr * dr * dr;
+        let mut n = [[0.0; N_PARAMS]; 4];
+        // Surge: -r v, -u, -|u| u, v_dot - r u, -r^2.
+        n[0][1] = p3(0.0, -r, -v);
+        n[0][4] = p3(-1.0, 0.0, 0.0);
+        n[0][8] = p3(-2.0 * u.abs(), 0.0, 0.0);
+        n[0][IX_ADDED_MASS_UV] = p3(-r, 0.0, -u);
+        n[0][IX_ADDED_MASS_VR] = p3(0.0, 0.0, -2.0 * r);
+        // Sway: r u, -v, -|v| v, u_dot + r v.
+        n[1][0] = p3(r, 0.0, u);
+        n[1][5] = p3(0.0, -1.0, 0.0);
+        n[1][9] = p3(0.0, -2.0 * v.abs(), 0.0);
+        n[1][IX_ADDED_MASS_UV] = p3(0.0, r, v);
+        // Heave: -w, -|w| w.
+        let w = nu[2];
+        n[2][6] = vw;
+        n[2][10] = vw * 4.0 * w * w;
+        // Yaw: -u v, u v, -r, -|r| r, u^2 - v^2, v_dot + u r.
+        n[3][0] = p3(-v, -u, 0.0);
+        n[3][1] = p3(v, u, 0.0);
+        n[3][7] = p3(0.0, 0.0, -1.0);
+        n[3][11] = p3(0.0, 0.0, -2.0 * r.abs());
+        n[3][IX_ADDED_MASS_UV] = p3(2.0 * u, -2.0 * v, 0.0);
+        n[3][IX_ADDED_MASS_VR] = p3(r, 0.0, u);
+        n
+    }
+
     /// Left-hand side `y` (4) and regressor rows `phi` (4 x 15) of one sample.
     pub(crate) fn regress(&self, s: &Sample) -> ([f64; 4], [[f64; N_PARAMS]; 4]) {
         let nu = Vector4::from(s.nu);

@@ -91,14 +91,16 @@ impl<const K: usize> Stream<K> {
     /// the slope of [`Stream::fit`] averages the derivative, so that thrust, velocity and
     /// acceleration of a row are smoothed alike (the linear part of the model then holds
     /// exactly for the smoothed signals). Also returns `sum (t - mean t)^2` of the window,
-    /// which gives the slope's noise variance `sigma^2 / sum`.
-    pub(crate) fn kernel_mean(&self, t_c: f64, h: f64) -> Option<([f64; K], f64)> {
-        let (mut sw, mut n, mut st, mut stt) = (0.0, 0.0_f64, 0.0, 0.0);
+    /// which gives the slope's noise variance `sigma^2 / sum`, and `sum w^2 / (sum w)^2`,
+    /// which gives the mean's, `sigma^2 sum w^2 / (sum w)^2`.
+    pub(crate) fn kernel_mean(&self, t_c: f64, h: f64) -> Option<([f64; K], f64, f64)> {
+        let (mut sw, mut sww, mut n, mut st, mut stt) = (0.0, 0.0, 0.0_f64, 0.0, 0.0);
         let mut sx = [0.0; K];
         for (t, x) in self.window(t_c - h, t_c + h) {
             let dt = t - t_c;
             let w = (h * h - dt * dt).max(0.0);
             sw += w;
+            sww += w * w;
             n += 1.0;
             st += dt;
             stt += dt * dt;
@@ -109,7 +111,11 @@ impl<const K: usize> Stream<K> {
         if sw <= 0.0 {
             return None;
         }
-        Some((sx.map(|v| v / sw), stt - st * st / n.max(1.0)))
+        Some((
+            sx.map(|v| v / sw),
+            stt - st * st / n.max(1.0),
+            sww / (sw * sw),
+        ))
     }
 
     /// Whether any sample in `[lo, hi]` satisfies `pred`.

@@ -257,32 +257,58 @@ fn cholesky(g: &Normal, b: &[f64; N_PARAMS], semi_definite: bool) -> Option<Fact
     Some(out)
 }
 
-/// Errors-in-variables correction of the acceleration columns of the normal equations
-/// `G = A^T A`, `b = A^T y` (scaled, weighted): subtracts the regressor noise power `d[j]`
-/// from `G[j][j]` and adds the correlated part `c[j]` of the right-hand side, then
-/// factors (Cholesky). Columns whose noise power exceeds `max_noise_fraction` of their
-/// total power are not corrected and reported in the returned mask (held by the caller).
-/// `None` when the corrected matrix is not positive definite (the caller falls back to
-/// the uncorrected factor).
+/// The regressor noise in the normal equations `G = A^T A`, `b = A^T y` (scaled,
+/// weighted): `acc[j]`, the acceleration noise power of column `j`, with `acc_target[j]`
+/// its correlated part of the right-hand side (corrected for), and `vel[j]`, the
+/// velocity-noise power of column `j` (not corrected: only tested).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Noise {
+    pub acc: [f64; N_PARAMS],
+    pub acc_target: [f64; N_PARAMS],
+    pub vel: [f64; N_PARAMS],
+}
+
+impl Default for Noise {
+    fn default() -> Self {
+        Self {
+            acc: [0.0; N_PARAMS],
+            acc_target: [0.0; N_PARAMS],
+            vel: [0.0; N_PARAMS],
+        }
+    }
+}
+
+/// Largest share of a column's power that may be all noise (acceleration and velocity)
+/// for its coefficient to be fitted: above it the coefficient is held.
+pub(crate) const MAX_NOISE_FRACTION: f64 = 0.5;
+
+/// Largest share of a column's power that may be *velocity* noise, which is not
+/// corrected for: least squares shrinks a coefficient by about that share, so above it
+/// the coefficient is held (at most a 10 % shrink of what is fitted).
+pub(crate) const MAX_VELOCITY_NOISE_FRACTION: f64 = 0.1;
+
+/// Errors-in-variables correction of the acceleration columns of the normal equations:
+/// subtracts the acceleration noise power `noise.acc[j]` from `G[j][j]` and adds the
+/// correlated part `noise.acc_target[j]` of the right-hand side, then factors (Cholesky).
+/// Columns whose noise power exceeds [`MAX_NOISE_FRACTION`] of their total power, or whose
+/// velocity-noise power exceeds [`MAX_VELOCITY_NOISE_FRACTION`] of it, are not corrected
+/// and reported in the returned mask (held by the caller). `None` when the corrected
+/// matrix is not positive definite (the caller falls back to the uncorrected factor).
 fn corrected_factor(
     g: &Normal,
     b: &[f64; N_PARAMS],
-    d: &[f64; N_PARAMS],
-    c: &[f64; N_PARAMS],
-    max_noise_fraction: f64,
+    noise: &Noise,
 ) -> (Option<Factor>, [bool; N_PARAMS]) {
     let mut g = *g;
     let mut b = *b;
     let mut hold = [false; N_PARAMS];
     for j in 0..N_PARAMS {
-        if d[j] <= 0.0 {
-            continue;
-        }
-        if d[j] > max_noise_fraction * g[j][j] {
+        let (d, dv) = (noise.acc[j].max(0.0), noise.vel[j].max(0.0));
+        if d + dv > MAX_NOISE_FRACTION * g[j][j] || dv > MAX_VELOCITY_NOISE_FRACTION * g[j][j] {
             hold[j] = true;
-        } else {
-            g[j][j] -= d[j];
-            b[j] += c[j];
+        } else if d > 0.0 {
+            g[j][j] -= d;
+            b[j] += noise.acc_target[j];
         }
     }
     (cholesky(&g, &b, false), hold)
@@ -311,14 +337,9 @@ impl Factor {
 
     /// The errors-in-variables corrected factor of a QR factor (see [`corrected_factor`];
     /// this factor itself when the correction leaves the matrix indefinite).
-    pub(crate) fn corrected(
-        &self,
-        d: &[f64; N_PARAMS],
-        c: &[f64; N_PARAMS],
-        max_noise_fraction: f64,
-    ) -> (Factor, [bool; N_PARAMS]) {
+    pub(crate) fn corrected(&self, noise: &Noise) -> (Factor, [bool; N_PARAMS]) {
         let (g, b) = self.normal();
-        let (f, hold) = corrected_factor(&g, &b, d, c, max_noise_fraction);
+        let (f, hold) = corrected_factor(&g, &b, noise);
         (f.unwrap_or_else(|| self.clone()), hold)
     }
 
@@ -328,11 +349,9 @@ impl Factor {
     pub(crate) fn from_normal(
         g: &Normal,
         b: &[f64; N_PARAMS],
-        d: &[f64; N_PARAMS],
-        c: &[f64; N_PARAMS],
-        max_noise_fraction: f64,
+        noise: &Noise,
     ) -> (Factor, [bool; N_PARAMS]) {
-        let (f, hold) = corrected_factor(g, b, d, c, max_noise_fraction);
+        let (f, hold) = corrected_factor(g, b, noise);
         let f = f.unwrap_or_else(|| {
             cholesky(g, b, true).unwrap_or(Factor {
                 r: [[0.0; N_PARAMS]; N_PARAMS],

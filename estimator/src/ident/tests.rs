@@ -380,3 +380,58 @@ fn block_path_matches_the_full_window_path_on_noisy_data_with_outliers() {
         "offline coefficients differ by {d_theta:e}"
     );
 }
+
+/// `Physics::velocity_noise_power` against central differences of `Physics::regress`: the
+/// regressors are polynomials of degree two in the velocities (and `|x| x`, smooth away
+/// from zero), so the differences are exact to rounding.
+#[test]
+fn velocity_noise_power_matches_the_regressor_derivatives() {
+    let physics = regressor::Physics::new(&truth());
+    let mut rng = Rng(0x5eed);
+    let var = [1e-4, 2e-4, 3e-4, 4e-5];
+    for _ in 0..20 {
+        let s = Sample {
+            nu: [
+                0.2 + rng.next(),
+                0.1 + 0.5 * rng.next(),
+                -0.1 + 0.3 * rng.next(),
+                0.05 + 0.2 * rng.next(),
+            ],
+            acc: [
+                0.1 * rng.next(),
+                0.1 * rng.next(),
+                0.1 * rng.next(),
+                0.05 * rng.next(),
+            ],
+            tau: [0.0; 4],
+        };
+        let mut want = [[0.0; N_PARAMS]; 4];
+        let h = 1e-6;
+        for i in 0..4 {
+            let (mut hi, mut lo) = (s, s);
+            hi.nu[i] += h;
+            lo.nu[i] -= h;
+            let (_, p_hi) = physics.regress(&hi);
+            let (_, p_lo) = physics.regress(&lo);
+            for d in 0..4 {
+                for j in 0..N_PARAMS {
+                    let der = (p_hi[d][j] - p_lo[d][j]) / (2.0 * h);
+                    want[d][j] += var[i] * der * der;
+                }
+            }
+        }
+        let got = physics.velocity_noise_power(&s.nu, &var);
+        for d in 0..4 {
+            for j in 0..N_PARAMS {
+                let tol = 1e-7 * want[d][j].abs().max(1e-6);
+                assert!(
+                    (got[d][j] - want[d][j]).abs() <= tol,
+                    "row {d}, {}: {} vs {}",
+                    PARAM_NAMES[j],
+                    got[d][j],
+                    want[d][j]
+                );
+            }
+        }
+    }
+}
