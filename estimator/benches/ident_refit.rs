@@ -35,7 +35,13 @@ fn sample(s: &mut u64) -> Sample {
         5500.0 * acc[2] + 1800.0 * nu[2] * nu[2].abs() - 263.0 + 20.0 * lcg(s),
         915.0 * acc[3] + 520.0 * nu[3] * nu[3].abs() + 5.0 * lcg(s),
     ];
-    Sample { nu, acc, tau }
+    // Level (p = q = 0): the rate terms cost the same whatever their values.
+    Sample {
+        nu,
+        acc,
+        tau,
+        ..Sample::default()
+    }
 }
 
 /// A vehicle with a full window of rows, refitted once (workspaces warm, cache built).

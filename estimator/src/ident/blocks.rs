@@ -3,9 +3,9 @@
 //!
 //! Each fit row is regressed once, when it enters the fit part of the window, into its
 //! scaled, sparse form: per DOF `d` the regressor entries on the columns that DOF can touch
-//! ([`DOF_COLS`], at most 7 of the 15) times the prior sigmas, and the target
+//! ([`DOF_COLS`], at most 8 of the 15) times the prior sigmas, and the target
 //! `b = y - phi theta0`. Rows are grouped in blocks of [`BLOCK_ROWS`]; a block caches, per
-//! DOF, `S_d = sum v v^T` (8 x 8, the target as the last column) and `sum acc_var` over its
+//! DOF, `S_d = sum v v^T` (9 x 9, the target as the last column) and `sum acc_var` over its
 //! Huber *inliers*, i.e. with Huber weight exactly 1.
 //!
 //! The refit weight of a row is `h / (sigma_d sqrt(infl_d))` with `h` the Huber weight of
@@ -34,19 +34,19 @@ pub(crate) const BLOCK_ROWS: usize = 16;
 /// the `N_rr` bias the correction removes).
 pub(crate) const BIAS_TOL_RADPS: f64 = 2e-5;
 
-/// Local columns of one DOF: up to 7 coefficients and the target.
-pub(crate) const NL: usize = 8;
+/// Local columns of one DOF: up to 8 coefficients and the target.
+pub(crate) const NL: usize = 9;
 
 /// The coefficients each DOF's regressor row can touch (`usize::MAX` = unused), and how
 /// many: see the table in `regressor`.
-pub(crate) const DOF_COLS: [[usize; 7]; 4] = [
-    [0, 1, 4, 8, 13, 14, usize::MAX],
-    [0, 1, 5, 9, 13, 14, usize::MAX],
-    [2, 6, 10, 12, usize::MAX, usize::MAX, usize::MAX],
-    [0, 1, 3, 7, 11, 13, 14],
+pub(crate) const DOF_COLS: [[usize; 8]; 4] = [
+    [0, 1, 2, 4, 8, 13, 14, usize::MAX],
+    [0, 1, 2, 5, 9, 13, 14, usize::MAX],
+    [0, 1, 2, 6, 10, 12, 13, 14],
+    [0, 1, 3, 7, 11, 13, 14, usize::MAX],
 ];
 /// Number of used entries of each row of [`DOF_COLS`].
-pub(crate) const DOF_NC: [usize; 4] = [6, 6, 4, 7];
+pub(crate) const DOF_NC: [usize; 4] = [7, 7, 8, 7];
 
 /// One fit row, regressed and scaled.
 #[derive(Debug, Clone, Copy)]
@@ -191,7 +191,7 @@ pub(crate) fn cache_row(
     let bias = if row.r_from_gyro { bias } else { 0.0 };
     s.nu[3] -= bias;
     let (y, phi) = physics.regress(&s);
-    let noise = physics.velocity_noise_power(&s.nu, &row.vel_var);
+    let noise = physics.velocity_noise_power(&s, &row.vel_var);
     let mut v = [[0.0; NL]; 4];
     let mut vel_noise = [[0.0; NL]; 4];
     for d in 0..4 {

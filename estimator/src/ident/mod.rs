@@ -629,6 +629,8 @@ impl Identifier {
                 if x.iter().all(|v| v.is_finite()) {
                     self.imu.push(t, x);
                     self.gyro_bias.imu(t, w.z);
+                    self.gyro_bias
+                        .roll_pitch(t, w.x, w.y, self.config.gyro_bias_window_s);
                 }
             }
             Telemetry::Dvl(m) => {
@@ -688,6 +690,8 @@ impl Identifier {
             .iter()
             .chain(&sample.acc)
             .chain(&sample.tau)
+            .chain(&sample.pq)
+            .chain(&sample.pq_dot)
             .all(|v| v.is_finite());
         if finite {
             self.rows.push_back(Row {
@@ -815,16 +819,21 @@ impl Identifier {
             }
         };
         let gyro_var = self.gyro_sigma_radps.powi(2) / imu_stt.max(1e-9);
+        let pq_bias = self.gyro_bias.roll_pitch_estimate_radps();
         let sample = Sample {
             nu,
             acc: [acc_lin[0], acc_lin[1], acc_lin[2], imu.slope[5]],
             tau: [thr_k[0], thr_k[1], thr_k[2], thr_k[3]],
+            pq: [imu_k[3] - pq_bias[0], imu_k[4] - pq_bias[1]],
+            pq_dot: [imu.slope[3], imu.slope[4]],
         };
         if sample
             .nu
             .iter()
             .chain(&sample.acc)
             .chain(&sample.tau)
+            .chain(&sample.pq)
+            .chain(&sample.pq_dot)
             .all(|v| v.is_finite())
         {
             self.rows.push_back(Row {
@@ -874,7 +883,7 @@ impl Identifier {
                 phi,
                 t_s: row.t_s,
                 acc_var: row.acc_var,
-                vel_noise: self.physics.velocity_noise_power(&s.nu, &row.vel_var),
+                vel_noise: self.physics.velocity_noise_power(&s, &row.vel_var),
             }
         };
         self.holdout.clear();

@@ -2,22 +2,27 @@
 //!
 //! With the rigid body known, the model of [`DynamicModel`](crate::DynamicModel) reads, per
 //! sample (velocity `nu = (u, v, w, r)`, acceleration `a = nu_dot`, thrust
-//! `tau4 = (X, Y, Z, N)`):
+//! `tau4 = (X, Y, Z, N)`, and the gyro's roll and pitch rates `p, q`):
 //!
 //! ```text
-//! tau4 - M_RB4 a - c(M_RB, nu) - A_off4 a - c(A_off, nu) - g4_xyn = Phi(nu, a) theta
+//! tau4 - [M_known a6 + C(M_known, nu6) nu6]_(u,v,w,r) - g4_xyn = Phi(nu, a, p, q) theta
 //! ```
 //!
-//! where the left-hand side is known, `A_off` is the prior added mass with the identified
-//! entries (the four diagonal ones, the surge-sway coupling `X_vdot` and the sway-yaw
-//! coupling `Y_rdot`) zeroed (held), and the rows of `Phi theta` are
+//! where `M_known = M_RB + A_off` is the rigid body plus the prior added mass with the
+//! identified entries (the four diagonal ones, the surge-sway coupling `X_vdot` and the
+//! sway-yaw coupling `Y_rdot`) zeroed (held), `nu6 = (u, v, w, p, q, r)`, `C` the 6-DOF
+//! momentum-form Coriolis matrix, and the rows of `Phi theta` are
 //!
 //! ```text
-//! X:  X_udot u_dot - Y_vdot r v            + X_vdot (v_dot - r u) - Y_rdot r^2         - X_u u - X_uu |u| u
-//! Y:  Y_vdot v_dot + X_udot r u            + X_vdot (u_dot + r v) + Y_rdot r_dot       - Y_v v - Y_vv |v| v
-//! Z:  Z_wdot w_dot                                                                     - Z_w w - Z_ww |w| w - Z_0
-//! N:  N_rdot r_dot + (Y_vdot - X_udot) u v + X_vdot (u^2 - v^2)   + Y_rdot (v_dot + u r) - N_r r - N_rr |r| r
+//! X:  X_udot u_dot - Y_vdot r v + Z_wdot q w + X_vdot (v_dot - r u) - Y_rdot r^2            - X_u u - X_uu |u| u
+//! Y:  Y_vdot v_dot + X_udot r u - Z_wdot p w + X_vdot (u_dot + r v) + Y_rdot r_dot          - Y_v v - Y_vv |v| v
+//! Z:  Z_wdot w_dot - X_udot q u + Y_vdot p v + X_vdot (p u - q v)   + Y_rdot p r            - Z_w w - Z_ww |w| w - Z_0
+//! N:  N_rdot r_dot + (Y_vdot - X_udot) u v  + X_vdot (u^2 - v^2)    + Y_rdot (v_dot + u r)  - N_r r - N_rr |r| r
 //! ```
+//!
+//! The `p`, `q` terms are the 6-DOF model's Coriolis terms that a level 4-DOF reduction
+//! drops; the plant pitches and rolls as it manoeuvres, and without them the surge, sway
+//! and heave added masses absorbed those forces (+9, +6, -9 % with perfect kinematics).
 //!
 //! Values follow the vehicle description's conventions: added mass as the entries of `M_A`
 //! (the diagonal positive; `X_vdot` = `M_A[u][v]` = `M_A[v][u]` and `Y_rdot` = `M_A[v][r]`
@@ -31,7 +36,7 @@
 // Index loops over parallel per-coefficient / per-DOF arrays read better than zips.
 #![allow(clippy::needless_range_loop)]
 
-use nalgebra::{Matrix3x4, Matrix4, Matrix6, UnitQuaternion, Vector4};
+use nalgebra::{Matrix6, UnitQuaternion, Vector3, Vector6};
 use shoal_protocol::{HydroCoefficients, VehicleDescription};
 
 /// Number of identified coefficients.
@@ -138,7 +143,8 @@ pub(crate) fn hydro_with(base: &HydroCoefficients, params: &[f64; N_PARAMS]) -> 
 }
 
 /// One regression sample: water-relative velocity (still water assumed), acceleration and
-/// generalized thrust on (u, v, w, r).
+/// generalized thrust on (u, v, w, r), and the roll and pitch rates the 6-DOF terms of
+/// the rows need (zero for a level vehicle).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Sample {
     /// (u, v, w) m/s, r rad/s.
@@ -147,32 +153,32 @@ pub struct Sample {
     pub acc: [f64; 4],
     /// (X, Y, Z) N, N N m.
     pub tau: [f64; 4],
+    /// Roll and pitch rates (p, q), rad/s.
+    pub pq: [f64; 2],
+    /// Their derivatives (p_dot, q_dot), rad/s^2.
+    pub pq_dot: [f64; 2],
 }
 
 /// The known part of the model (rigid body, held off-diagonal added mass, level restoring).
 #[derive(Debug, Clone)]
 pub(crate) struct Physics {
-    m_rb4: Matrix4<f64>,
-    p_rb: Matrix3x4<f64>,
-    a_off4: Matrix4<f64>,
-    p_a_off: Matrix3x4<f64>,
+    /// `M_RB + A_off`, 6 x 6: the inertia whose terms go to the known side.
+    m_known: Matrix6<f64>,
     /// Level restoring on (u, v, N); heave's is the identified `Z_0`.
     restoring_xyn: [f64; 3],
 }
 
-fn block3x4(m: &Matrix6<f64>) -> Matrix3x4<f64> {
-    Matrix3x4::from_fn(|i, j| m[(i, DOF4[j])])
-}
-
-fn block4(m: &Matrix6<f64>) -> Matrix4<f64> {
-    Matrix4::from_fn(|i, j| m[(DOF4[i], DOF4[j])])
-}
-
-/// Coriolis rows `c(M, nu)` (left-hand side) of the momentum form, as in the dynamic model.
-fn coriolis(p: &Matrix3x4<f64>, nu: &Vector4<f64>) -> Vector4<f64> {
-    let b = p * nu;
-    let (u, v, r) = (nu[0], nu[1], nu[3]);
-    Vector4::new(-r * b.y, r * b.x, 0.0, u * b.y - v * b.x)
+/// Momentum-form Coriolis and centripetal force `C(M, nu) nu` of the 6-DOF model
+/// (Fossen): `[nu2 x b1; nu1 x b1 + nu2 x b2]` with `b = M nu`.
+fn coriolis6(m: &Matrix6<f64>, nu: &Vector6<f64>) -> Vector6<f64> {
+    let b = m * nu;
+    let n1 = Vector3::new(nu[0], nu[1], nu[2]);
+    let n2 = Vector3::new(nu[3], nu[4], nu[5]);
+    let b1 = Vector3::new(b[0], b[1], b[2]);
+    let b2 = Vector3::new(b[3], b[4], b[5]);
+    let f = n2.cross(&b1);
+    let mo = n1.cross(&b1) + n2.cross(&b2);
+    Vector6::new(f.x, f.y, f.z, mo.x, mo.y, mo.z)
 }
 
 impl Physics {
@@ -188,23 +194,20 @@ impl Physics {
         }
         let g = desc.restoring_force(&UnitQuaternion::identity());
         Self {
-            m_rb4: block4(&m_rb),
-            p_rb: block3x4(&m_rb),
-            a_off4: block4(&a_off),
-            p_a_off: block3x4(&a_off),
+            m_known: m_rb + a_off,
             restoring_xyn: [-g[0], -g[1], -g[5]],
         }
     }
 
     /// The inertia that multiplies each DOF's own acceleration on the known side
-    /// (`M_RB4 + A_off4` diagonal): the errors-in-variables correction needs it.
+    /// (`M_RB + A_off` on the diagonal): the errors-in-variables correction needs it.
     pub(crate) fn known_inertia_diag(&self) -> [f64; 4] {
         std::array::from_fn(|d| self.known_inertia(d, d))
     }
 
     /// The known inertia multiplying DOF `k`'s acceleration in DOF `d`'s row.
     pub(crate) fn known_inertia(&self, d: usize, k: usize) -> f64 {
-        self.m_rb4[(d, k)] + self.a_off4[(d, k)]
+        self.m_known[(DOF4[d], DOF4[k])]
     }
 
     /// Velocity-noise power of every regressor entry, `sum_i var_i (d phi[d][j] / d nu_i)^2`
@@ -215,29 +218,39 @@ impl Physics {
     /// (Not a correction: its cross terms would have to be carried per row and refit.)
     pub(crate) fn velocity_noise_power(
         &self,
-        nu: &[f64; 4],
+        s: &Sample,
         vel_var: &[f64; 4],
     ) -> [[f64; N_PARAMS]; 4] {
-        let [u, v, _w, r] = *nu;
+        let [u, v, w, r] = s.nu;
+        let [p, q] = s.pq;
         let [vu, vv, vw, vr] = *vel_var;
-        // Power of an entry with partial derivatives (du, dv, dr) or dw.
-        let p3 = |du: f64, dv: f64, dr: f64| vu * du * du + vv * dv * dv + vr * dr * dr;
+        // Power of an entry with partial derivatives (du, dv, dw, dr). The gyro's p and q
+        // noise (a kernel mean of 50 Hz samples) is left out: it is far below the DVL's.
+        let p4 = |du: f64, dv: f64, dw: f64, dr: f64| {
+            vu * du * du + vv * dv * dv + vw * dw * dw + vr * dr * dr
+        };
+        let p3 = |du: f64, dv: f64, dr: f64| p4(du, dv, 0.0, dr);
         let mut n = [[0.0; N_PARAMS]; 4];
-        // Surge: -r v, -u, -|u| u, v_dot - r u, -r^2.
+        // Surge: -r v, q w, -u, -|u| u, v_dot - r u, -r^2.
         n[0][1] = p3(0.0, -r, -v);
+        n[0][2] = p4(0.0, 0.0, q, 0.0);
         n[0][4] = p3(-1.0, 0.0, 0.0);
         n[0][8] = p3(-2.0 * u.abs(), 0.0, 0.0);
         n[0][IX_ADDED_MASS_UV] = p3(-r, 0.0, -u);
         n[0][IX_ADDED_MASS_VR] = p3(0.0, 0.0, -2.0 * r);
-        // Sway: r u, -v, -|v| v, u_dot + r v.
+        // Sway: r u, -p w, -v, -|v| v, u_dot + r v.
         n[1][0] = p3(r, 0.0, u);
+        n[1][2] = p4(0.0, 0.0, -p, 0.0);
         n[1][5] = p3(0.0, -1.0, 0.0);
         n[1][9] = p3(0.0, -2.0 * v.abs(), 0.0);
         n[1][IX_ADDED_MASS_UV] = p3(0.0, r, v);
-        // Heave: -w, -|w| w.
-        let w = nu[2];
+        // Heave: -q u, p v, -w, -|w| w, p u - q v, p r.
+        n[2][0] = p3(-q, 0.0, 0.0);
+        n[2][1] = p3(0.0, p, 0.0);
         n[2][6] = vw;
         n[2][10] = vw * 4.0 * w * w;
+        n[2][IX_ADDED_MASS_UV] = p3(p, -q, 0.0);
+        n[2][IX_ADDED_MASS_VR] = p3(0.0, 0.0, p);
         // Yaw: -u v, u v, -r, -|r| r, u^2 - v^2, v_dot + u r.
         n[3][0] = p3(-v, -u, 0.0);
         n[3][1] = p3(v, u, 0.0);
@@ -250,12 +263,17 @@ impl Physics {
 
     /// Left-hand side `y` (4) and regressor rows `phi` (4 x 15) of one sample.
     pub(crate) fn regress(&self, s: &Sample) -> ([f64; 4], [[f64; N_PARAMS]; 4]) {
-        let nu = Vector4::from(s.nu);
-        let a = Vector4::from(s.acc);
-        let known = self.m_rb4 * a
-            + coriolis(&self.p_rb, &nu)
-            + self.a_off4 * a
-            + coriolis(&self.p_a_off, &nu);
+        let [p, q] = s.pq;
+        let nu6 = Vector6::new(s.nu[0], s.nu[1], s.nu[2], p, q, s.nu[3]);
+        let a6 = Vector6::new(
+            s.acc[0],
+            s.acc[1],
+            s.acc[2],
+            s.pq_dot[0],
+            s.pq_dot[1],
+            s.acc[3],
+        );
+        let known6 = self.m_known * a6 + coriolis6(&self.m_known, &nu6);
         let rest = [
             self.restoring_xyn[0],
             self.restoring_xyn[1],
@@ -264,7 +282,7 @@ impl Physics {
         ];
         let mut y = [0.0; 4];
         for d in 0..4 {
-            y[d] = s.tau[d] - known[d] + rest[d];
+            y[d] = s.tau[d] - known6[DOF4[d]] + rest[d];
         }
         let [u, v, w, r] = s.nu;
         let [du, dv, dw, dr] = s.acc;
@@ -272,6 +290,7 @@ impl Physics {
         // Surge.
         phi[0][0] = du;
         phi[0][1] = -r * v;
+        phi[0][2] = q * w;
         phi[0][4] = -u;
         phi[0][8] = -u.abs() * u;
         phi[0][IX_ADDED_MASS_UV] = dv - r * u;
@@ -279,12 +298,17 @@ impl Physics {
         // Sway.
         phi[1][0] = r * u;
         phi[1][1] = dv;
+        phi[1][2] = -p * w;
         phi[1][5] = -v;
         phi[1][9] = -v.abs() * v;
         phi[1][IX_ADDED_MASS_UV] = du + r * v;
         phi[1][IX_ADDED_MASS_VR] = dr;
-        // Heave.
+        // Heave (roll and pitch rates turn the surge and sway momenta into heave force).
+        phi[2][0] = -q * u;
+        phi[2][1] = p * v;
         phi[2][2] = dw;
+        phi[2][IX_ADDED_MASS_UV] = p * u - q * v;
+        phi[2][IX_ADDED_MASS_VR] = p * r;
         phi[2][6] = -w;
         phi[2][10] = -w.abs() * w;
         phi[2][IX_HEAVE_BIAS] = -1.0;

@@ -137,6 +137,11 @@ pub(crate) struct GyroBias {
     last_yaw: Option<f64>,
     /// (t, integral - yaw) pairs.
     points: VecDeque<(f64, f64)>,
+    /// Roll and pitch rate biases: the running mean of gyro x and y (the attitude stays
+    /// bounded, so the true rates average to zero), and the last sample's time.
+    xy_bias: [f64; 2],
+    xy_weight_s: f64,
+    last_xy_t: Option<f64>,
 }
 
 impl GyroBias {
@@ -147,6 +152,33 @@ impl GyroBias {
             self.integral_rad += 0.5 * (g0 + gyro_z_radps) * (t_s - t0);
         }
         self.last_imu = Some((t_s, gyro_z_radps));
+    }
+
+    /// Feeds gyro x and y. The mean is cumulative up to `window_s` of data, then
+    /// exponential with that time constant, so that a bias that drifts is followed.
+    pub(crate) fn roll_pitch(
+        &mut self,
+        t_s: f64,
+        gyro_x_radps: f64,
+        gyro_y_radps: f64,
+        window_s: f64,
+    ) {
+        let dt = match self.last_xy_t {
+            Some(t0) if t_s > t0 => (t_s - t0).min(1.0),
+            Some(_) => return,
+            None => 0.02,
+        };
+        self.last_xy_t = Some(t_s);
+        self.xy_weight_s = (self.xy_weight_s + dt).min(window_s.max(dt));
+        let alpha = dt / self.xy_weight_s;
+        for (b, g) in self.xy_bias.iter_mut().zip([gyro_x_radps, gyro_y_radps]) {
+            *b += alpha * (g - *b);
+        }
+    }
+
+    /// The roll and pitch rate bias estimates, rad/s.
+    pub(crate) fn roll_pitch_estimate_radps(&self) -> [f64; 2] {
+        self.xy_bias
     }
 
     pub(crate) fn heading(&mut self, t_s: f64, yaw_rad: f64, window_s: f64) {

@@ -80,6 +80,7 @@ fn exact_sample(model: &DynamicModel, rng: &mut Rng, excite: bool) -> Sample {
         nu,
         acc: [f[IX_U], f[IX_V], f[IX_W], f[IX_R]],
         tau,
+        ..Sample::default()
     }
 }
 
@@ -404,6 +405,8 @@ fn velocity_noise_power_matches_the_regressor_derivatives() {
                 0.05 * rng.next(),
             ],
             tau: [0.0; 4],
+            pq: [0.05 * rng.next(), 0.05 * rng.next()],
+            pq_dot: [0.05 * rng.next(), 0.05 * rng.next()],
         };
         let mut want = [[0.0; N_PARAMS]; 4];
         let h = 1e-6;
@@ -420,7 +423,7 @@ fn velocity_noise_power_matches_the_regressor_derivatives() {
                 }
             }
         }
-        let got = physics.velocity_noise_power(&s.nu, &var);
+        let got = physics.velocity_noise_power(&s, &var);
         for d in 0..4 {
             for j in 0..N_PARAMS {
                 let tol = 1e-7 * want[d][j].abs().max(1e-6);
@@ -432,6 +435,75 @@ fn velocity_noise_power_matches_the_regressor_derivatives() {
                     want[d][j]
                 );
             }
+        }
+    }
+}
+
+/// The rows with roll and pitch rates against the 6-DOF model written out directly:
+/// `tau = M a6 + C(M, nu6) nu6 - d(nu) + g` (`g` Fossen's restoring vector, left-hand
+/// side) with the truth's full 6 x 6 `M = M_RB + M_A`
+/// (Fossen's `C_RB` with the CG at the origin and `C_A` from `M_A`), rows (u, v, w, r).
+/// With the true coefficients the regression residual is zero.
+#[test]
+fn rows_with_roll_and_pitch_rates_match_the_six_dof_model() {
+    use nalgebra::{Matrix3, Vector3, Vector6};
+    let desc = truth();
+    let physics = regressor::Physics::new(&desc);
+    let theta = regressor::params_of(&desc);
+    let m_rb = desc.mass_matrix_rigid_body();
+    let m_a = desc.hydrodynamics.added_mass_matrix();
+    let h = &desc.hydrodynamics;
+    let g = desc.restoring_force(&nalgebra::UnitQuaternion::identity());
+    // Fossen's S(x) y = x cross y.
+    let skew = |x: Vector3<f64>| Matrix3::new(0.0, -x.z, x.y, x.z, 0.0, -x.x, -x.y, x.x, 0.0);
+    let mut rng = Rng(0xc0ffee);
+    for _ in 0..20 {
+        let nu6 = Vector6::from_fn(|_, _| 0.5 * rng.next());
+        let a6 = Vector6::from_fn(|_, _| 0.2 * rng.next());
+        // C_RB (CG at the origin): [0, -m S(nu1); -m S(nu1), -S(I nu2)].
+        let m = m_rb[(0, 0)];
+        let n1 = Vector3::new(nu6[0], nu6[1], nu6[2]);
+        let n2 = Vector3::new(nu6[3], nu6[4], nu6[5]);
+        let inertia = m_rb.fixed_view::<3, 3>(3, 3).into_owned();
+        let c_rb_f = -m * skew(n1) * n2;
+        let c_rb_m = -m * skew(n1) * n1 - skew(inertia * n2) * n2;
+        // C_A: [0, -S(A11 nu1 + A12 nu2); -S(A11 nu1 + A12 nu2), -S(A21 nu1 + A22 nu2)].
+        let b = m_a * nu6;
+        let b1 = Vector3::new(b[0], b[1], b[2]);
+        let b2 = Vector3::new(b[3], b[4], b[5]);
+        let c_a_f = -skew(b1) * n2;
+        let c_a_m = -skew(b1) * n1 - skew(b2) * n2;
+        let f6 = (m_rb + m_a) * a6
+            + Vector6::new(
+                c_rb_f.x + c_a_f.x,
+                c_rb_f.y + c_a_f.y,
+                c_rb_f.z + c_a_f.z,
+                c_rb_m.x + c_a_m.x,
+                c_rb_m.y + c_a_m.y,
+                c_rb_m.z + c_a_m.z,
+            );
+        let dof = [0usize, 1, 2, 5];
+        let tau: [f64; 4] = std::array::from_fn(|k| {
+            let i = dof[k];
+            let x = nu6[i];
+            let damping = (h.linear_damping[i] + h.quadratic_damping[i] * x.abs()) * x;
+            f6[i] - damping + g[i]
+        });
+        let s = Sample {
+            nu: dof.map(|i| nu6[i]),
+            acc: dof.map(|i| a6[i]),
+            tau,
+            pq: [nu6[3], nu6[4]],
+            pq_dot: [a6[3], a6[4]],
+        };
+        let (y, phi) = physics.regress(&s);
+        for d in 0..4 {
+            let fit: f64 = (0..N_PARAMS).map(|j| phi[d][j] * theta[j]).sum();
+            assert!(
+                (y[d] - fit).abs() <= 1e-9 * y[d].abs().max(1.0),
+                "row {d}: y {} vs phi theta {fit}",
+                y[d]
+            );
         }
     }
 }
