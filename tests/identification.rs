@@ -463,24 +463,39 @@ fn random_course_identifies_the_well_excited_coefficients_within_180_s() {
     }
 }
 
-/// Issue 6's accuracy target: every well-excited coefficient within 5 % at 180 s. Not met
-/// yet (worst 17 %, see docs/identification.md); run with `--ignored`.
+/// Issue 6's accuracy target: every well-excited coefficient within 5 % at 180 s, on three
+/// seeds of the random course. Met on seeds 21 and 31, not on 11 (Y_vv -9.1 %, N_rr
+/// -6.4 %, X_udot +5.5 %: see docs/identification.md); run with `--ignored`.
 #[test]
-#[ignore = "issue-6 target not met yet: see docs/identification.md"]
+#[ignore = "issue-6 target not met on every seed yet: see docs/identification.md"]
 fn issue_target_five_percent_within_180_s() {
     let truth = true_params();
-    let mut s = sim(CourseSpec::Random, SensorPreset::Nominal, 11, None);
-    let (runs, _) = run_identifiers(&mut s, 180.0, &[IdentConfig::default()]);
-    for e in runs[0]
-        .ident
-        .coefficients()
-        .iter()
-        .filter(|e| WELL_EXCITED.contains(&e.name))
-    {
-        let j = PARAM_NAMES.iter().position(|n| *n == e.name).unwrap();
-        let err = err_pct(e.value, truth[j]);
-        assert!(err.abs() < 5.0, "{}: {:.2} % off at 180 s", e.name, err);
+    let mut failures = Vec::new();
+    for seed in [11, 21, 31] {
+        let mut s = sim(CourseSpec::Random, SensorPreset::Nominal, seed, None);
+        let (runs, _) = run_identifiers(&mut s, 180.0, &[IdentConfig::default()]);
+        print!("seed {seed}:");
+        for e in runs[0]
+            .ident
+            .coefficients()
+            .iter()
+            .filter(|e| WELL_EXCITED.contains(&e.name))
+        {
+            let j = PARAM_NAMES.iter().position(|n| *n == e.name).unwrap();
+            let err = err_pct(e.value, truth[j]);
+            let held = if e.status == CoefficientStatus::NotExcited {
+                "*"
+            } else {
+                ""
+            };
+            print!(" {} {err:.1}{held}", e.name);
+            if err.abs() >= 5.0 {
+                failures.push(format!("seed {seed} {}: {err:.2} %", e.name));
+            }
+        }
+        println!();
     }
+    assert!(failures.is_empty(), "{failures:#?}");
 }
 
 /// Horizontal position error (m) of the dynamic filters over a dvl-outage run.
