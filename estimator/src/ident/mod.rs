@@ -7,8 +7,9 @@
 //!
 //! 1. Rows: every `row_period_s` a local linear fit over `derivative_window_s` gives the
 //!    velocity and its derivative (DVL, or IMU specific force: [`AccelerationSource`]), the
-//!    yaw rate and its derivative (gyro, bias removed against the heading), and the
-//!    generalized thrust from the rotor commands ([`generalized_thrust`]). Rows are
+//!    yaw rate and its derivative (gyro, bias removed against the heading), the roll and
+//!    pitch rates the 6-DOF Coriolis terms of the rows need (gyro, bias = running mean),
+//!    and the generalized thrust from the rotor commands ([`generalized_thrust`]). Rows are
 //!    excluded when a thruster is near saturation or the DVL (bottom lock), IMU or
 //!    thruster stream has a gap.
 //! 2. Weights: per-DOF residual sigma (median absolute deviation) and Huber weights from the
@@ -19,7 +20,8 @@
 //!    per-block sums ([`blocks`]: each row is regressed once and only rows crossing the
 //!    Huber threshold, entering or leaving are re-summed, so a refit costs
 //!    O(blocks x params^2) plus a residual pass), corrected for the acceleration noise and
-//!    factored. On the 15 x 15 factor, QR marginals give each coefficient's data-only
+//!    factored; a coefficient whose regressor is mostly noise (more than half, or more
+//!    than a tenth velocity noise, which is not corrected for) is held. On the 15 x 15 factor, QR marginals give each coefficient's data-only
 //!    uncertainty (in units of its prior sigma; the SVD's singular values on demand).
 //!    Coefficients the data does not pin down are held (`NotExcited`); the rest are solved
 //!    with ridge rows toward the nominal values; a coefficient on the wrong side of its
@@ -36,8 +38,9 @@
 //! `shoal identify` runs the same identifier over a log with [`IdentConfig::offline`].
 //!
 //! Assumptions: still water (the velocity over ground is the water-relative velocity),
-//! small roll and pitch (the 4-DOF reduction), off-diagonal added mass other than the
-//! surge-sway coupling `X_vdot` held at the description's values. See `docs/identification.md`.
+//! small roll and pitch angles (the level restoring force), off-diagonal added mass other
+//! than the surge-sway and sway-yaw couplings `X_vdot`, `Y_rdot` held at the description's
+//! values. See `docs/identification.md`.
 
 // Index loops over parallel per-coefficient / per-DOF arrays read better than zips.
 #![allow(clippy::needless_range_loop)]
