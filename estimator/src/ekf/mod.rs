@@ -137,7 +137,7 @@ impl Counters {
 }
 
 /// An Extended Kalman Filter over the `N`-state model `M` (N >= 8; the first eight states
-/// follow the layout of [`crate::model`]). Fixed-size matrices throughout; the history is
+/// follow the layout of the `IX_*` indices, [`IX_NORTH`](crate::IX_NORTH) first). Fixed-size matrices throughout; the history is
 /// a ring buffer that stops allocating once it reaches its working size.
 pub struct Ekf<M: ProcessModel<N>, const N: usize> {
     model: M,

@@ -409,7 +409,11 @@ struct FitState {
     singular_values: OnceLock<Vec<f64>>,
 }
 
-/// Per-vehicle online identifier. See the [module documentation](self).
+/// Per-vehicle online identifier of the 15 hydrodynamic coefficients ([`PARAM_NAMES`]):
+/// feed it every telemetry message ([`Identifier::observe`]), call
+/// [`Identifier::refit_if_due`] about once a second, and hand adopted sets to the dynamic
+/// filter. The method (regression, weights, excitation, hand-over) is described in
+/// `docs/identification.md`.
 #[derive(Debug)]
 pub struct Identifier {
     config: IdentConfig,
