@@ -1,5 +1,5 @@
 //! The neural process model end to end: `shoal sim` -> `shoal train` (bit-reproducible
-//! weights) -> `NeuralModel::load` -> `Ekf<NeuralModel, 10>` on simulated telemetry, and the
+//! weights) -> `NeuralModel::load` -> `Ekf<NeuralModel, 14>` on simulated telemetry, and the
 //! full evaluation against the dynamic and kinematic filters (ignored: it takes trained
 //! models; docs/neural.md has the commands and the figures).
 
@@ -8,13 +8,13 @@ mod support;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use nalgebra::{SVector, Vector2};
+use nalgebra::{SMatrix, SVector, Vector2};
 use shoal_agents::{CourseSpec, FleetConfig, FleetSim, SensorPreset, SimEvent, layout_fleet};
 use shoal_estimator::{
-    DynamicConfig, DynamicModel, Ekf, EkfConfig, IX_EAST, IX_NORTH, KinematicBiasModel,
-    KinematicConfig, KinematicModel, ProcessModel, generalized_thrust,
+    DynamicConfig, DynamicModel, Ekf, EkfConfig, IX_EAST, IX_NORTH, IX_R, IX_U, IX_V, IX_W, Inputs,
+    KinematicBiasModel, KinematicConfig, KinematicModel, ProcessModel, generalized_thrust,
 };
-use shoal_neural::{FeatureConfig, Network, NeuralModel, SeriesBuilder};
+use shoal_neural::{FeatureConfig, Network, NeuralConfig, NeuralModel, SeriesBuilder};
 use shoal_protocol::{Telemetry, VehicleDescription};
 
 fn shoal(args: &[&str]) -> String {
@@ -251,6 +251,15 @@ fn neural_ekf_against_dynamic_and_kinematic_on_dvl_outage() {
                     &desc,
                 ),
             ),
+            (
+                "dynamic+bias".into(),
+                with_thrust(
+                    WithAccelBias::new(
+                        DynamicModel::new(&desc, &DynamicConfig::default()).unwrap(),
+                    ),
+                    &desc,
+                ),
+            ),
         ];
         for m in &models {
             let mut model = NeuralModel::load(m).unwrap_or_else(|e| panic!("{m}: {e}"));
@@ -335,5 +344,79 @@ fn acceleration_errors(course: CourseSpec, desc: &VehicleDescription, models: &[
     for m in models {
         let net = Network::load(m).unwrap();
         row(m, mse(&|x: &[f64]| net.predict(x)));
+    }
+}
+
+/// A 10-state model (the dynamic model) with the neural model's acceleration-bias states
+/// added, four random walks on (u, v, w, r) with `NeuralConfig`'s default figures: the
+/// evaluation reports the dynamic filter with them too, so that the neural filter's bias
+/// states are not an advantage the comparison hides.
+struct WithAccelBias<M> {
+    inner: M,
+    psd: [f64; 4],
+    sigma: [f64; 4],
+}
+
+impl<M> WithAccelBias<M> {
+    fn new(inner: M) -> Self {
+        let c = NeuralConfig::default();
+        Self {
+            inner,
+            psd: c.accel_bias_psd,
+            sigma: c.initial_accel_bias_sigma,
+        }
+    }
+}
+
+const VEL: [usize; 4] = [IX_U, IX_V, IX_W, IX_R];
+
+impl<M: ProcessModel<10>> ProcessModel<14> for WithAccelBias<M> {
+    fn name(&self) -> &str {
+        "dynamic+bias"
+    }
+    fn derivative(
+        &self,
+        x: &SVector<f64, 14>,
+        inputs: &Inputs,
+    ) -> (SVector<f64, 14>, SMatrix<f64, 14, 14>) {
+        let (fi, ji) = self
+            .inner
+            .derivative(&x.fixed_rows::<10>(0).into_owned(), inputs);
+        let mut f = SVector::<f64, 14>::zeros();
+        let mut j = SMatrix::<f64, 14, 14>::zeros();
+        f.fixed_rows_mut::<10>(0).copy_from(&fi);
+        j.fixed_view_mut::<10, 10>(0, 0).copy_from(&ji);
+        for (k, &i) in VEL.iter().enumerate() {
+            f[i] += x[10 + k];
+            j[(i, 10 + k)] = 1.0;
+        }
+        (f, j)
+    }
+    fn process_noise(&self) -> SMatrix<f64, 14, 14> {
+        let mut q = SMatrix::<f64, 14, 14>::zeros();
+        q.fixed_view_mut::<10, 10>(0, 0)
+            .copy_from(&self.inner.process_noise());
+        for k in 0..4 {
+            q[(10 + k, 10 + k)] = self.psd[k];
+        }
+        q
+    }
+    fn initial_extra_sigma(&self) -> SVector<f64, 14> {
+        let mut s = SVector::<f64, 14>::zeros();
+        s.fixed_rows_mut::<10>(0)
+            .copy_from(&self.inner.initial_extra_sigma());
+        for k in 0..4 {
+            s[10 + k] = self.sigma[k];
+        }
+        s
+    }
+    fn gyro_bias_index(&self) -> Option<usize> {
+        self.inner.gyro_bias_index()
+    }
+    fn uses_imu(&self) -> bool {
+        self.inner.uses_imu()
+    }
+    fn pitch_index(&self) -> Option<usize> {
+        self.inner.pitch_index()
     }
 }

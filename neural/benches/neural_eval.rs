@@ -35,8 +35,8 @@ fn bench(c: &mut Criterion) {
             b.iter(|| black_box(net.predict_with_jacobian(black_box(&input), &mut jac)))
         });
         let model = NeuralModel::new(net.clone(), &NeuralConfig::default()).expect("thrust model");
-        let x = SVector::<f64, 10>::from_column_slice(&[
-            3.0, -2.0, 20.0, 0.7, 0.8, -0.1, 0.05, 0.02, 0.0, -0.017,
+        let x = SVector::<f64, 14>::from_column_slice(&[
+            3.0, -2.0, 20.0, 0.7, 0.8, -0.1, 0.05, 0.02, 0.0, 0.0, 0.0, 0.0, 0.0, -0.017,
         ]);
         let inputs = Inputs {
             tau_body: Vector6::new(600.0, 100.0, -50.0, 0.0, 0.0, 80.0),

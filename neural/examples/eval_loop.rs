@@ -65,8 +65,9 @@ fn main() {
                 acc += jac[5];
             }
             _ => {
-                let x = SVector::<f64, 10>::from_column_slice(&[
-                    3.0, -2.0, 20.0, 0.7, input[0], input[1], input[2], input[3], 0.0, -0.017,
+                let x = SVector::<f64, 14>::from_column_slice(&[
+                    3.0, -2.0, 20.0, 0.7, input[0], input[1], input[2], input[3], 0.0, 0.0, 0.0,
+                    0.0, 0.0, -0.017,
                 ]);
                 let inputs = Inputs {
                     tau_body: Vector6::new(input[4], input[5], input[6], 0.0, 0.0, input[7]),

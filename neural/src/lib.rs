@@ -2,7 +2,7 @@
 //!
 //! When a vehicle's hydrodynamic coefficients are unknown, a network learned from logged
 //! runs can stand in for the Fossen model (the second half of the thesis). This crate has
-//! everything for that, from MCAP logs to `Ekf<NeuralModel, 10>`.
+//! everything for that, from MCAP logs to `Ekf<NeuralModel, 14>`.
 //!
 //! ## Concepts
 //!
@@ -28,10 +28,11 @@
 //!   layout of a PyTorch `state_dict()` (`nets.{k}.layers.{l}.weight` as `[out, in]`, ...),
 //!   so a model trained in PyTorch loads here; wrong names, shapes or dtypes are refused
 //!   naming the tensor.
-//! - **The process model** ([`NeuralModel`]): `ProcessModel<10>`, the state layout of the
+//! - **The process model** ([`NeuralModel`]): `ProcessModel<14>`, the state layout of the
 //!   dynamic model (gyro z bias and trim pitch included) with the shared pose kinematics
-//!   and the network's accelerations; its Jacobian is the network's exact input
-//!   Jacobian (reverse mode: one backward pass per output), evaluated without allocating.
+//!   and the network's accelerations, plus four acceleration-bias states that learn the
+//!   network's offset from the DVL; its Jacobian is the network's exact input Jacobian
+//!   (reverse mode: one backward pass per output), evaluated without allocating.
 //!
 //! ## Why hand-written on plain slices, not a Rust ML framework
 //!
@@ -53,7 +54,7 @@
 //! use shoal_neural::NeuralModel;
 //! # fn main() -> Result<(), Box<dyn std::error::Error>> {
 //! let model = NeuralModel::load("model.safetensors")?;
-//! let ekf: Ekf<NeuralModel, 10> = Ekf::new(model, EkfConfig::default())?;
+//! let ekf: Ekf<NeuralModel, 14> = Ekf::new(model, EkfConfig::default())?;
 //! // ekf.set_thrust_fn(...) as for the dynamic model, then apply_telemetry(...).
 //! # let _ = ekf; Ok(()) }
 //! ```
@@ -74,7 +75,7 @@ pub use data::{
 };
 pub use error::NeuralError;
 pub use io::FORMAT;
-pub use model::{IX_PITCH_NEURAL, NeuralConfig, NeuralModel};
+pub use model::{IX_ACC_BIAS_NEURAL, IX_PITCH_NEURAL, NeuralConfig, NeuralModel};
 pub use network::{
     Architecture, DOF_NAMES, InputKind, MAX_INPUTS, MAX_WIDTH, Network, NetworkSpec, Normalisation,
     OUTPUTS,

@@ -1,4 +1,4 @@
-//! [`NeuralModel`]: a trained network as the EKF's process model, `ProcessModel<10>`.
+//! [`NeuralModel`]: a trained network as the EKF's process model, `ProcessModel<14>`.
 
 use std::path::Path;
 
@@ -12,9 +12,12 @@ use shoal_protocol::ImuConfig;
 use crate::error::NeuralError;
 use crate::network::{InputKind, Network, OUTPUTS};
 
+/// Index of the first of [`NeuralModel`]'s four acceleration-bias states (u, v, w in m/s^2,
+/// then r in rad/s^2): the network's error, added to its accelerations.
+pub const IX_ACC_BIAS_NEURAL: usize = 9;
 /// Index of the trim pitch (rad, nose up positive) in [`NeuralModel`]'s state, the last one
 /// as in `shoal_estimator::DynamicModel`.
-pub const IX_PITCH_NEURAL: usize = 9;
+pub const IX_PITCH_NEURAL: usize = 13;
 
 /// Noise settings of the neural model. The defaults are the dynamic model's
 /// (`shoal_estimator::DynamicConfig::default()`), so that a comparison of the two filters
@@ -32,6 +35,13 @@ pub struct NeuralConfig {
     pub pitch_psd: f64,
     /// Initial sigma of the trim pitch, rad. Default 0.035 (2 deg).
     pub initial_pitch_sigma_rad: f64,
+    /// Random-walk PSD of the acceleration biases on u, v, w ((m/s^2)^2/s) and r
+    /// ((rad/s^2)^2/s). Default `[1e-7, 1e-7, 1e-7, 4e-9]`: about 0.003 m/s^2 of drift over
+    /// 100 s. Zero, with a zero initial sigma, leaves a bias at zero (no bias state).
+    pub accel_bias_psd: [f64; OUTPUTS],
+    /// Initial sigma of the acceleration biases, m/s^2 and rad/s^2. Default
+    /// `[0.02, 0.02, 0.02, 0.004]`, the order of the networks' test error (docs/neural.md).
+    pub initial_accel_bias_sigma: [f64; OUTPUTS],
 }
 
 impl Default for NeuralConfig {
@@ -42,30 +52,39 @@ impl Default for NeuralConfig {
             yaw_psd: 1e-6,
             pitch_psd: 1e-6,
             initial_pitch_sigma_rad: 0.035,
+            accel_bias_psd: [1e-7, 1e-7, 1e-7, 4e-9],
+            initial_accel_bias_sigma: [0.02, 0.02, 0.02, 0.004],
         }
     }
 }
 
-/// The neural process model, with the state layout of `shoal_estimator::DynamicModel` (10
-/// states: north, east, down, yaw, u, v, w, r, the gyro z bias `b_gz`, the trim pitch), so
-/// that the two filters differ in the acceleration model only. Pose rows are the shared
-/// kinematics (body velocity rotated through yaw and the trim pitch); the velocity rows are
-/// the network's accelerations at `(u, v, w, r, X, Y, Z, N)` with the held generalized
-/// thrust (zero before the first thruster state), and their Jacobian is the network's exact
-/// input Jacobian (reverse mode, no allocation per call). `b_gz` and the pitch are random
-/// walks, as in the dynamic model; the gyro bias figures come from an IMU description
-/// ([`NeuralModel::set_imu`]; the default sensor suite's until then).
+/// The neural process model: the state layout of `shoal_estimator::DynamicModel` (north,
+/// east, down, yaw, u, v, w, r, the gyro z bias `b_gz`, ..., the trim pitch last) plus four
+/// acceleration-bias states, 14 in all. Pose rows are the shared kinematics (body velocity
+/// rotated through yaw and the trim pitch); the velocity rows are the network's
+/// accelerations at `(u, v, w, r, X, Y, Z, N)` with the held generalized thrust (zero
+/// before the first thruster state) plus the bias states, and their Jacobian is the
+/// network's exact input Jacobian (reverse mode, no allocation per call). `b_gz`, the
+/// biases and the pitch are random walks; the gyro bias figures come from an IMU
+/// description ([`NeuralModel::set_imu`]; the default sensor suite's until then).
+///
+/// Why the bias states: a network's error is not white. On the BE courses it is mostly an
+/// offset at the cruise equilibrium (-0.010 m/s^2 in surge for the default recipe), which
+/// dead reckoning integrates into the track. The filter learns it from the DVL before an
+/// outage, as an INS learns its accelerometer biases; with them the outage error went
+/// from 1.28-1.89x the dynamic filter's to 1.05-1.18x (docs/neural.md). The Fossen model
+/// with the true coefficients does not need them (with them it is 5-23 % worse).
 #[derive(Debug, Clone)]
 pub struct NeuralModel {
     network: Network,
     config: NeuralConfig,
     gyro_bias: GyroBias,
-    q: SMatrix<f64, 10, 10>,
+    q: SMatrix<f64, 14, 14>,
 }
 
 impl NeuralModel {
     /// State dimension.
-    pub const N: usize = 10;
+    pub const N: usize = 14;
 
     /// Wraps a network. Fails for networks fed rotor commands (the filter's `Inputs` carry
     /// the generalized thrust) and for negative or non-finite noise settings.
@@ -77,12 +96,17 @@ impl NeuralModel {
                 network.spec().input_kind
             )));
         }
-        let psds = config.accel_psd.iter().chain([
-            &config.position_psd,
-            &config.yaw_psd,
-            &config.pitch_psd,
-            &config.initial_pitch_sigma_rad,
-        ]);
+        let psds = config
+            .accel_psd
+            .iter()
+            .chain([
+                &config.position_psd,
+                &config.yaw_psd,
+                &config.pitch_psd,
+                &config.initial_pitch_sigma_rad,
+            ])
+            .chain(&config.accel_bias_psd)
+            .chain(&config.initial_accel_bias_sigma);
         if psds.clone().any(|q| !q.is_finite() || *q < 0.0) {
             return Err(NeuralError::Unsupported(format!(
                 "noise densities and sigmas must be finite and >= 0: {config:?}"
@@ -109,9 +133,9 @@ impl NeuralModel {
         Ok(())
     }
 
-    fn noise(&self) -> SMatrix<f64, 10, 10> {
+    fn noise(&self) -> SMatrix<f64, 14, 14> {
         let c = &self.config;
-        let mut q = SMatrix::<f64, 10, 10>::zeros();
+        let mut q = SMatrix::<f64, 14, 14>::zeros();
         q[(IX_NORTH, IX_NORTH)] = c.position_psd;
         q[(IX_EAST, IX_EAST)] = c.position_psd;
         q[(IX_DOWN, IX_DOWN)] = c.position_psd;
@@ -121,6 +145,9 @@ impl NeuralModel {
         }
         q[(IX_GYRO_BIAS_Z, IX_GYRO_BIAS_Z)] = self.gyro_bias.psd;
         q[(IX_PITCH_NEURAL, IX_PITCH_NEURAL)] = c.pitch_psd;
+        for k in 0..OUTPUTS {
+            q[(IX_ACC_BIAS_NEURAL + k, IX_ACC_BIAS_NEURAL + k)] = c.accel_bias_psd[k];
+        }
         q
     }
 
@@ -146,18 +173,18 @@ impl NeuralModel {
 // `pose_kinematics` is given the pitch as the last state.
 const _: () = assert!(IX_PITCH_NEURAL == NeuralModel::N - 1);
 
-impl ProcessModel<10> for NeuralModel {
+impl ProcessModel<14> for NeuralModel {
     fn name(&self) -> &str {
         "neural"
     }
 
     fn derivative(
         &self,
-        x: &SVector<f64, 10>,
+        x: &SVector<f64, 14>,
         inputs: &Inputs,
-    ) -> (SVector<f64, 10>, SMatrix<f64, 10, 10>) {
-        let mut f = SVector::<f64, 10>::zeros();
-        let mut j = SMatrix::<f64, 10, 10>::zeros();
+    ) -> (SVector<f64, 14>, SMatrix<f64, 14, 14>) {
+        let mut f = SVector::<f64, 14>::zeros();
+        let mut j = SMatrix::<f64, 14, 14>::zeros();
         // The estimator models' pose kinematics, through the trim pitch.
         pose_kinematics(x, &mut f, &mut j, Some(IX_PITCH_NEURAL));
 
@@ -174,21 +201,25 @@ impl ProcessModel<10> for NeuralModel {
         let acc = self.network.predict_with_jacobian(&input, &mut jac);
         const VEL: [usize; 4] = [IX_U, IX_V, IX_W, IX_R];
         for k in 0..OUTPUTS {
-            f[VEL[k]] = acc[k];
+            f[VEL[k]] = acc[k] + x[IX_ACC_BIAS_NEURAL + k];
             for (i, &col) in VEL.iter().enumerate() {
                 j[(VEL[k], col)] = jac[k * 8 + i];
             }
+            j[(VEL[k], IX_ACC_BIAS_NEURAL + k)] = 1.0;
         }
         (f, j)
     }
 
-    fn process_noise(&self) -> SMatrix<f64, 10, 10> {
+    fn process_noise(&self) -> SMatrix<f64, 14, 14> {
         self.q
     }
 
-    fn initial_extra_sigma(&self) -> SVector<f64, 10> {
-        let mut s = SVector::<f64, 10>::zeros();
+    fn initial_extra_sigma(&self) -> SVector<f64, 14> {
+        let mut s = SVector::<f64, 14>::zeros();
         s[IX_GYRO_BIAS_Z] = self.gyro_bias.sigma0_radps;
+        for k in 0..OUTPUTS {
+            s[IX_ACC_BIAS_NEURAL + k] = self.config.initial_accel_bias_sigma[k];
+        }
         s[IX_PITCH_NEURAL] = self.config.initial_pitch_sigma_rad;
         s
     }
@@ -227,8 +258,9 @@ mod tests {
                 &NeuralConfig::default(),
             )
             .unwrap();
-            let x = SVector::<f64, 10>::from_column_slice(&[
-                3.0, -2.0, 20.0, 0.7, 0.8, -0.1, 0.05, 0.02, 0.003, 0.04,
+            let x = SVector::<f64, 14>::from_column_slice(&[
+                3.0, -2.0, 20.0, 0.7, 0.8, -0.1, 0.05, 0.02, 0.003, 0.01, -0.004, 0.002, -0.001,
+                0.04,
             ]);
             let inputs = Inputs {
                 tau_body: Vector6::new(300.0, -50.0, 20.0, 0.0, 0.0, 40.0),
@@ -236,14 +268,14 @@ mod tests {
                 ..Inputs::default()
             };
             let (f0, j) = model.derivative(&x, &inputs);
-            for col in 0..10 {
+            for col in 0..14 {
                 let h = 1e-6;
                 let (mut xp, mut xm) = (x, x);
                 xp[col] += h;
                 xm[col] -= h;
                 let fd = (model.derivative(&xp, &inputs).0 - model.derivative(&xm, &inputs).0)
                     / (2.0 * h);
-                for row in 0..10 {
+                for row in 0..14 {
                     assert!(
                         (fd[row] - j[(row, col)]).abs() < 1e-6 * (1.0 + fd[row].abs()),
                         "{arch} J[{row},{col}] {} vs {}",
@@ -277,7 +309,12 @@ mod tests {
         let default = GyroBias::new(&ImuConfig::default()).unwrap();
         assert_eq!(model.process_noise()[(8, 8)], default.psd);
         assert_eq!(model.initial_extra_sigma()[8], default.sigma0_radps);
-        assert_eq!(model.initial_extra_sigma()[9], 0.035);
+        assert_eq!(model.initial_extra_sigma()[IX_PITCH_NEURAL], 0.035);
+        assert_eq!(model.initial_extra_sigma()[IX_ACC_BIAS_NEURAL], 0.02);
+        assert_eq!(
+            model.process_noise()[(IX_ACC_BIAS_NEURAL + 3, IX_ACC_BIAS_NEURAL + 3)],
+            4e-9
+        );
         let imu = ImuConfig {
             gyro_bias_random_walk_radps2_per_sqrt_hz: 1e-3,
             ..ImuConfig::default()
