@@ -498,23 +498,25 @@ fn issue_target_five_percent_within_180_s() {
     assert!(failures.is_empty(), "{failures:#?}");
 }
 
+/// The dynamic filter (default settings) on the nominal description with `hydro` in place
+/// of its coefficients, fed the thrust of the reported rotor commands.
+fn dynamic_filter(hydro: &HydroCoefficients) -> Ekf<DynamicModel, { DynamicModel::N }> {
+    let mut d = nominal_desc();
+    d.hydrodynamics = hydro.clone();
+    let mut f = Ekf::new(
+        DynamicModel::new(&d, &DynamicConfig::default()).unwrap(),
+        EkfConfig::default(),
+    )
+    .unwrap();
+    f.set_thrust_fn(Box::new(move |cmds| generalized_thrust(&d, cmds)));
+    f
+}
+
 /// Horizontal position error (m) of the dynamic filters over a dvl-outage run.
 fn outage_rmse(course: CourseSpec, hydro: &[(&str, HydroCoefficients)]) -> Vec<(String, f64, f64)> {
-    let base = nominal_desc();
     let mut filters: Vec<(String, Ekf<DynamicModel, { DynamicModel::N }>)> = hydro
         .iter()
-        .map(|(name, h)| {
-            let mut d = base.clone();
-            d.hydrodynamics = h.clone();
-            let mut f = Ekf::new(
-                DynamicModel::new(&d, &DynamicConfig::default()).unwrap(),
-                EkfConfig::default(),
-            )
-            .unwrap();
-            let desc = d.clone();
-            f.set_thrust_fn(Box::new(move |cmds| generalized_thrust(&desc, cmds)));
-            (name.to_string(), f)
-        })
+        .map(|(name, h)| (name.to_string(), dynamic_filter(h)))
         .collect();
     let mut s = sim(course, SensorPreset::DvlOutage, 7, None);
     let mut out = Vec::new();
@@ -585,15 +587,7 @@ fn shifted(msg: &Telemetry, dt_ns: u64) -> Telemetry {
 /// the filter starts from the set in force and takes every set the identifier adopts
 /// (`IdentUpdate::adopted`). Rows in the outage are excluded by the identifier itself.
 fn continuing_outage_rmse(course: CourseSpec, mut ident: Identifier) -> f64 {
-    let mut d = nominal_desc();
-    d.hydrodynamics = ident.hydrodynamics_in_force();
-    let mut f = Ekf::new(
-        DynamicModel::new(&d, &DynamicConfig::default()).unwrap(),
-        EkfConfig::default(),
-    )
-    .unwrap();
-    let desc = d.clone();
-    f.set_thrust_fn(Box::new(move |cmds| generalized_thrust(&desc, cmds)));
+    let mut f = dynamic_filter(&ident.hydrodynamics_in_force());
     // 10 s after the identification phase's last stamp.
     let shift_ns = 190_000_000_000;
     let mut s = sim(course, SensorPreset::DvlOutage, 7, None);
@@ -819,13 +813,7 @@ fn filter_velocity_source_matches_the_sensor_source() {
     // The dynamic filter's velocity as the regressors (what the service can pass in):
     // checks the `Filter` path end to end and reports how it compares.
     let nominal = nominal_desc();
-    let mut filter = Ekf::new(
-        DynamicModel::new(&nominal, &DynamicConfig::default()).unwrap(),
-        EkfConfig::default(),
-    )
-    .unwrap();
-    let desc = nominal.clone();
-    filter.set_thrust_fn(Box::new(move |cmds| generalized_thrust(&desc, cmds)));
+    let mut filter = dynamic_filter(&nominal.hydrodynamics);
     let cfg = IdentConfig {
         velocity_source: VelocitySource::Filter,
         ..IdentConfig::default()
