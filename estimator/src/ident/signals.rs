@@ -274,4 +274,23 @@ mod tests {
             b.estimate_radps()
         );
     }
+
+    #[test]
+    fn roll_and_pitch_rate_biases_are_the_gyro_means() {
+        // Bounded attitude: the true rates are oscillations (periods 7 s and 11 s); the
+        // gyro adds constant biases. Whole periods in the window leave the biases.
+        let mut b = GyroBias::default();
+        let (bx, by) = (0.004, -0.007);
+        for k in 0..=20_000 {
+            let t = k as f64 * 0.02;
+            let p = 0.03 * (std::f64::consts::TAU * t / 7.0).sin();
+            let q = 0.05 * (std::f64::consts::TAU * t / 11.0).cos();
+            b.roll_pitch(t, p + bx, q + by, 120.0);
+        }
+        let [ex, ey] = b.roll_pitch_estimate_radps();
+        // The exponential mean of an oscillation of amplitude A and period T leaves about
+        // A T / (2 pi tau): 3e-4 and 7e-4 rad/s here.
+        assert!((ex - bx).abs() < 1e-3, "{ex}");
+        assert!((ey - by).abs() < 1e-3, "{ey}");
+    }
 }
