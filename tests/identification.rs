@@ -719,7 +719,14 @@ fn block_path_matches_the_full_window_path_on_the_random_course() {
     let (mut worst_sd, mut worst_rel) = (0.0f64, 0.0f64);
     let mut flips = Vec::new();
     for ((t, b), (_, f)) in runs[0].trace.iter().zip(&runs[1].trace) {
+        // Where a verdict differs the two paths solved different problems (one coefficient
+        // held in one of them): the coupled coefficients differ too, by up to half a
+        // standard deviation at that refit. Values are compared at the other refits.
+        let flipped = b.iter().zip(f).any(|(eb, ef)| eb.status != ef.status);
         for (eb, ef) in b.iter().zip(f) {
+            if flipped && eb.status == ef.status {
+                continue;
+            }
             if eb.status != ef.status {
                 // A verdict may differ only where it sits on a decision boundary: the held
                 // side's data-only std within 1 % of the excitation threshold or of the
@@ -1222,6 +1229,77 @@ fn diagnose_straight_runs_with_ground_truth_rows() {
                 print!(" {name} {:>7.1} {:<12}", e.value, status_name(e.status));
             }
             println!();
+        }
+    }
+}
+
+/// Diagnosis of the added-mass bias left after the kernel matching (docs/identification.md,
+/// section 2, "Thruster report rate"): the thrust between two thruster reports is unknown
+/// to the identifier, which takes it as linear. The simulated controller changes the set
+/// points at 50 Hz; with reports at 10 Hz the added masses come out low. Errors in percent
+/// at 180 s of the random course, identifier defaults, prior `rexrov-nominal`:
+/// noise-free sensors on the plant without off-diagonal added mass (so the model class is
+/// exact and what remains is signal processing), then the nominal sensors on the truth.
+#[test]
+#[ignore = "diagnostic: prints the table of docs/identification.md, section 2"]
+fn diagnose_the_thruster_report_rate() {
+    let with_rate = |mut d: VehicleDescription, rate_hz: f64, noise_free: bool| {
+        d.sensors.thrusters.rate_hz = rate_hz;
+        if noise_free {
+            d.sensors.dvl.velocity_sigma_mps = 1e-7;
+            d.sensors.imu.gyro_noise_density_radps_per_sqrt_hz = 1e-9;
+            d.sensors.imu.gyro_bias_random_walk_radps2_per_sqrt_hz = 0.0;
+            d.sensors.imu.gyro_turn_on_bias_sigma_radps = 0.0;
+        }
+        d
+    };
+    let truth = true_params();
+    println!(
+        "{:<32} {:>4} {:>4} {:>7} {:>7} {:>7} {:>7} {:>7} {:>7} {:>7}",
+        "sensors, plant",
+        "seed",
+        "Hz",
+        "X_udot",
+        "Y_vdot",
+        "Z_wdot",
+        "N_rdot",
+        "X_uu",
+        "Y_vv",
+        "N_rr"
+    );
+    let cases: [(&str, bool, &[u64]); 2] = [
+        ("noise-free, diagonal plant", true, &[21]),
+        ("nominal, true plant", false, &[11, 21, 31]),
+    ];
+    for (label, noise_free, seeds) in cases {
+        for &seed in seeds {
+            for rate_hz in [10.0, 50.0] {
+                let plant = if noise_free {
+                    diagonal_truth_desc()
+                } else {
+                    truth_desc()
+                };
+                let plant = with_rate(plant, rate_hz, noise_free);
+                let prior = with_rate(nominal_desc(), rate_hz, noise_free);
+                let mut s = sim_of(plant, CourseSpec::Random, SensorPreset::Nominal, seed, None);
+                let ident = Identifier::new(&prior, IdentConfig::default()).unwrap();
+                let (runs, _) = run_these(&mut s, 180.0, vec![ident]);
+                let c = runs[0].ident.coefficients();
+                print!("{label:<32} {seed:>4} {rate_hz:>4}");
+                for name in [
+                    "X_udot", "Y_vdot", "Z_wdot", "N_rdot", "X_uu", "Y_vv", "N_rr",
+                ] {
+                    let e = c.iter().find(|e| e.name == name).unwrap();
+                    let j = PARAM_NAMES.iter().position(|n| *n == name).unwrap();
+                    let held = if e.status == CoefficientStatus::NotExcited {
+                        "*"
+                    } else {
+                        ""
+                    };
+                    print!(" {:>7}", format!("{:.1}{held}", err_pct(e.value, truth[j])));
+                }
+                println!();
+            }
         }
     }
 }

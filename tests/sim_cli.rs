@@ -69,7 +69,7 @@ fn same_seed_same_bytes_and_python_reads_every_message() {
         assert_eq!(n("telemetry/dvl"), 421, "{v}");
         assert_eq!(n("telemetry/depth"), 601, "{v}");
         assert_eq!(n("telemetry/heading"), 601, "{v}");
-        assert_eq!(n("telemetry/thrusters"), 601, "{v}");
+        assert_eq!(n("telemetry/thrusters"), 3001, "{v}");
         assert_eq!(
             n("telemetry/fix"),
             6,

@@ -459,7 +459,7 @@ mod tests {
             assert_eq!(count(v, Some(TelemetryKind::Depth)), 301);
             assert_eq!(count(v, Some(TelemetryKind::Heading)), 301);
             assert_eq!(count(v, Some(TelemetryKind::Dvl)), 211);
-            assert_eq!(count(v, Some(TelemetryKind::Thrusters)), 301);
+            assert_eq!(count(v, Some(TelemetryKind::Thrusters)), 1501);
             // Fixes at 0, 10, 20 s arrive about 1 s late; the one at 30 s is still in flight.
             assert_eq!(count(v, Some(TelemetryKind::Fix)), 3);
             assert_eq!(count(v, None), 301);

@@ -354,7 +354,7 @@ fn every_sensor_fires_exactly_at_its_rate_on_its_grid() {
     );
     assert_eq!(
         (imu, dvl, depth, heading, thrusters, acoustic, gps),
-        (3000, 420, 600, 600, 600, 6, 0)
+        (3000, 420, 600, 600, 3000, 6, 0)
     );
 
     let mut seqs = std::collections::HashMap::new();
@@ -365,7 +365,7 @@ fn every_sensor_fires_exactly_at_its_rate_on_its_grid() {
         *seq += 1;
         let k = u64::from(m.msg.header().seq);
         let expected = match &m.msg {
-            Telemetry::Imu(_) => k * 20 * MS,
+            Telemetry::Imu(_) | Telemetry::Thrusters(_) => k * 20 * MS,
             Telemetry::Dvl(_) => (k as f64 * 1e9 / 7.0).round() as u64,
             Telemetry::Fix(_) => k * 10 * S,
             _ => k * 100 * MS,

@@ -35,11 +35,14 @@ fn sample(s: &mut u64) -> Sample {
         5500.0 * acc[2] + 1800.0 * nu[2] * nu[2].abs() - 263.0 + 20.0 * lcg(s),
         915.0 * acc[3] + 520.0 * nu[3] * nu[3].abs() + 5.0 * lcg(s),
     ];
-    // Level (p = q = 0): the rate terms cost the same whatever their values.
+    // Level (p = q = 0): the rate terms cost the same whatever their values. The trend
+    // evaluation of live rows (1 s derivative window: kernel std 0.22 s) doubles the cost
+    // of regressing a row.
     Sample {
         nu,
         acc,
         tau,
+        trend_s: 0.22,
         ..Sample::default()
     }
 }

@@ -401,6 +401,8 @@ struct Regressed {
 #[derive(Debug, Clone)]
 struct FitState {
     theta: [f64; N_PARAMS],
+    /// Reference of the next reweighting ([`solve::Solution::theta_free`]).
+    theta_free: [f64; N_PARAMS],
     std_dev: [f64; N_PARAMS],
     status: [CoefficientStatus; N_PARAMS],
     excitation: [f64; N_PARAMS],
@@ -547,6 +549,7 @@ impl Identifier {
             in_force: nominal,
             fit: FitState {
                 theta: nominal,
+                theta_free: nominal,
                 std_dev: scale,
                 status: [CoefficientStatus::NotExcited; N_PARAMS],
                 excitation: [f64::INFINITY; N_PARAMS],
@@ -656,24 +659,7 @@ impl Identifier {
                         .heading(t, m.yaw_rad, self.config.gyro_bias_window_s);
                 }
             }
-            Telemetry::Thrusters(m) => {
-                let tau = generalized_thrust(&self.desc, &m.rotor_command);
-                let set = &self.desc.thrusters;
-                let saturated = m
-                    .rotor_command
-                    .iter()
-                    .any(|&c| set.thrust_from_command(c).abs() >= self.sat_thrust_n);
-                self.thrusters.push(
-                    t,
-                    [
-                        tau[0],
-                        tau[1],
-                        tau[2],
-                        tau[5],
-                        f64::from(u8::from(saturated)),
-                    ],
-                );
-            }
+            Telemetry::Thrusters(m) => self.thruster_report(t, &m.rotor_command),
             Telemetry::Depth(_) | Telemetry::Fix(_) => {}
         }
         if let Some(v) = filtered_body_velocity
@@ -751,6 +737,28 @@ impl Identifier {
         }
     }
 
+    /// A thruster report at `t`: the generalized thrust of the rotor commands in effect
+    /// and whether any rotor is near its limit. Between reports the thrust is taken as
+    /// linear (`Stream::mean_under`); reports slower than the controller's rate leave the
+    /// thrust in between unknown (docs/identification.md, section 2).
+    fn thruster_report(&mut self, t: f64, commands: &[f64]) {
+        let set = &self.desc.thrusters;
+        let tau = generalized_thrust(&self.desc, commands);
+        let saturated = commands
+            .iter()
+            .any(|&c| set.thrust_from_command(c).abs() >= self.sat_thrust_n);
+        self.thrusters.push(
+            t,
+            [
+                tau[0],
+                tau[1],
+                tau[2],
+                tau[5],
+                f64::from(u8::from(saturated)),
+            ],
+        );
+    }
+
     fn try_build_row(&mut self, t_c: f64) {
         let h = self.half_window();
         let gap = self.config.max_sample_gap_s;
@@ -775,24 +783,39 @@ impl Identifier {
             self.stats.excluded_saturation += 1;
             return;
         }
-        let (
-            Some(dvl),
-            Some(imu),
-            Some((dvl_k, dvl_stt, dvl_mean_f)),
-            Some((imu_k, imu_stt, imu_mean_f)),
-            Some((thr_k, _, _)),
-        ) = (
+        let (Some(dvl), Some(imu), Some(dvl_kernel), Some(imu_kernel)) = (
             self.dvl.fit(t_c, h),
             self.imu.fit(t_c, h),
-            self.dvl.kernel_mean(t_c, h),
-            self.imu.kernel_mean(t_c, h),
-            self.thrusters.kernel_mean(t_c, h),
+            self.dvl.slope_kernel(t_c, h),
+            self.imu.slope_kernel(t_c, h),
+        ) else {
+            self.stats.excluded_dvl += 1;
+            return;
+        };
+        // Each DOF's values are smoothed with the kernel of its acceleration (see
+        // `Stream::mean_under`): surge, sway and heave with the DVL slope's (or the IMU's
+        // when the specific force is the acceleration), yaw with the gyro slope's.
+        let lin_kernel = match self.config.acceleration_source {
+            AccelerationSource::Dvl => &dvl_kernel,
+            AccelerationSource::Imu => &imu_kernel,
+        };
+        let (
+            Some((dvl_k, dvl_mean_f)),
+            Some((imu_k, imu_mean_f)),
+            Some((imu_lin, _)),
+            Some((thr_lin, _)),
+            Some((thr_yaw, _)),
+        ) = (
+            self.dvl.mean_under(lin_kernel),
+            self.imu.mean_under(&imu_kernel),
+            self.imu.mean_under(lin_kernel),
+            self.thrusters.mean_under(lin_kernel),
+            self.thrusters.mean_under(&imu_kernel),
         )
         else {
             self.stats.excluded_dvl += 1;
             return;
         };
-        // Values with the slope's kernel (see `Stream::kernel_mean`), slopes as derivatives.
         let mut r_from_gyro = true;
         let mut nu = [dvl_k[0], dvl_k[1], dvl_k[2], imu_k[5]];
         let dvl_mean_var = self.dvl_sigma_mps.powi(2) * dvl_mean_f;
@@ -804,20 +827,23 @@ impl Identifier {
         ];
         if self.config.velocity_source == VelocitySource::Filter
             && self.filtered.covers(t_c, h, gap)
-            && let Some((f, _, _)) = self.filtered.kernel_mean(t_c, h)
+            && let (Some((f_lin, _)), Some((f_yaw, _))) = (
+                self.filtered.mean_under(lin_kernel),
+                self.filtered.mean_under(&imu_kernel),
+            )
         {
-            nu = f;
+            nu = [f_lin[0], f_lin[1], f_lin[2], f_yaw[3]];
             r_from_gyro = false;
             // The filter reports no covariance here: no velocity-noise hold.
             vel_var = [0.0; 4];
         }
-        let dvl_var = self.dvl_sigma_mps.powi(2) / dvl_stt.max(1e-9);
+        let dvl_var = self.dvl_sigma_mps.powi(2) / dvl_kernel.stt.max(1e-9);
         let (acc_lin, lin_var) = match self.config.acceleration_source {
             AccelerationSource::Dvl => ([dvl.slope[0], dvl.slope[1], dvl.slope[2]], dvl_var),
             AccelerationSource::Imu => {
                 // v_dot = f + g_body - omega x v (body frame, IMU at the body origin).
-                let f = Vector3::new(imu_k[0], imu_k[1], imu_k[2]);
-                let w = Vector3::new(imu_k[3], imu_k[4], imu_k[5]);
+                let f = Vector3::new(imu_lin[0], imu_lin[1], imu_lin[2]);
+                let w = Vector3::new(imu_lin[3], imu_lin[4], imu_lin[5]);
                 let v = Vector3::new(nu[0], nu[1], nu[2]);
                 let a = f - w.cross(&v);
                 // Its noise (white accelerometer noise averaged over the window) is small
@@ -825,14 +851,15 @@ impl Identifier {
                 ([a.x, a.y, a.z], 0.0)
             }
         };
-        let gyro_var = self.gyro_sigma_radps.powi(2) / imu_stt.max(1e-9);
+        let gyro_var = self.gyro_sigma_radps.powi(2) / imu_kernel.stt.max(1e-9);
         let pq_bias = self.gyro_bias.roll_pitch_estimate_radps();
         let sample = Sample {
             nu,
             acc: [acc_lin[0], acc_lin[1], acc_lin[2], imu.slope[5]],
-            tau: [thr_k[0], thr_k[1], thr_k[2], thr_k[3]],
+            tau: [thr_lin[0], thr_lin[1], thr_lin[2], thr_yaw[3]],
             pq: [imu_k[3] - pq_bias[0], imu_k[4] - pq_bias[1]],
             pq_dot: [imu.slope[3], imu.slope[4]],
+            trend_s: lin_kernel.std_s(),
         };
         if sample
             .nu
@@ -926,7 +953,7 @@ impl Identifier {
             return update;
         }
 
-        let mut theta = self.fit.theta;
+        let mut theta = self.fit.theta_free;
         let mut solution = None;
         for _ in 0..self.config.irls_iterations {
             let (factor, hold) = if self.full_window {
@@ -945,7 +972,7 @@ impl Identifier {
                     prior_weight: 1.0,
                 },
             );
-            theta = sol.theta;
+            theta = sol.theta_free;
             solution = Some((sol, factor));
         }
         let Some((sol, factor)) = solution else {
@@ -953,6 +980,7 @@ impl Identifier {
         };
         self.fit = FitState {
             theta: sol.theta,
+            theta_free: sol.theta_free,
             std_dev: sol.std_dev,
             status: sol.status,
             excitation: sol.data_std_prior_units,

@@ -157,6 +157,12 @@ pub struct Sample {
     pub pq: [f64; 2],
     /// Their derivatives (p_dot, q_dot), rad/s^2.
     pub pq_dot: [f64; 2],
+    /// Standard deviation (s) of the smoothing kernel the values are means under; 0 for
+    /// instantaneous values. The velocity terms of the model are quadratic, and the mean
+    /// of a product is not the product of the means: with `trend_s > 0` they are
+    /// evaluated at `nu +- trend_s * nu_dot` and averaged (exact for a quadratic function
+    /// of a signal that follows its trend through the window).
+    pub trend_s: f64,
 }
 
 /// The known part of the model (rigid body, held off-diagonal added mass, level restoring).
@@ -263,6 +269,29 @@ impl Physics {
 
     /// Left-hand side `y` (4) and regressor rows `phi` (4 x 15) of one sample.
     pub(crate) fn regress(&self, s: &Sample) -> ([f64; 4], [[f64; N_PARAMS]; 4]) {
+        if s.trend_s <= 0.0 {
+            return self.regress_at(s);
+        }
+        let shifted = |sign: f64| {
+            let mut x = *s;
+            let e = sign * s.trend_s;
+            for i in 0..4 {
+                x.nu[i] += e * s.acc[i];
+            }
+            for i in 0..2 {
+                x.pq[i] += e * s.pq_dot[i];
+            }
+            x
+        };
+        let (y1, p1) = self.regress_at(&shifted(1.0));
+        let (y2, p2) = self.regress_at(&shifted(-1.0));
+        let y = std::array::from_fn(|d| 0.5 * (y1[d] + y2[d]));
+        let phi = std::array::from_fn(|d| std::array::from_fn(|j| 0.5 * (p1[d][j] + p2[d][j])));
+        (y, phi)
+    }
+
+    /// [`Physics::regress`] at the sample's values as they are.
+    fn regress_at(&self, s: &Sample) -> ([f64; 4], [[f64; N_PARAMS]; 4]) {
         let [p, q] = s.pq;
         let nu6 = Vector6::new(s.nu[0], s.nu[1], s.nu[2], p, q, s.nu[3]);
         let a6 = Vector6::new(

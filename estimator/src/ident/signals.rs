@@ -9,6 +9,34 @@ pub(crate) struct Stream<const K: usize> {
     samples: VecDeque<(f64, [f64; K])>,
 }
 
+/// The slope of a local linear fit as a weighted mean of the derivative:
+/// `slope = integral(x_dot(t) K(t) dt)`, `K` constant between the fitted samples.
+#[derive(Debug, Clone)]
+pub(crate) struct SlopeKernel {
+    /// The fitted samples' times, s.
+    knots: Vec<f64>,
+    /// `K` on `[knots[i], knots[i + 1]]`, 1/s.
+    heights: Vec<f64>,
+    /// `sum (t_i - mean t)^2` of the fitted samples, s^2: the slope's noise variance is
+    /// `sigma^2 / stt`.
+    pub stt: f64,
+}
+
+impl SlopeKernel {
+    /// Standard deviation of the kernel as a distribution over time, s: with a signal
+    /// that follows its trend over the window, the kernel mean of a quadratic function
+    /// of it is the mean of the function at `value +- std * slope`.
+    pub(crate) fn std_s(&self) -> f64 {
+        let (mut m1, mut m2) = (0.0, 0.0);
+        for (i, &h) in self.heights.iter().enumerate() {
+            let (a, b) = (self.knots[i], self.knots[i + 1]);
+            m1 += h * (b * b - a * a) / 2.0;
+            m2 += h * (b * b * b - a * a * a) / 3.0;
+        }
+        (m2 - m1 * m1).max(0.0).sqrt()
+    }
+}
+
 /// A local linear fit `x(t) = value + slope (t - t_c)` over a window.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Fit<const K: usize> {
@@ -87,35 +115,99 @@ impl<const K: usize> Stream<K> {
         Some(fit)
     }
 
-    /// Mean over `[t_c - h, t_c + h]` weighted by `h^2 - (t - t_c)^2`: the kernel with which
-    /// the slope of [`Stream::fit`] averages the derivative, so that thrust, velocity and
-    /// acceleration of a row are smoothed alike (the linear part of the model then holds
-    /// exactly for the smoothed signals). Also returns `sum (t - mean t)^2` of the window,
-    /// which gives the slope's noise variance `sigma^2 / sum`, and `sum w^2 / (sum w)^2`,
-    /// which gives the mean's, `sigma^2 sum w^2 / (sum w)^2`.
-    pub(crate) fn kernel_mean(&self, t_c: f64, h: f64) -> Option<([f64; K], f64, f64)> {
-        let (mut sw, mut sww, mut n, mut st, mut stt) = (0.0, 0.0, 0.0_f64, 0.0, 0.0);
-        let mut sx = [0.0; K];
-        for (t, x) in self.window(t_c - h, t_c + h) {
-            let dt = t - t_c;
-            let w = (h * h - dt * dt).max(0.0);
-            sw += w;
-            sww += w * w;
-            n += 1.0;
-            st += dt;
-            stt += dt * dt;
-            for k in 0..K {
-                sx[k] += w * x[k];
-            }
-        }
-        if sw <= 0.0 {
+    /// The kernel with which the slope of [`Stream::fit`] over `[t_c - h, t_c + h]`
+    /// averages the derivative of the signal, built from this stream's own sample times.
+    pub(crate) fn slope_kernel(&self, t_c: f64, h: f64) -> Option<SlopeKernel> {
+        let knots: Vec<f64> = self.window(t_c - h, t_c + h).map(|(t, _)| *t).collect();
+        let n = knots.len();
+        if n < 2 {
             return None;
         }
-        Some((
-            sx.map(|v| v / sw),
-            stt - st * st / n.max(1.0),
-            sww / (sw * sw),
-        ))
+        let mean = knots.iter().sum::<f64>() / n as f64;
+        let stt: f64 = knots.iter().map(|t| (t - mean).powi(2)).sum();
+        if stt <= 1e-12 * h * h {
+            return None;
+        }
+        // slope = sum c_i x_i with c_i = (t_i - mean) / stt and sum c_i = 0, so with
+        // x_i = x_0 + integral(x_dot) it is integral(x_dot K) with K = sum_{t_j > t} c_j
+        // on each sample interval: piecewise constant, non-negative, integral 1.
+        let mut heights = vec![0.0; n - 1];
+        let mut tail = 0.0;
+        for i in (0..n - 1).rev() {
+            tail += (knots[i + 1] - mean) / stt;
+            heights[i] = tail;
+        }
+        Some(SlopeKernel {
+            knots,
+            heights,
+            stt,
+        })
+    }
+
+    /// `integral(x K)` of this stream (linear between its samples, held beyond its first
+    /// and last) under `kernel`: thrust, velocity and acceleration of a row are then
+    /// smoothed alike, so the linear part of the model holds for the smoothed signals up
+    /// to the interpolation error (second order in the sample spacing). Taking the
+    /// continuous kernel `h^2 - dt^2` instead, whose support is wider than the first to
+    /// last sample that the slope actually spans (6/7 s of the 7 Hz DVL in a 1 s window),
+    /// smooths the thrust more than the acceleration and biases the added masses.
+    /// Also returns `sum w_i^2` of the samples' weights (they sum to 1): the mean's noise
+    /// variance is `sigma^2 sum w_i^2`.
+    pub(crate) fn mean_under(&self, kernel: &SlopeKernel) -> Option<([f64; K], f64)> {
+        let (lo, hi) = (kernel.knots[0], *kernel.knots.last()?);
+        let first = self
+            .samples
+            .partition_point(|(t, _)| *t <= lo)
+            .saturating_sub(1);
+        let end = (self.samples.partition_point(|(t, _)| *t < hi) + 1).min(self.samples.len());
+        if end <= first {
+            return None;
+        }
+        let m = end - first;
+        let ts = |j: usize| self.samples[first + j].0;
+        let mut w = vec![0.0; m];
+        let mut j = 0;
+        for (i, &height) in kernel.heights.iter().enumerate() {
+            let (mut x, b) = (kernel.knots[i], kernel.knots[i + 1]);
+            while x < b {
+                if x < ts(0) {
+                    let e = b.min(ts(0));
+                    w[0] += height * (e - x);
+                    x = e;
+                    continue;
+                }
+                while j + 1 < m && ts(j + 1) <= x {
+                    j += 1;
+                }
+                if j + 1 >= m {
+                    w[m - 1] += height * (b - x);
+                    break;
+                }
+                // ts(j) <= x < ts(j + 1): the integral of the linear interpolant over
+                // [x, e], split between the two samples.
+                let (s0, s1) = (ts(j), ts(j + 1));
+                let e = b.min(s1);
+                let d = 2.0 * (s1 - s0);
+                w[j] += height * ((s1 - x).powi(2) - (s1 - e).powi(2)) / d;
+                w[j + 1] += height * ((e - s0).powi(2) - (x - s0).powi(2)) / d;
+                x = e;
+            }
+        }
+        let total: f64 = w.iter().sum();
+        if total <= 0.0 || !total.is_finite() {
+            return None;
+        }
+        let mut mean = [0.0; K];
+        let mut sum_w2 = 0.0;
+        for (j, wj) in w.iter().enumerate() {
+            let wj = wj / total;
+            sum_w2 += wj * wj;
+            let x = &self.samples[first + j].1;
+            for k in 0..K {
+                mean[k] += wj * x[k];
+            }
+        }
+        Some((mean, sum_w2))
     }
 
     /// Whether any sample in `[lo, hi]` satisfies `pred`.
@@ -255,6 +347,96 @@ mod tests {
         assert!(s.covers(5.0, 0.5, 0.15));
         assert!(!s.covers(5.0, 0.5, 0.05));
         assert!(!s.covers(20.0, 0.5, 0.15));
+    }
+
+    /// The slope of the fit is the derivative averaged under its kernel, exactly, and
+    /// another stream averaged under that kernel (here the derivative itself, sampled
+    /// densely at other times) gives the same number up to its interpolation error.
+    #[test]
+    fn slope_is_the_derivative_under_the_slope_kernel() {
+        let w = 3.0;
+        let mut dvl = Stream::<1>::default();
+        let mut dense = Stream::<2>::default();
+        for k in 0..200 {
+            let t = 0.013 + k as f64 / 7.0;
+            dvl.push(t, [(w * t).sin()]);
+        }
+        for k in 0..30_000 {
+            let t = k as f64 * 1e-3;
+            dense.push(t, [w * (w * t).cos(), 1.0]);
+        }
+        for t_c in [5.0, 7.31, 12.9] {
+            let fit = dvl.fit(t_c, 0.5).unwrap();
+            let kernel = dvl.slope_kernel(t_c, 0.5).unwrap();
+            let (mean, sum_w2) = dense.mean_under(&kernel).unwrap();
+            assert!(
+                (mean[1] - 1.0).abs() < 1e-12,
+                "kernel integrates to {}",
+                mean[1]
+            );
+            assert!(
+                (mean[0] - fit.slope[0]).abs() < 1e-5,
+                "{} {}",
+                mean[0],
+                fit.slope[0]
+            );
+            // Hundreds of dense samples share the weight.
+            assert!(sum_w2 < 0.01, "{sum_w2}");
+            // The support is the first to last fitted sample: 6/7 s for 7 samples.
+            let span = kernel.knots.last().unwrap() - kernel.knots[0];
+            assert!((span - 6.0 / 7.0).abs() < 1e-9, "{span}");
+        }
+    }
+
+    /// A linear first-order plant `m x_dot + d x = u(t)`: with every signal averaged under
+    /// the slope kernel of the sampled `x`, the relation holds for the smoothed signals up
+    /// to the interpolation error; with the wider continuous kernel it does not.
+    #[test]
+    fn the_matched_kernel_keeps_a_linear_model_exact() {
+        let (m, d) = (2000.0, 300.0);
+        let u = |t: f64| 800.0 * (2.1 * t).sin() + 300.0 * (5.3 * t).cos();
+        // x from fine Euler steps of the plant.
+        let (mut x, dt) = (0.0, 1e-4);
+        let mut xs = Stream::<1>::default();
+        let mut us = Stream::<1>::default();
+        for k in 0..200_000 {
+            let t = k as f64 * dt;
+            if k % 1429 == 0 {
+                xs.push(t, [x]);
+            }
+            if k % 1000 == 0 {
+                us.push(t, [u(t)]);
+            }
+            x += dt * (u(t) - d * x) / m;
+        }
+        // Interpolation error of the 10 Hz thrust: 0.1^2 max|u''| / 12 = 10 N.
+        let bound = 0.01 * (2.1f64.powi(2) * 800.0 + 5.3f64.powi(2) * 300.0) / 12.0;
+        let (mut sq, mut sq_wide, n) = (0.0, 0.0, 40);
+        for i in 0..n {
+            let t_c = 5.0 + 0.237 * f64::from(i);
+            let fit = xs.fit(t_c, 0.5).unwrap();
+            let kernel = xs.slope_kernel(t_c, 0.5).unwrap();
+            let (x_mean, _) = xs.mean_under(&kernel).unwrap();
+            let (u_mean, _) = us.mean_under(&kernel).unwrap();
+            let residual = m * fit.slope[0] + d * x_mean[0] - u_mean[0];
+            assert!(residual.abs() < bound, "matched: {residual} N at {t_c}");
+            // Kernel h^2 - dt^2 about t_c on the samples themselves, for contrast: it is
+            // centred on t_c, the slope on the mean sample time.
+            let wide = |s: &Stream<1>| {
+                let (mut sw, mut sx) = (0.0, 0.0);
+                for (t, v) in s.window(t_c - 0.5, t_c + 0.5) {
+                    let wgt = 0.25 - (t - t_c).powi(2);
+                    sw += wgt;
+                    sx += wgt * v[0];
+                }
+                sx / sw
+            };
+            let residual_wide = m * fit.slope[0] + d * wide(&xs) - wide(&us);
+            sq += residual * residual;
+            sq_wide += residual_wide * residual_wide;
+        }
+        let (rms, rms_wide) = ((sq / f64::from(n)).sqrt(), (sq_wide / f64::from(n)).sqrt());
+        assert!(rms_wide > 3.0 * rms, "{rms_wide} vs {rms}");
     }
 
     #[test]

@@ -204,6 +204,11 @@ fn small_lstsq(
 pub(crate) struct Solution {
     /// Coefficients (SI).
     pub theta: [f64; N_PARAMS],
+    /// The ridge solution with every coefficient free and no sign bound (SI): what the
+    /// residuals of the next reweighting are taken against, so that the noise sigmas
+    /// measure the noise and not the force of a held coefficient (holding it inflates
+    /// the sigmas, which makes every data-only std worse, which keeps it held).
+    pub theta_free: [f64; N_PARAMS],
     /// Verdict per coefficient.
     pub status: [CoefficientStatus; N_PARAMS],
     /// Posterior standard deviation (data and prior), SI, before any inflation.
@@ -567,17 +572,21 @@ pub(crate) fn solve(
         }
     }
 
-    // Posterior covariance with every coefficient free: (R^T R + lambda I)^-1, always finite.
+    // Posterior covariance with every coefficient free: (R^T R + lambda I)^-1, always finite;
+    // the same factorisation gives the free ridge solution.
     let mut a: Small = [[0.0; NA]; MR];
     for i in 0..N_PARAMS {
         for j in i..N_PARAMS {
             a[i][j] = f.r[i][j];
         }
+        a[i][N_PARAMS] = f.z[i];
         a[N_PARAMS + i][i] = lam;
     }
     let mut std_dev = [0.0; N_PARAMS];
-    if let Some((_, rinv)) = small_lstsq(&mut a, 2 * N_PARAMS, N_PARAMS) {
+    let mut theta_free = theta;
+    if let Some((x, rinv)) = small_lstsq(&mut a, 2 * N_PARAMS, N_PARAMS) {
         for j in 0..N_PARAMS {
+            theta_free[j] = theta0[j] + scale[j] * x[j];
             let var: f64 = (0..N_PARAMS).map(|c| rinv[j][c] * rinv[j][c]).sum();
             std_dev[j] = var.sqrt() * scale[j];
         }
@@ -586,8 +595,55 @@ pub(crate) fn solve(
     }
     Solution {
         theta,
+        theta_free,
         status,
         std_dev,
         data_std_prior_units: data_std,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The free ridge solution ignores holds and bounds: with a diagonal data factor it is
+    /// `delta_j = d_j z_j / (d_j^2 + 1)` for every coefficient, held or not.
+    #[test]
+    fn free_solution_is_the_ridge_solution_with_every_coefficient_free() {
+        let mut f = Factor {
+            r: [[0.0; N_PARAMS]; N_PARAMS],
+            z: [0.0; N_PARAMS],
+        };
+        for j in 0..N_PARAMS {
+            // Coefficient 3 barely seen by the data (data-only std 20 prior sigmas): held.
+            f.r[j][j] = if j == 3 { 0.05 } else { 10.0 + j as f64 };
+            f.z[j] = 0.3 * (j as f64 - 7.0);
+        }
+        let theta0: [f64; N_PARAMS] = std::array::from_fn(|j| 100.0 + j as f64);
+        let scale = [2.0; N_PARAMS];
+        let held = theta0;
+        let sol = solve(
+            &f,
+            &theta0,
+            &scale,
+            &held,
+            &[false; N_PARAMS],
+            SolveSettings {
+                excitation_threshold: 0.2,
+                prior_weight: 1.0,
+            },
+        );
+        assert_eq!(sol.status[3], CoefficientStatus::NotExcited);
+        assert_eq!(sol.theta[3], held[3]);
+        for j in 0..N_PARAMS {
+            let d = f.r[j][j];
+            let want = theta0[j] + scale[j] * d * f.z[j] / (d * d + 1.0);
+            assert!(
+                (sol.theta_free[j] - want).abs() < 1e-9,
+                "{j}: {}",
+                sol.theta_free[j]
+            );
+        }
+        assert_ne!(sol.theta_free[3], sol.theta[3]);
     }
 }

@@ -407,6 +407,7 @@ fn velocity_noise_power_matches_the_regressor_derivatives() {
             tau: [0.0; 4],
             pq: [0.05 * rng.next(), 0.05 * rng.next()],
             pq_dot: [0.05 * rng.next(), 0.05 * rng.next()],
+            trend_s: 0.0,
         };
         let mut want = [[0.0; N_PARAMS]; 4];
         let h = 1e-6;
@@ -495,6 +496,7 @@ fn rows_with_roll_and_pitch_rates_match_the_six_dof_model() {
             tau,
             pq: [nu6[3], nu6[4]],
             pq_dot: [a6[3], a6[4]],
+            trend_s: 0.0,
         };
         let (y, phi) = physics.regress(&s);
         for d in 0..4 {
@@ -506,4 +508,64 @@ fn rows_with_roll_and_pitch_rates_match_the_six_dof_model() {
             );
         }
     }
+}
+
+/// With `trend_s`, the rows are the mean of the model over a window in which the velocities
+/// follow their trend: here the mean over a fine uniform grid of `nu + t nu_dot`,
+/// `t` in `[-a, a]` (standard deviation `a / sqrt(3)`), against the two-point evaluation.
+/// The velocities stay positive, so every term is a polynomial of degree two in `t` and
+/// the two agree to the grid's quadrature error.
+#[test]
+fn trend_rows_are_the_window_mean_of_the_model() {
+    let physics = regressor::Physics::new(&truth());
+    let s = Sample {
+        nu: [1.1, 0.3, 0.12, 0.15],
+        acc: [0.2, -0.1, 0.05, 0.08],
+        tau: [400.0, -100.0, 250.0, 30.0],
+        pq: [0.04, 0.06],
+        pq_dot: [0.05, -0.04],
+        trend_s: 0.0,
+    };
+    let a = 0.5;
+    let n = 20_001;
+    let (mut y_mean, mut phi_mean) = ([0.0; 4], [[0.0; N_PARAMS]; 4]);
+    for k in 0..n {
+        let t = -a + 2.0 * a * k as f64 / (n - 1) as f64;
+        let mut x = s;
+        for i in 0..4 {
+            x.nu[i] += t * s.acc[i];
+        }
+        for i in 0..2 {
+            x.pq[i] += t * s.pq_dot[i];
+        }
+        let (y, phi) = physics.regress(&x);
+        for d in 0..4 {
+            y_mean[d] += y[d] / n as f64;
+            for j in 0..N_PARAMS {
+                phi_mean[d][j] += phi[d][j] / n as f64;
+            }
+        }
+    }
+    let (y_trend, phi_trend) = physics.regress(&Sample {
+        trend_s: a / 3f64.sqrt(),
+        ..s
+    });
+    let (y_plain, _) = physics.regress(&s);
+    let mut moved = 0.0_f64;
+    for d in 0..4 {
+        assert!(
+            (y_trend[d] - y_mean[d]).abs() < 1e-6 * (1.0 + y_mean[d].abs()),
+            "y[{d}]"
+        );
+        moved = moved.max((y_plain[d] - y_mean[d]).abs());
+        for j in 0..N_PARAMS {
+            let (got, want) = (phi_trend[d][j], phi_mean[d][j]);
+            assert!(
+                (got - want).abs() < 1e-6 * (1.0 + want.abs()),
+                "phi[{d}][{j}] {got} {want}"
+            );
+        }
+    }
+    // The products of means differ from the means of products: the correction is not nil.
+    assert!(moved > 1e-3, "{moved}");
 }

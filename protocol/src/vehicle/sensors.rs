@@ -332,7 +332,10 @@ impl Default for GpsConfig {
 pub struct ThrusterStateConfig {
     /// Whether thruster states are published at all. Default true.
     pub enabled: bool,
-    /// Report rate, Hz (10-50 is typical). Default 10.
+    /// Report rate, Hz. Default 50, the simulator's control rate: the thrust between two
+    /// reports is unknown to the estimator, and reports at a fifth of the rate the
+    /// controller changes the set points biased the identified added masses by -2 to
+    /// -7 % (docs/identification.md, section 2). Report at the control rate.
     pub rate_hz: f64,
 }
 
@@ -340,7 +343,7 @@ impl Default for ThrusterStateConfig {
     fn default() -> Self {
         Self {
             enabled: true,
-            rate_hz: 10.0,
+            rate_hz: 50.0,
         }
     }
 }
