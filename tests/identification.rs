@@ -813,6 +813,16 @@ fn station_keeping_holds_the_coefficients_and_reports_not_excited() {
         z0.value, z0.std_dev, truth[IX_HEAVE_BIAS]
     );
     assert_eq!(z0.status, CoefficientStatus::Identified);
+    // Its standard deviation is honest: the residual sigmas measure the noise (they once
+    // collapsed to the 1e-6 floor, and Z_0 was reported +- 0.0 N while 2 N off).
+    let err = (z0.value - truth[IX_HEAVE_BIAS]).abs();
+    assert!(
+        z0.std_dev > 0.5 && err < 3.0 * z0.std_dev,
+        "Z_0 {:.2} +- {:.2} N, truth {:.2}",
+        z0.value,
+        z0.std_dev,
+        truth[IX_HEAVE_BIAS]
+    );
 }
 
 #[test]

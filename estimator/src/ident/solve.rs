@@ -199,15 +199,50 @@ fn small_lstsq(
     Some((x, upper_inverse(a, n, 0.0)))
 }
 
+/// Ridge least squares in prior units over the coefficients in `free`, the others fixed at
+/// their entries of `delta`: `min |R d - z|^2 + lam^2 |d_free|^2`. Returns `delta` with the
+/// free entries replaced; `None` when the stacked system is singular.
+fn ridge_over(
+    f: &Factor,
+    free: &[usize],
+    delta: &[f64; N_PARAMS],
+    lam: f64,
+) -> Option<[f64; N_PARAMS]> {
+    let nf = free.len();
+    let mut a: Small = [[0.0; NA]; MR];
+    for i in 0..N_PARAMS {
+        let mut rhs = f.z[i];
+        for j in 0..N_PARAMS {
+            if !free.contains(&j) {
+                rhs -= f.r[i][j] * delta[j];
+            }
+        }
+        a[i][nf] = rhs;
+        for (c, &j) in free.iter().enumerate() {
+            a[i][c] = f.r[i][j];
+        }
+    }
+    for c in 0..nf {
+        a[N_PARAMS + c][c] = lam;
+    }
+    let (x, _) = small_lstsq(&mut a, N_PARAMS + nf, nf)?;
+    let mut out = *delta;
+    for (c, &j) in free.iter().enumerate() {
+        out[j] = x[c];
+    }
+    Some(out)
+}
+
 /// What one solve produced.
 #[derive(Debug, Clone)]
 pub(crate) struct Solution {
     /// Coefficients (SI).
     pub theta: [f64; N_PARAMS],
-    /// The ridge solution with every coefficient free and no sign bound (SI): what the
-    /// residuals of the next reweighting are taken against, so that the noise sigmas
-    /// measure the noise and not the force of a held coefficient (holding it inflates
-    /// the sigmas, which makes every data-only std worse, which keeps it held).
+    /// The ridge solution with every coefficient free of the excitation holds and the sign
+    /// bounds (SI; only the columns held as mostly noise stay held): what the residuals of
+    /// the next reweighting are taken against, so that the noise sigmas measure the noise
+    /// and not the force of a held coefficient (holding it inflates the sigmas, which
+    /// makes every data-only std worse, which keeps it held).
     pub theta_free: [f64; N_PARAMS],
     /// Verdict per coefficient.
     pub status: [CoefficientStatus; N_PARAMS],
@@ -520,30 +555,13 @@ pub(crate) fn solve(
         if free.is_empty() {
             break;
         }
-        let nf = free.len();
-        let mut a: Small = [[0.0; NA]; MR];
-        for i in 0..N_PARAMS {
-            let mut rhs = f.z[i];
-            for j in 0..N_PARAMS {
-                if !free.contains(&j) {
-                    rhs -= f.r[i][j] * delta[j];
-                }
-            }
-            a[i][nf] = rhs;
-            for (c, &j) in free.iter().enumerate() {
-                a[i][c] = f.r[i][j];
-            }
-        }
-        for c in 0..nf {
-            a[N_PARAMS + c][c] = lam;
-        }
-        let Some((x, _)) = small_lstsq(&mut a, N_PARAMS + nf, nf) else {
+        let Some(solved) = ridge_over(f, &free, &delta, lam) else {
             break;
         };
+        delta = solved;
         let mut violated = Vec::new();
         for (c, &j) in free.iter().enumerate() {
-            delta[j] = x[c];
-            let t = theta0[j] + scale[j] * x[c];
+            let t = theta0[j] + scale[j] * delta[j];
             let bad = match bound(j) {
                 Bound::NonNegative => t < 0.0,
                 Bound::NonPositive => t > 0.0,
@@ -584,14 +602,38 @@ pub(crate) fn solve(
     }
     let mut std_dev = [0.0; N_PARAMS];
     let mut theta_free = theta;
+    let noise_held = force_hold.iter().any(|&h| h);
     if let Some((x, rinv)) = small_lstsq(&mut a, 2 * N_PARAMS, N_PARAMS) {
         for j in 0..N_PARAMS {
-            theta_free[j] = theta0[j] + scale[j] * x[j];
+            if !noise_held {
+                theta_free[j] = theta0[j] + scale[j] * x[j];
+            }
             let var: f64 = (0..N_PARAMS).map(|c| rinv[j][c] * rinv[j][c]).sum();
             std_dev[j] = var.sqrt() * scale[j];
         }
     } else {
         std_dev = *scale;
+    }
+    // A column held because it is mostly its own noise stays held in the free solution
+    // too: free, its coefficient fits the noise that the acceleration regressor shares
+    // with the known inertia term (`X_udot = -m` at station keeping) and the residuals
+    // collapse.
+    if noise_held {
+        let not_noise: Vec<usize> = (0..N_PARAMS).filter(|&j| !force_hold[j]).collect();
+        let mut fixed = [0.0; N_PARAMS];
+        for j in 0..N_PARAMS {
+            if force_hold[j] {
+                fixed[j] = (held[j] - theta0[j]) / scale[j];
+            }
+        }
+        let d = if not_noise.is_empty() {
+            Some(fixed)
+        } else {
+            ridge_over(f, &not_noise, &fixed, lam)
+        };
+        if let Some(d) = d {
+            theta_free = std::array::from_fn(|j| theta0[j] + scale[j] * d[j]);
+        }
     }
     Solution {
         theta,
@@ -645,5 +687,32 @@ mod tests {
             );
         }
         assert_ne!(sol.theta_free[3], sol.theta[3]);
+
+        // A column held as mostly noise stays at its held value in the free solution; the
+        // others are the ridge solution given it (diagonal R: unchanged).
+        let mut noise = [false; N_PARAMS];
+        noise[5] = true;
+        let held2: [f64; N_PARAMS] = std::array::from_fn(|j| theta0[j] + 1.0);
+        let sol = solve(
+            &f,
+            &theta0,
+            &scale,
+            &held2,
+            &noise,
+            SolveSettings {
+                excitation_threshold: 0.2,
+                prior_weight: 1.0,
+            },
+        );
+        assert_eq!(sol.theta_free[5], held2[5]);
+        for j in (0..N_PARAMS).filter(|&j| j != 5) {
+            let d = f.r[j][j];
+            let want = theta0[j] + scale[j] * d * f.z[j] / (d * d + 1.0);
+            assert!(
+                (sol.theta_free[j] - want).abs() < 1e-9,
+                "{j}: {}",
+                sol.theta_free[j]
+            );
+        }
     }
 }
