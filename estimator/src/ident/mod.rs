@@ -9,13 +9,18 @@
 //!    velocity and its derivative (DVL, or IMU specific force: [`AccelerationSource`]), the
 //!    yaw rate and its derivative (gyro, bias removed against the heading), the roll and
 //!    pitch rates the 6-DOF Coriolis terms of the rows need (gyro, bias = running mean),
-//!    and the generalized thrust from the rotor commands ([`generalized_thrust`]). Rows are
-//!    excluded when a thruster is near saturation or the DVL (bottom lock), IMU or
-//!    thruster stream has a gap.
+//!    and the generalized thrust from the rotor commands ([`generalized_thrust`]). Every
+//!    value of a row is a mean under the exact kernel with which its DOF's slope averages
+//!    the derivative (built from the fitted samples' times), and the quadratic velocity
+//!    terms are averaged over the window's trend, so the smoothed signals obey the model.
+//!    Rows are excluded when a thruster is near saturation or the DVL (bottom lock), IMU
+//!    or thruster stream has a gap.
 //! 2. Weights: per-DOF residual sigma (median absolute deviation) and Huber weights from the
-//!    residuals of the previous fit (one reweighting step per refit, so the iteration
-//!    continues across refits), inflated for the residuals' lag-1 autocorrelation so the
-//!    standard deviations are not optimistic.
+//!    residuals against the previous refit's ridge solution free of the excitation holds
+//!    (one reweighting step per refit, so the iteration continues across refits; a held
+//!    coefficient's force would otherwise inflate the sigmas that keep it held), inflated
+//!    for the residuals' lag-1 autocorrelation so the standard deviations are not
+//!    optimistic.
 //! 3. Solve ([`solve`]): the weighted normal equations of the window, combined from cached
 //!    per-block sums ([`blocks`]: each row is regressed once and only rows crossing the
 //!    Huber threshold, entering or leaving are re-summed, so a refit costs
