@@ -807,13 +807,11 @@ impl Identifier {
         let (
             Some((dvl_k, dvl_mean_f)),
             Some((imu_k, imu_mean_f)),
-            Some((imu_lin, _)),
             Some((thr_lin, _)),
             Some((thr_yaw, _)),
         ) = (
             self.dvl.mean_under(lin_kernel),
             self.imu.mean_under(&imu_kernel),
-            self.imu.mean_under(lin_kernel),
             self.thrusters.mean_under(lin_kernel),
             self.thrusters.mean_under(&imu_kernel),
         )
@@ -846,9 +844,10 @@ impl Identifier {
         let (acc_lin, lin_var) = match self.config.acceleration_source {
             AccelerationSource::Dvl => ([dvl.slope[0], dvl.slope[1], dvl.slope[2]], dvl_var),
             AccelerationSource::Imu => {
-                // v_dot = f + g_body - omega x v (body frame, IMU at the body origin).
-                let f = Vector3::new(imu_lin[0], imu_lin[1], imu_lin[2]);
-                let w = Vector3::new(imu_lin[3], imu_lin[4], imu_lin[5]);
+                // v_dot = f + g_body - omega x v (body frame, IMU at the body origin); the
+                // IMU's own kernel is `lin_kernel` here.
+                let f = Vector3::new(imu_k[0], imu_k[1], imu_k[2]);
+                let w = Vector3::new(imu_k[3], imu_k[4], imu_k[5]);
                 let v = Vector3::new(nu[0], nu[1], nu[2]);
                 let a = f - w.cross(&v);
                 // Its noise (white accelerometer noise averaged over the window) is small

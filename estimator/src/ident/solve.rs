@@ -648,8 +648,9 @@ pub(crate) fn solve(
 mod tests {
     use super::*;
 
-    /// The free ridge solution ignores holds and bounds: with a diagonal data factor it is
-    /// `delta_j = d_j z_j / (d_j^2 + 1)` for every coefficient, held or not.
+    /// The free ridge solution ignores the excitation holds and the bounds: with a diagonal
+    /// data factor it is `delta_j = d_j z_j / (d_j^2 + 1)` for every coefficient, held or
+    /// not, except a column held as mostly noise, which keeps its held value.
     #[test]
     fn free_solution_is_the_ridge_solution_with_every_coefficient_free() {
         let mut f = Factor {
@@ -663,56 +664,35 @@ mod tests {
         }
         let theta0: [f64; N_PARAMS] = std::array::from_fn(|j| 100.0 + j as f64);
         let scale = [2.0; N_PARAMS];
-        let held = theta0;
-        let sol = solve(
-            &f,
-            &theta0,
-            &scale,
-            &held,
-            &[false; N_PARAMS],
-            SolveSettings {
+        let run = |held: &[f64; N_PARAMS], noise: &[bool; N_PARAMS]| {
+            let settings = SolveSettings {
                 excitation_threshold: 0.2,
                 prior_weight: 1.0,
-            },
-        );
+            };
+            solve(&f, &theta0, &scale, held, noise, settings)
+        };
+        // With a diagonal R, the ridge solution of each free coefficient on its own.
+        let assert_ridge = |sol: &Solution, except: Option<usize>| {
+            for j in (0..N_PARAMS).filter(|&j| Some(j) != except) {
+                let d = f.r[j][j];
+                let want = theta0[j] + scale[j] * d * f.z[j] / (d * d + 1.0);
+                let got = sol.theta_free[j];
+                assert!((got - want).abs() < 1e-9, "{j}: {got} vs {want}");
+            }
+        };
+        let sol = run(&theta0, &[false; N_PARAMS]);
         assert_eq!(sol.status[3], CoefficientStatus::NotExcited);
-        assert_eq!(sol.theta[3], held[3]);
-        for j in 0..N_PARAMS {
-            let d = f.r[j][j];
-            let want = theta0[j] + scale[j] * d * f.z[j] / (d * d + 1.0);
-            assert!(
-                (sol.theta_free[j] - want).abs() < 1e-9,
-                "{j}: {}",
-                sol.theta_free[j]
-            );
-        }
+        assert_eq!(sol.theta[3], theta0[3]);
+        assert_ridge(&sol, None);
         assert_ne!(sol.theta_free[3], sol.theta[3]);
 
         // A column held as mostly noise stays at its held value in the free solution; the
         // others are the ridge solution given it (diagonal R: unchanged).
         let mut noise = [false; N_PARAMS];
         noise[5] = true;
-        let held2: [f64; N_PARAMS] = std::array::from_fn(|j| theta0[j] + 1.0);
-        let sol = solve(
-            &f,
-            &theta0,
-            &scale,
-            &held2,
-            &noise,
-            SolveSettings {
-                excitation_threshold: 0.2,
-                prior_weight: 1.0,
-            },
-        );
-        assert_eq!(sol.theta_free[5], held2[5]);
-        for j in (0..N_PARAMS).filter(|&j| j != 5) {
-            let d = f.r[j][j];
-            let want = theta0[j] + scale[j] * d * f.z[j] / (d * d + 1.0);
-            assert!(
-                (sol.theta_free[j] - want).abs() < 1e-9,
-                "{j}: {}",
-                sol.theta_free[j]
-            );
-        }
+        let held: [f64; N_PARAMS] = std::array::from_fn(|j| theta0[j] + 1.0);
+        let sol = run(&held, &noise);
+        assert_eq!(sol.theta_free[5], held[5]);
+        assert_ridge(&sol, Some(5));
     }
 }
