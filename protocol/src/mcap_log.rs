@@ -2,15 +2,27 @@
 //!
 //! Layout, shared by `shoal sim`, the estimator's logger and replay: one channel per Zenoh
 //! key, with the key as topic; each channel's schema is the message's `ros2msg` text
-//! ([`crate::schema_text`]) and its message encoding `cdr`, so Foxglove and
-//! `mcap-ros2-support` decode every message without Shoal. `log_time` is when the message
-//! was received (for a simulation: its arrival time), `publish_time` its measurement stamp.
-//! Chunks are zstd-compressed; [`McapLog::flush`] closes the open chunk so that a reader
-//! sees everything written so far even if the process dies before [`McapLog::finish`].
+//! ([`crate::schema_text`]) and its message encoding `cdr`, so Foxglove and `mcap-ros2-support`
+//! decode every message without Shoal. `log_time` is when the message was received (for a
+//! simulation: its arrival time), `publish_time` its measurement stamp. Chunks are
+//! zstd-compressed, each followed by its message indexes; the summary repeats the schemas
+//! and channels and carries the statistics, chunk and metadata indexes, and summary offsets.
+//! [`McapLog::flush`] closes the open chunk so that a reader sees everything written so far
+//! even if the process dies before [`McapLog::finish`].
+//!
+//! Why the writer is our own and not `mcap::Writer` (which we still use to read): that
+//! writer streams every record through a zstd stream (one `ZSTD_compressStream2` call per
+//! field write) and keeps B-tree and SipHash bookkeeping per message. At a thousand
+//! vehicles (about 140 000 records/s) that was 30 % of the estimator's CPU, the largest
+//! single share (docs/performance.md). Here a chunk is assembled uncompressed in memory,
+//! compressed in one call and written with its message indexes in one write; per message
+//! the work is a copy and two vector pushes. The format is the MCAP specification's
+//! (<https://mcap.dev/spec>); the tests read the files back with the `mcap` crate, linearly
+//! and through the indexes, and the interop tests with Python's `mcap`.
 
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
-use std::io::{BufWriter, Seek, Write};
+use std::io::{BufWriter, Write};
 use std::path::Path;
 
 use crate::codec::{EncodeError, Message, encode_into};
@@ -47,9 +59,12 @@ pub enum LogError {
         #[source]
         source: std::io::Error,
     },
-    /// The MCAP writer failed (I/O or format).
+    /// Writing to the file (or compressing a chunk) failed.
     #[error("MCAP write failed: {0}")]
-    Mcap(#[from] mcap::McapError),
+    Io(#[from] std::io::Error),
+    /// MCAP numbers channels with 16 bits.
+    #[error("too many channels: MCAP allows {max}", max = u16::MAX)]
+    TooManyChannels,
     /// The message could not be encoded.
     #[error(transparent)]
     Encode(#[from] EncodeError),
@@ -68,17 +83,148 @@ pub enum LogError {
     },
 }
 
+const MAGIC: &[u8] = b"\x89MCAP0\r\n";
+
+/// Record opcodes (MCAP specification, "Records").
+mod op {
+    pub const HEADER: u8 = 0x01;
+    pub const FOOTER: u8 = 0x02;
+    pub const SCHEMA: u8 = 0x03;
+    pub const CHANNEL: u8 = 0x04;
+    pub const MESSAGE: u8 = 0x05;
+    pub const CHUNK: u8 = 0x06;
+    pub const MESSAGE_INDEX: u8 = 0x07;
+    pub const CHUNK_INDEX: u8 = 0x08;
+    pub const STATISTICS: u8 = 0x0B;
+    pub const METADATA: u8 = 0x0C;
+    pub const METADATA_INDEX: u8 = 0x0D;
+    pub const SUMMARY_OFFSET: u8 = 0x0E;
+    pub const DATA_END: u8 = 0x0F;
+}
+
+fn put_u16(b: &mut Vec<u8>, v: u16) {
+    b.extend_from_slice(&v.to_le_bytes());
+}
+fn put_u32(b: &mut Vec<u8>, v: u32) {
+    b.extend_from_slice(&v.to_le_bytes());
+}
+fn put_u64(b: &mut Vec<u8>, v: u64) {
+    b.extend_from_slice(&v.to_le_bytes());
+}
+fn put_str(b: &mut Vec<u8>, s: &str) {
+    put_u32(b, s.len() as u32);
+    b.extend_from_slice(s.as_bytes());
+}
+
+/// Writes a length-prefixed field (map or array) whose content `f` appends.
+fn put_prefixed_u32(b: &mut Vec<u8>, f: impl FnOnce(&mut Vec<u8>)) {
+    let at = b.len();
+    put_u32(b, 0);
+    f(b);
+    let len = (b.len() - at - 4) as u32;
+    b[at..at + 4].copy_from_slice(&len.to_le_bytes());
+}
+
+/// Appends one record: opcode, u64 length, then the content `f` appends.
+fn put_record(b: &mut Vec<u8>, opcode: u8, f: impl FnOnce(&mut Vec<u8>)) {
+    b.push(opcode);
+    let at = b.len();
+    put_u64(b, 0);
+    f(b);
+    let len = (b.len() - at - 8) as u64;
+    b[at..at + 8].copy_from_slice(&len.to_le_bytes());
+}
+
+fn put_string_map(b: &mut Vec<u8>, map: &BTreeMap<String, String>) {
+    put_prefixed_u32(b, |b| {
+        for (k, v) in map {
+            put_str(b, k);
+            put_str(b, v);
+        }
+    });
+}
+
+/// The file: every byte goes through here, so the position and the data section's CRC
+/// are always known (no `Seek` needed).
+struct Out<W: Write> {
+    w: W,
+    position: u64,
+    crc: crc32fast::Hasher,
+}
+
+impl<W: Write> Out<W> {
+    fn write(&mut self, bytes: &[u8]) -> std::io::Result<()> {
+        self.w.write_all(bytes)?;
+        self.crc.update(bytes);
+        self.position += bytes.len() as u64;
+        Ok(())
+    }
+}
+
 struct ChannelState {
     id: u16,
     msg_path: &'static str,
     sequence: u32,
 }
 
+struct SchemaEntry {
+    id: u16,
+    name: String,
+    text: &'static str,
+}
+
+struct ChannelEntry {
+    schema_id: u16,
+    topic: Box<str>,
+}
+
+struct ChunkIndexEntry {
+    message_bounds: (u64, u64),
+    offset: u64,
+    length: u64,
+    message_index_offsets: Vec<(u16, u64)>,
+    message_index_length: u64,
+    compressed_size: u64,
+    uncompressed_size: u64,
+}
+
+struct MetadataIndexEntry {
+    offset: u64,
+    length: u64,
+    name: String,
+}
+
+fn widen((a, b): (u64, u64), t: u64) -> (u64, u64) {
+    (a.min(t), b.max(t))
+}
+
 /// An MCAP file being written.
-pub struct McapLog<W: Write + Seek> {
-    writer: mcap::Writer<W>,
-    schemas: HashMap<&'static str, u16>,
-    channels: HashMap<String, ChannelState>,
+pub struct McapLog<W: Write> {
+    out: Out<W>,
+    options: LogOptions,
+    compressor: zstd::bulk::Compressor<'static>,
+    schema_ids: HashMap<&'static str, u16>,
+    schemas: Vec<SchemaEntry>,
+    /// Topic to channel; `foldhash` because this lookup runs for every message and
+    /// SipHash over the key was a measurable share of the logger.
+    channels: HashMap<Box<str>, ChannelState, foldhash::fast::FixedState>,
+    /// Channel `id` is at `id - 1` (0 is left unused, as `mcap::Writer` does).
+    channel_list: Vec<ChannelEntry>,
+    /// Messages per channel, same indexing.
+    channel_counts: Vec<u64>,
+    /// Uncompressed records of the open chunk.
+    chunk: Vec<u8>,
+    chunk_bounds: Option<(u64, u64)>,
+    /// Message index entries (log time, offset in the chunk) of the open chunk, per channel.
+    chunk_entries: Vec<Vec<(u64, u64)>>,
+    /// Channels with entries in the open chunk.
+    chunk_channels: Vec<u16>,
+    /// The finished chunk and its message indexes, written in one call.
+    scratch: Vec<u8>,
+    compressed: Vec<u8>,
+    chunk_indexes: Vec<ChunkIndexEntry>,
+    metadata_indexes: Vec<MetadataIndexEntry>,
+    message_bounds: Option<(u64, u64)>,
     buf: Vec<u8>,
     messages: u64,
 }
@@ -95,26 +241,42 @@ impl McapLog<BufWriter<File>> {
     }
 }
 
-impl<W: Write + Seek> McapLog<W> {
-    /// Starts a log on `w`.
+impl<W: Write> McapLog<W> {
+    /// Starts a log on `w`: writes the magic and the header record.
     pub fn new(w: W, options: LogOptions) -> Result<Self, LogError> {
-        let writer = mcap::WriteOptions::new()
-            .profile("ros2")
-            .library(concat!("shoal ", env!("CARGO_PKG_VERSION")))
-            .compression(Some(mcap::Compression::Zstd))
-            .compression_level(options.zstd_level)
-            // Single-threaded zstd, on the writing thread: `mcap` defaults to one worker
-            // per physical CPU, whose per-record hand-offs cost about what the compression
-            // they move saves (the same total CPU, measured with `shoal replay`), and a
-            // busy 2-core estimator needs the CPU more than the parallelism. It also keeps
-            // files byte-identical whatever the machine's core count.
-            .compression_threads(0)
-            .chunk_size(Some(options.chunk_size_bytes))
-            .create(w)?;
+        let mut out = Out {
+            w,
+            position: 0,
+            crc: crc32fast::Hasher::new(),
+        };
+        let mut b = MAGIC.to_vec();
+        put_record(&mut b, op::HEADER, |b| {
+            put_str(b, "ros2");
+            put_str(b, concat!("shoal ", env!("CARGO_PKG_VERSION")));
+        });
+        out.write(&b)?;
+        // Single-threaded, on the writing thread: a busy 2-core estimator needs the CPU
+        // more than the parallelism, and files stay byte-identical on any machine.
+        let compressor = zstd::bulk::Compressor::new(options.zstd_level as i32)?;
+        let chunk_capacity = options.chunk_size_bytes.min(1 << 26) as usize + (1 << 12);
         Ok(Self {
-            writer,
-            schemas: HashMap::new(),
-            channels: HashMap::new(),
+            out,
+            options,
+            compressor,
+            schema_ids: HashMap::new(),
+            schemas: Vec::new(),
+            channels: HashMap::with_hasher(foldhash::fast::FixedState::default()),
+            channel_list: Vec::new(),
+            channel_counts: Vec::new(),
+            chunk: Vec::with_capacity(chunk_capacity),
+            chunk_bounds: None,
+            chunk_entries: Vec::new(),
+            chunk_channels: Vec::new(),
+            scratch: Vec::new(),
+            compressed: Vec::new(),
+            chunk_indexes: Vec::new(),
+            metadata_indexes: Vec::new(),
+            message_bounds: None,
             buf: Vec::with_capacity(256),
             messages: 0,
         })
@@ -125,6 +287,8 @@ impl<W: Write + Seek> McapLog<W> {
         self.messages
     }
 
+    /// The channel of `topic`, declared (schema and channel records into the open chunk)
+    /// on first use.
     fn channel(&mut self, topic: &str, msg_path: &str) -> Result<&mut ChannelState, LogError> {
         if !self.channels.contains_key(topic) {
             let (path, text) = crate::schema::MSG_DEFINITIONS
@@ -133,23 +297,36 @@ impl<W: Write + Seek> McapLog<W> {
                 .map(|(p, _)| (*p, schema_text_for(p)))
                 .ok_or_else(|| LogError::UnknownType(msg_path.to_owned()))?;
             let text = text.ok_or_else(|| LogError::UnknownType(msg_path.to_owned()))?;
-            let schema_id = match self.schemas.get(path) {
+            if self.channel_list.len() >= usize::from(u16::MAX) {
+                return Err(LogError::TooManyChannels);
+            }
+            let schema_id = match self.schema_ids.get(path) {
                 Some(id) => *id,
                 None => {
-                    let id = self.writer.add_schema(
-                        &ros2_type_name(path),
-                        "ros2msg",
-                        text.as_bytes(),
-                    )?;
-                    self.schemas.insert(path, id);
+                    // At most one schema per message type: far below u16::MAX.
+                    let id = self.schemas.len() as u16 + 1;
+                    let schema = SchemaEntry {
+                        id,
+                        name: ros2_type_name(path),
+                        text,
+                    };
+                    put_schema(&mut self.chunk, &schema);
+                    self.schemas.push(schema);
+                    self.schema_ids.insert(path, id);
                     id
                 }
             };
-            let id = self
-                .writer
-                .add_channel(schema_id, topic, "cdr", &BTreeMap::new())?;
+            let id = self.channel_list.len() as u16 + 1;
+            let entry = ChannelEntry {
+                schema_id,
+                topic: topic.into(),
+            };
+            put_channel(&mut self.chunk, id, &entry);
+            self.channel_list.push(entry);
+            self.channel_counts.push(0);
+            self.chunk_entries.push(Vec::new());
             self.channels.insert(
-                topic.to_owned(),
+                topic.into(),
                 ChannelState {
                     id,
                     msg_path: path,
@@ -200,42 +377,238 @@ impl<W: Write + Seek> McapLog<W> {
         payload: &[u8],
     ) -> Result<(), LogError> {
         let state = self.channel(topic, msg_path)?;
-        let header = mcap::records::MessageHeader {
-            channel_id: state.id,
-            sequence: state.sequence,
-            log_time: log_time_ns,
-            publish_time: publish_time_ns,
-        };
-        state.sequence = state.sequence.wrapping_add(1);
-        self.writer.write_to_known_channel(&header, payload)?;
+        let (id, sequence) = (state.id, state.sequence);
+        state.sequence = sequence.wrapping_add(1);
+        let slot = usize::from(id - 1);
+        let entries = &mut self.chunk_entries[slot];
+        if entries.is_empty() {
+            self.chunk_channels.push(id);
+        }
+        entries.push((log_time_ns, self.chunk.len() as u64));
+        self.channel_counts[slot] += 1;
+        let b = &mut self.chunk;
+        b.push(op::MESSAGE);
+        put_u64(b, 22 + payload.len() as u64);
+        put_u16(b, id);
+        put_u32(b, sequence);
+        put_u64(b, log_time_ns);
+        put_u64(b, publish_time_ns);
+        b.extend_from_slice(payload);
+        let t = log_time_ns;
+        self.chunk_bounds = Some(self.chunk_bounds.map_or((t, t), |m| widen(m, t)));
+        self.message_bounds = Some(self.message_bounds.map_or((t, t), |m| widen(m, t)));
         self.messages += 1;
+        if self.chunk.len() as u64 >= self.options.chunk_size_bytes {
+            self.finish_chunk()?;
+        }
         Ok(())
     }
 
-    /// Writes a metadata record (e.g. `shoal.config` with the configuration).
+    /// Compresses the open chunk and writes it, followed by its message indexes.
+    fn finish_chunk(&mut self) -> Result<(), LogError> {
+        if self.chunk.is_empty() {
+            return Ok(());
+        }
+        let uncompressed_crc = crc32fast::hash(&self.chunk);
+        self.compressed.clear();
+        self.compressed
+            .reserve(zstd::zstd_safe::compress_bound(self.chunk.len()));
+        self.compressor
+            .compress_to_buffer(&self.chunk[..], &mut self.compressed)?;
+        // Schema and channel records alone make a chunk without messages; its time range
+        // is then (0, 0), as `mcap::Writer` writes it.
+        let bounds = self.chunk_bounds.unwrap_or((0, 0));
+        let offset = self.out.position;
+        let b = &mut self.scratch;
+        b.clear();
+        put_record(b, op::CHUNK, |b| {
+            put_u64(b, bounds.0);
+            put_u64(b, bounds.1);
+            put_u64(b, self.chunk.len() as u64);
+            put_u32(b, uncompressed_crc);
+            put_str(b, "zstd");
+            put_u64(b, self.compressed.len() as u64);
+            b.extend_from_slice(&self.compressed);
+        });
+        let length = b.len() as u64;
+        self.chunk_channels.sort_unstable();
+        let mut message_index_offsets = Vec::with_capacity(self.chunk_channels.len());
+        for &id in &self.chunk_channels {
+            message_index_offsets.push((id, offset + b.len() as u64));
+            let entries = &mut self.chunk_entries[usize::from(id - 1)];
+            put_record(b, op::MESSAGE_INDEX, |b| {
+                put_u16(b, id);
+                put_u32(b, (entries.len() * 16) as u32);
+                for &(t, o) in entries.iter() {
+                    put_u64(b, t);
+                    put_u64(b, o);
+                }
+            });
+            entries.clear();
+        }
+        let message_index_length = b.len() as u64 - length;
+        self.out.write(&self.scratch)?;
+        self.chunk_indexes.push(ChunkIndexEntry {
+            message_bounds: bounds,
+            offset,
+            length,
+            message_index_offsets,
+            message_index_length,
+            compressed_size: self.compressed.len() as u64,
+            uncompressed_size: self.chunk.len() as u64,
+        });
+        self.chunk.clear();
+        self.chunk_channels.clear();
+        self.chunk_bounds = None;
+        Ok(())
+    }
+
+    /// Writes a metadata record (e.g. `shoal.config` with the configuration), after
+    /// closing the open chunk.
     pub fn write_metadata(
         &mut self,
         name: &str,
         metadata: BTreeMap<String, String>,
     ) -> Result<(), LogError> {
-        self.writer.write_metadata(&mcap::records::Metadata {
+        self.finish_chunk()?;
+        let offset = self.out.position;
+        let mut b = Vec::new();
+        put_record(&mut b, op::METADATA, |b| {
+            put_str(b, name);
+            put_string_map(b, &metadata);
+        });
+        self.out.write(&b)?;
+        self.metadata_indexes.push(MetadataIndexEntry {
+            offset,
+            length: b.len() as u64,
             name: name.to_owned(),
-            metadata,
-        })?;
+        });
         Ok(())
     }
 
     /// Closes the open chunk and flushes it to the file: a reader sees everything so far.
     pub fn flush(&mut self) -> Result<(), LogError> {
-        self.writer.flush()?;
+        self.finish_chunk()?;
+        self.out.w.flush()?;
         Ok(())
     }
 
-    /// Writes the summary and footer; the file is complete.
+    /// Writes the data end, the summary and the footer; the file is complete.
     pub fn finish(mut self) -> Result<(), LogError> {
-        self.writer.finish()?;
+        self.finish_chunk()?;
+        let mut b = Vec::new();
+        let data_section_crc = self.out.crc.clone().finalize();
+        put_record(&mut b, op::DATA_END, |b| put_u32(b, data_section_crc));
+        self.out.write(&b)?;
+
+        let summary_start = self.out.position;
+        let mut s = Vec::new();
+        let mut groups = Vec::new();
+        let mut group = |s: &mut Vec<u8>, opcode: u8, f: &mut dyn FnMut(&mut Vec<u8>)| {
+            let start = s.len() as u64;
+            f(s);
+            if s.len() as u64 > start {
+                groups.push((opcode, summary_start + start, s.len() as u64 - start));
+            }
+        };
+        group(&mut s, op::SCHEMA, &mut |s| {
+            for schema in &self.schemas {
+                put_schema(s, schema);
+            }
+        });
+        group(&mut s, op::CHANNEL, &mut |s| {
+            for (i, channel) in self.channel_list.iter().enumerate() {
+                put_channel(s, i as u16 + 1, channel);
+            }
+        });
+        group(&mut s, op::STATISTICS, &mut |s| {
+            let bounds = self.message_bounds.unwrap_or((0, 0));
+            put_record(s, op::STATISTICS, |s| {
+                put_u64(s, self.messages);
+                put_u16(s, self.schemas.len() as u16);
+                put_u32(s, self.channel_list.len() as u32);
+                put_u32(s, 0); // attachments
+                put_u32(s, self.metadata_indexes.len() as u32);
+                put_u32(s, self.chunk_indexes.len() as u32);
+                put_u64(s, bounds.0);
+                put_u64(s, bounds.1);
+                put_prefixed_u32(s, |s| {
+                    for (i, &n) in self.channel_counts.iter().enumerate() {
+                        put_u16(s, i as u16 + 1);
+                        put_u64(s, n);
+                    }
+                });
+            });
+        });
+        group(&mut s, op::CHUNK_INDEX, &mut |s| {
+            for c in &self.chunk_indexes {
+                put_record(s, op::CHUNK_INDEX, |s| {
+                    put_u64(s, c.message_bounds.0);
+                    put_u64(s, c.message_bounds.1);
+                    put_u64(s, c.offset);
+                    put_u64(s, c.length);
+                    put_prefixed_u32(s, |s| {
+                        for &(id, o) in &c.message_index_offsets {
+                            put_u16(s, id);
+                            put_u64(s, o);
+                        }
+                    });
+                    put_u64(s, c.message_index_length);
+                    put_str(s, "zstd");
+                    put_u64(s, c.compressed_size);
+                    put_u64(s, c.uncompressed_size);
+                });
+            }
+        });
+        group(&mut s, op::METADATA_INDEX, &mut |s| {
+            for m in &self.metadata_indexes {
+                put_record(s, op::METADATA_INDEX, |s| {
+                    put_u64(s, m.offset);
+                    put_u64(s, m.length);
+                    put_str(s, &m.name);
+                });
+            }
+        });
+        let summary_offset_start = summary_start + s.len() as u64;
+        for (opcode, start, length) in groups {
+            put_record(&mut s, op::SUMMARY_OFFSET, |s| {
+                s.push(opcode);
+                put_u64(s, start);
+                put_u64(s, length);
+            });
+        }
+        // The footer's CRC covers the summary up to and including summary_offset_start.
+        s.push(op::FOOTER);
+        put_u64(&mut s, 20);
+        put_u64(&mut s, summary_start);
+        put_u64(&mut s, summary_offset_start);
+        let summary_crc = crc32fast::hash(&s);
+        put_u32(&mut s, summary_crc);
+        s.extend_from_slice(MAGIC);
+        self.out.write(&s)?;
+        self.out.w.flush()?;
         Ok(())
     }
+}
+
+fn put_schema(b: &mut Vec<u8>, schema: &SchemaEntry) {
+    put_record(b, op::SCHEMA, |b| {
+        put_u16(b, schema.id);
+        put_str(b, &schema.name);
+        put_str(b, "ros2msg");
+        put_u32(b, schema.text.len() as u32);
+        b.extend_from_slice(schema.text.as_bytes());
+    });
+}
+
+fn put_channel(b: &mut Vec<u8>, id: u16, channel: &ChannelEntry) {
+    put_record(b, op::CHANNEL, |b| {
+        put_u16(b, id);
+        put_u16(b, channel.schema_id);
+        put_str(b, &channel.topic);
+        put_str(b, "cdr");
+        put_u32(b, 0); // no channel metadata
+    });
 }
 
 #[cfg(test)]
@@ -296,5 +669,148 @@ mod tests {
         assert_eq!(msgs[0].publish_time, 5);
         let back: Imu = crate::decode(&msgs[0].data).unwrap();
         assert_eq!(back, imu);
+    }
+
+    /// Every record of `data` through the `mcap` crate's sans-io reader with every CRC
+    /// check on (chunk, data section, summary), chunks decompressed.
+    fn validated_records(data: &[u8]) -> Vec<mcap::records::Record<'static>> {
+        use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
+        let mut reader = LinearReader::new_with_options(
+            LinearReaderOptions::default()
+                .with_prevalidate_chunk_crcs(true)
+                .with_validate_data_section_crc(true)
+                .with_validate_summary_section_crc(true)
+                .with_check_finishes_after_end_magic(true),
+        );
+        let mut rest = data;
+        let mut out = Vec::new();
+        while let Some(event) = reader.next_event() {
+            match event.unwrap() {
+                LinearReadEvent::ReadRequest(n) => {
+                    let n = n.min(rest.len());
+                    reader.insert(n).copy_from_slice(&rest[..n]);
+                    reader.notify_read(n);
+                    rest = &rest[n..];
+                }
+                LinearReadEvent::Record { data, opcode } => {
+                    out.push(mcap::parse_record(opcode, data).unwrap().into_owned());
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn chunks_indexes_summary_and_crcs_read_back_through_the_mcap_crate() {
+        // Small chunks, so that there are many, with channels spread over them; a flush and
+        // metadata between chunks as the logger writes them.
+        let options = LogOptions {
+            chunk_size_bytes: 4096,
+            zstd_level: 1,
+        };
+        let mut bytes = std::io::Cursor::new(Vec::new());
+        let mut log = McapLog::new(&mut bytes, options).unwrap();
+        log.write_metadata("shoal.config", BTreeMap::from([("a".into(), "1".into())]))
+            .unwrap();
+        let mut written = Vec::new();
+        for i in 0..2000u64 {
+            let topic = format!("shoal/f/vehicles/v{}/telemetry/imu", i % 37);
+            // Log times not monotonic across channels, as from several workers.
+            let log_time = 1_000_000 + i * 1000 - (i % 5) * 3000;
+            let imu = Imu {
+                header: MsgHeader::new(i, 1),
+                angular_rate_body_radps: crate::Vector3 {
+                    x: i as f64,
+                    y: 0.5,
+                    z: -1.0,
+                },
+                ..Default::default()
+            };
+            log.write(&topic, log_time, i, &imu).unwrap();
+            written.push((topic, log_time, i, imu));
+            if i == 1234 {
+                log.flush().unwrap();
+                log.write_metadata("shoal.mark", BTreeMap::new()).unwrap();
+            }
+        }
+        log.finish().unwrap();
+        let data = bytes.into_inner();
+
+        // Linear, every CRC checked: every message in order, with its sequence per channel.
+        let records = validated_records(&data);
+        let mut messages = Vec::new();
+        let mut channels = HashMap::new();
+        for r in &records {
+            match r {
+                mcap::records::Record::Channel(c) => {
+                    channels.insert(c.id, c.topic.clone());
+                }
+                mcap::records::Record::Message { header, data } => {
+                    messages.push((header.channel_id, header.sequence, header.log_time, data));
+                }
+                _ => {}
+            }
+        }
+        assert_eq!(messages.len(), written.len());
+        let mut sequences: HashMap<u16, u32> = HashMap::new();
+        for ((channel, sequence, log_time, payload), (topic, t, _, imu)) in
+            messages.iter().zip(&written)
+        {
+            assert_eq!(&channels[channel], topic);
+            assert_eq!(log_time, t);
+            let next = sequences.entry(*channel).or_default();
+            assert_eq!(sequence, next);
+            *next += 1;
+            assert_eq!(&crate::decode::<Imu>(payload).unwrap(), imu);
+        }
+
+        // Summary: statistics, chunk indexes covering every chunk, metadata indexes.
+        let summary = mcap::Summary::read(&data).unwrap().unwrap();
+        let stats = summary.stats.as_ref().unwrap();
+        assert_eq!(stats.message_count, 2000);
+        assert_eq!(stats.channel_count, 37);
+        assert_eq!(stats.schema_count, 1);
+        assert_eq!(stats.metadata_count, 2);
+        assert_eq!(stats.chunk_count as usize, summary.chunk_indexes.len());
+        assert!(
+            summary.chunk_indexes.len() > 50,
+            "{}",
+            summary.chunk_indexes.len()
+        );
+        let min_t = written.iter().map(|w| w.1).min().unwrap();
+        let max_t = written.iter().map(|w| w.1).max().unwrap();
+        assert_eq!(
+            (stats.message_start_time, stats.message_end_time),
+            (min_t, max_t)
+        );
+        assert_eq!(stats.channel_message_counts.values().sum::<u64>(), 2000);
+        let names: Vec<_> = summary.metadata_indexes.iter().map(|m| &m.name).collect();
+        assert_eq!(names, ["shoal.config", "shoal.mark"]);
+
+        // Through the indexes: every chunk's message indexes point at its messages, with
+        // their log times, and the chunk's time range covers them.
+        let mut indexed = 0;
+        for chunk in &summary.chunk_indexes {
+            let from_chunk: Vec<_> = summary
+                .stream_chunk(&data, chunk)
+                .unwrap()
+                .map(|m| m.unwrap())
+                .collect();
+            let indexes = summary.read_message_indexes(&data, chunk).unwrap();
+            let n: usize = indexes.values().map(Vec::len).sum();
+            assert_eq!(n, from_chunk.len());
+            for (channel, entries) in &indexes {
+                for entry in entries {
+                    let m = summary.seek_message(&data, chunk, entry).unwrap();
+                    assert_eq!(m.channel.id, channel.id);
+                    assert_eq!(m.log_time, entry.log_time);
+                    assert!(
+                        (chunk.message_start_time..=chunk.message_end_time).contains(&m.log_time)
+                    );
+                    indexed += 1;
+                }
+            }
+        }
+        assert_eq!(indexed, 2000);
     }
 }
