@@ -9,6 +9,7 @@
 //!
 //! Stamps are wall-clock time, so latency is measured from the stamp (docs/performance.md).
 
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::sync::Arc;
@@ -85,12 +86,9 @@ pub struct LoadArgs {
 const FLEET: &str = "bench";
 const WARMUP_S: f64 = 3.0;
 
-/// CPU seconds (user + system) of this process, from /proc.
-fn cpu_seconds() -> f64 {
-    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else {
-        return f64::NAN;
-    };
-    // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
+/// utime + stime in seconds from a `/proc/.../stat` line (fields 14 and 15, counted after
+/// the parenthesised command name, which may contain spaces).
+fn stat_cpu_seconds(stat: &str) -> f64 {
     let after = stat.rsplit_once(')').map_or("", |(_, rest)| rest);
     let fields: Vec<&str> = after.split_whitespace().collect();
     let ticks = |i: usize| {
@@ -101,6 +99,57 @@ fn cpu_seconds() -> f64 {
     };
     // After ')' the state is field 3, so utime (14) is index 11 and stime (15) index 12.
     (ticks(11) + ticks(12)) / 100.0
+}
+
+/// CPU seconds (user + system) of this process, from /proc.
+fn cpu_seconds() -> f64 {
+    std::fs::read_to_string("/proc/self/stat").map_or(f64::NAN, |s| stat_cpu_seconds(&s))
+}
+
+/// CPU seconds per thread group of this process, from /proc/self/task: thread names with
+/// their index removed (`shoal-worker-0` and `shoal-worker-1` are `shoal-worker`, Zenoh's
+/// `rx-0` and `rx-1` are `rx`). On-CPU time does not count the time a thread waited for a
+/// core, so the split says where the work goes even on a machine whose neighbours steal it.
+fn thread_cpu_seconds() -> BTreeMap<String, f64> {
+    let mut out = BTreeMap::new();
+    let Ok(tasks) = std::fs::read_dir("/proc/self/task") else {
+        return out;
+    };
+    for task in tasks.flatten() {
+        let Ok(stat) = std::fs::read_to_string(task.path().join("stat")) else {
+            continue; // the thread ended
+        };
+        let name = stat
+            .split_once('(')
+            .and_then(|(_, rest)| rest.rsplit_once(')'))
+            .map_or("", |(name, _)| name);
+        let group = name
+            .trim_end_matches(|c: char| c.is_ascii_digit())
+            .trim_end_matches('-');
+        let cpu = stat_cpu_seconds(&stat);
+        if cpu.is_finite() {
+            *out.entry(group.to_owned()).or_insert(0.0) += cpu;
+        }
+    }
+    out
+}
+
+/// Microseconds of CPU per message for each thread group between two readings, for the
+/// groups that used at least 1 % of the total.
+fn cpu_us_per_message(
+    a: &BTreeMap<String, f64>,
+    b: &BTreeMap<String, f64>,
+    messages: u64,
+) -> BTreeMap<String, f64> {
+    let used: BTreeMap<&String, f64> = b
+        .iter()
+        .map(|(k, v)| (k, v - a.get(k).copied().unwrap_or(0.0)))
+        .collect();
+    let total: f64 = used.values().sum();
+    used.into_iter()
+        .filter(|(_, v)| *v >= 0.01 * total && messages > 0)
+        .map(|(k, v)| (k.clone(), 1e6 * v / messages as f64))
+        .collect()
 }
 
 /// Machine-wide CPU time as (steal, total) jiffies from /proc/stat: on a shared VM the
@@ -266,9 +315,11 @@ async fn run_async(args: &BenchArgs) -> Result<()> {
     tokio::time::sleep(Duration::from_secs_f64(WARMUP_S + 1.0)).await;
     service.reset_latency();
     let (cpu0, wall0, recv0) = (cpu_seconds(), Instant::now(), service.stats().received);
+    let threads0 = thread_cpu_seconds();
     let jiffies0 = machine_jiffies();
     let (published, _) = tokio::task::spawn_blocking(move || finish_load(load)).await??;
     let (cpu1, wall1) = (cpu_seconds(), Instant::now());
+    let threads1 = thread_cpu_seconds();
     let steal = steal_percent(jiffies0, machine_jiffies());
     let received = wait_received(&service, published).await;
     let recv1 = service.stats().received;
@@ -277,6 +328,7 @@ async fn run_async(args: &BenchArgs) -> Result<()> {
     let measured_s = (wall1 - wall0).as_secs_f64();
     let ingest = (recv1.min(received) - recv0) as f64 / measured_s;
     let cpu_percent = 100.0 * (cpu1 - cpu0) / measured_s;
+    let by_thread = cpu_us_per_message(&threads0, &threads1, recv1.min(received) - recv0);
     let report = service.shutdown().await?;
     let lost = published.saturating_sub(report.stats.received);
     session.close().await.map_err(|e| anyhow!("{e}"))?;
@@ -346,6 +398,7 @@ async fn run_async(args: &BenchArgs) -> Result<()> {
         "latency_p99_ms": latency.quantile_ms(0.99),
         "latency_samples": latency.count(),
         "cpu_percent": cpu_percent,
+        "cpu_us_per_msg_by_thread": by_thread,
         "rss_mib": rss,
         "rss_peak_mib": rss_peak,
         "saturation_seconds": sat_s,
@@ -635,6 +688,24 @@ mod tests {
         assert!(steal_percent((0, 100), (5, 200)) == 5.0);
         assert!(steal_percent((0, 100), (0, 100)).is_nan());
         assert!(cpu_seconds() >= 0.0);
+        let line = "42 (rx-1) S 1 2 3 4 5 6 7 8 9 10 250 50 0 0";
+        assert_eq!(stat_cpu_seconds(line), 3.0);
+        assert_eq!(
+            stat_cpu_seconds("42 (my (odd) name) S 1 2 3 4 5 6 7 8 9 10 1 2"),
+            0.03
+        );
+        // This test's own threads are there, and the split divides the deltas.
+        let threads = thread_cpu_seconds();
+        assert!(!threads.is_empty() && threads.values().all(|v| *v >= 0.0));
+        let a = BTreeMap::from([("rx".to_owned(), 1.0), ("idle".to_owned(), 5.0)]);
+        let b = BTreeMap::from([
+            ("rx".to_owned(), 3.0),
+            ("idle".to_owned(), 5.0),
+            ("shoal-logger".to_owned(), 1.0),
+        ]);
+        let split = cpu_us_per_message(&a, &b, 1_000_000);
+        assert_eq!(split.len(), 2, "idle used nothing: {split:?}");
+        assert_eq!((split["rx"], split["shoal-logger"]), (2.0, 1.0));
         let (rss, peak) = rss_mib();
         assert!(rss > 0.0 && peak >= rss);
     }

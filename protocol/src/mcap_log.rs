@@ -161,12 +161,6 @@ impl<W: Write> Out<W> {
     }
 }
 
-struct ChannelState {
-    id: u16,
-    msg_path: &'static str,
-    sequence: u32,
-}
-
 struct SchemaEntry {
     id: u16,
     name: String,
@@ -176,6 +170,11 @@ struct SchemaEntry {
 struct ChannelEntry {
     schema_id: u16,
     topic: Box<str>,
+    msg_path: &'static str,
+    /// Sequence number of the next message.
+    sequence: u32,
+    /// Messages written.
+    count: u64,
 }
 
 struct ChunkIndexEntry {
@@ -205,13 +204,11 @@ pub struct McapLog<W: Write> {
     compressor: zstd::bulk::Compressor<'static>,
     schema_ids: HashMap<&'static str, u16>,
     schemas: Vec<SchemaEntry>,
-    /// Topic to channel; `foldhash` because this lookup runs for every message and
-    /// SipHash over the key was a measurable share of the logger.
-    channels: HashMap<Box<str>, ChannelState, foldhash::fast::FixedState>,
+    /// Topic to channel id: one lookup per message, with `foldhash` because SipHash over
+    /// the key was a measurable share of the logger.
+    channels: HashMap<Box<str>, u16, foldhash::fast::FixedState>,
     /// Channel `id` is at `id - 1` (0 is left unused, as `mcap::Writer` does).
     channel_list: Vec<ChannelEntry>,
-    /// Messages per channel, same indexing.
-    channel_counts: Vec<u64>,
     /// Uncompressed records of the open chunk.
     chunk: Vec<u8>,
     chunk_bounds: Option<(u64, u64)>,
@@ -267,7 +264,6 @@ impl<W: Write> McapLog<W> {
             schemas: Vec::new(),
             channels: HashMap::with_hasher(foldhash::fast::FixedState::default()),
             channel_list: Vec::new(),
-            channel_counts: Vec::new(),
             chunk: Vec::with_capacity(chunk_capacity),
             chunk_bounds: None,
             chunk_entries: Vec::new(),
@@ -287,65 +283,63 @@ impl<W: Write> McapLog<W> {
         self.messages
     }
 
-    /// The channel of `topic`, declared (schema and channel records into the open chunk)
-    /// on first use.
-    fn channel(&mut self, topic: &str, msg_path: &str) -> Result<&mut ChannelState, LogError> {
-        if !self.channels.contains_key(topic) {
-            let (path, text) = crate::schema::MSG_DEFINITIONS
-                .iter()
-                .find(|(p, _)| *p == msg_path)
-                .map(|(p, _)| (*p, schema_text_for(p)))
-                .ok_or_else(|| LogError::UnknownType(msg_path.to_owned()))?;
-            let text = text.ok_or_else(|| LogError::UnknownType(msg_path.to_owned()))?;
-            if self.channel_list.len() >= usize::from(u16::MAX) {
-                return Err(LogError::TooManyChannels);
-            }
-            let schema_id = match self.schema_ids.get(path) {
-                Some(id) => *id,
-                None => {
-                    // At most one schema per message type: far below u16::MAX.
-                    let id = self.schemas.len() as u16 + 1;
-                    let schema = SchemaEntry {
-                        id,
-                        name: ros2_type_name(path),
-                        text,
-                    };
-                    put_schema(&mut self.chunk, &schema);
-                    self.schemas.push(schema);
-                    self.schema_ids.insert(path, id);
-                    id
-                }
-            };
-            let id = self.channel_list.len() as u16 + 1;
-            let entry = ChannelEntry {
-                schema_id,
-                topic: topic.into(),
-            };
-            put_channel(&mut self.chunk, id, &entry);
-            self.channel_list.push(entry);
-            self.channel_counts.push(0);
-            self.chunk_entries.push(Vec::new());
-            self.channels.insert(
-                topic.into(),
-                ChannelState {
-                    id,
-                    msg_path: path,
-                    sequence: 0,
-                },
-            );
-        }
-        let state = self
-            .channels
-            .get_mut(topic)
-            .expect("inserted above when missing");
-        if state.msg_path != msg_path {
+    /// The id of `topic`'s channel, declared (schema and channel records into the open
+    /// chunk) on first use.
+    fn channel(&mut self, topic: &str, msg_path: &str) -> Result<u16, LogError> {
+        let id = match self.channels.get(topic) {
+            Some(&id) => id,
+            None => self.declare(topic, msg_path)?,
+        };
+        let existing = self.channel_list[usize::from(id - 1)].msg_path;
+        if existing != msg_path {
             return Err(LogError::TopicType {
                 topic: topic.to_owned(),
-                existing: state.msg_path.to_owned(),
+                existing: existing.to_owned(),
                 requested: msg_path.to_owned(),
             });
         }
-        Ok(state)
+        Ok(id)
+    }
+
+    fn declare(&mut self, topic: &str, msg_path: &str) -> Result<u16, LogError> {
+        let (path, text) = crate::schema::MSG_DEFINITIONS
+            .iter()
+            .find(|(p, _)| *p == msg_path)
+            .map(|(p, _)| (*p, schema_text_for(p)))
+            .ok_or_else(|| LogError::UnknownType(msg_path.to_owned()))?;
+        let text = text.ok_or_else(|| LogError::UnknownType(msg_path.to_owned()))?;
+        if self.channel_list.len() >= usize::from(u16::MAX) {
+            return Err(LogError::TooManyChannels);
+        }
+        let schema_id = match self.schema_ids.get(path) {
+            Some(id) => *id,
+            None => {
+                // At most one schema per message type: far below u16::MAX.
+                let id = self.schemas.len() as u16 + 1;
+                let schema = SchemaEntry {
+                    id,
+                    name: ros2_type_name(path),
+                    text,
+                };
+                put_schema(&mut self.chunk, &schema);
+                self.schemas.push(schema);
+                self.schema_ids.insert(path, id);
+                id
+            }
+        };
+        let id = self.channel_list.len() as u16 + 1;
+        let entry = ChannelEntry {
+            schema_id,
+            topic: topic.into(),
+            msg_path: path,
+            sequence: 0,
+            count: 0,
+        };
+        put_channel(&mut self.chunk, id, &entry);
+        self.channel_list.push(entry);
+        self.chunk_entries.push(Vec::new());
+        self.channels.insert(topic.into(), id);
+        Ok(id)
     }
 
     /// Encodes and writes `msg` on `topic`.
@@ -376,16 +370,17 @@ impl<W: Write> McapLog<W> {
         publish_time_ns: u64,
         payload: &[u8],
     ) -> Result<(), LogError> {
-        let state = self.channel(topic, msg_path)?;
-        let (id, sequence) = (state.id, state.sequence);
-        state.sequence = sequence.wrapping_add(1);
+        let id = self.channel(topic, msg_path)?;
         let slot = usize::from(id - 1);
+        let channel = &mut self.channel_list[slot];
+        let sequence = channel.sequence;
+        channel.sequence = sequence.wrapping_add(1);
+        channel.count += 1;
         let entries = &mut self.chunk_entries[slot];
         if entries.is_empty() {
             self.chunk_channels.push(id);
         }
         entries.push((log_time_ns, self.chunk.len() as u64));
-        self.channel_counts[slot] += 1;
         let b = &mut self.chunk;
         b.push(op::MESSAGE);
         put_u64(b, 22 + payload.len() as u64);
@@ -533,9 +528,9 @@ impl<W: Write> McapLog<W> {
                 put_u64(s, bounds.0);
                 put_u64(s, bounds.1);
                 put_prefixed_u32(s, |s| {
-                    for (i, &n) in self.channel_counts.iter().enumerate() {
+                    for (i, channel) in self.channel_list.iter().enumerate() {
                         put_u16(s, i as u16 + 1);
-                        put_u64(s, n);
+                        put_u64(s, channel.count);
                     }
                 });
             });
