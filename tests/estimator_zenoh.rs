@@ -431,6 +431,8 @@ async fn estimator_process_tracks_agents_and_survives_malformed_input() {
     let py: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(py["messages"].as_u64().unwrap(), log.records.len() as u64);
     assert_eq!(py["errors"].as_u64().unwrap(), 0, "{py}");
+    assert_eq!(py["index_total"], py["messages"], "{py}");
+    assert_eq!(py["index_split_ok"], true, "{py}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
