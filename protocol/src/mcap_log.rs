@@ -224,6 +224,7 @@ pub struct McapLog<W: Write> {
     message_bounds: Option<(u64, u64)>,
     buf: Vec<u8>,
     messages: u64,
+    finished: bool,
 }
 
 impl McapLog<BufWriter<File>> {
@@ -275,6 +276,7 @@ impl<W: Write> McapLog<W> {
             message_bounds: None,
             buf: Vec::with_capacity(256),
             messages: 0,
+            finished: false,
         })
     }
 
@@ -582,7 +584,20 @@ impl<W: Write> McapLog<W> {
         s.extend_from_slice(MAGIC);
         self.out.write(&s)?;
         self.out.w.flush()?;
+        self.finished = true;
         Ok(())
+    }
+}
+
+/// A log dropped without [`McapLog::finish`] (an error path) still gets its open chunk
+/// written, so no message handed to it is lost; it has no summary, and readers see a file
+/// cut short (as after a crash) rather than a complete one.
+impl<W: Write> Drop for McapLog<W> {
+    fn drop(&mut self) {
+        if !self.finished {
+            let _ = self.finish_chunk();
+            let _ = self.out.w.flush();
+        }
     }
 }
 
@@ -664,6 +679,30 @@ mod tests {
         assert_eq!(msgs[0].publish_time, 5);
         let back: Imu = crate::decode(&msgs[0].data).unwrap();
         assert_eq!(back, imu);
+    }
+
+    #[test]
+    fn a_log_dropped_unfinished_keeps_every_message_and_reads_as_cut_short() {
+        let mut bytes = std::io::Cursor::new(Vec::new());
+        {
+            let mut log = McapLog::new(&mut bytes, LogOptions::default()).unwrap();
+            for i in 0..50u64 {
+                let imu = Imu {
+                    header: MsgHeader::new(i, 1),
+                    ..Default::default()
+                };
+                log.write("shoal/f/vehicles/a/telemetry/imu", i, i, &imu)
+                    .unwrap();
+            }
+            // Dropped here, as on an error path, with every message still in the open chunk.
+        }
+        let data = bytes.into_inner();
+        let summary = crate::read_log_bytes(&data, |_| {}).unwrap();
+        assert_eq!(summary.records, 50);
+        assert!(
+            summary.truncated.is_some(),
+            "no footer: not a complete file"
+        );
     }
 
     /// Every record of `data` through the `mcap` crate's sans-io reader with every CRC

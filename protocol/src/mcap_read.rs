@@ -412,7 +412,7 @@ mod tests {
             if finish {
                 log.finish().unwrap();
             } else {
-                // As after `kill -9`: the writer's Drop would write the footer.
+                // As after `kill -9`: nothing after the last flush reaches the file.
                 log.flush().unwrap();
                 std::mem::forget(log);
             }
