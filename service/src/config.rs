@@ -270,7 +270,8 @@ pub struct LogSettings {
     /// Longest time between two chunk flushes, seconds (at most 2: crash safety).
     /// Default 1.
     pub flush_interval_s: f64,
-    /// Uncompressed chunk size, KiB. Default 1024.
+    /// Uncompressed chunk size, KiB, at most [`MAX_CHUNK_SIZE_KIB`] (a chunk is built in
+    /// memory). Default 1024.
     pub chunk_size_kib: u64,
     /// zstd level 1-19. Default 1 (3 saves 0.2 % of the size for 25 % more CPU).
     pub zstd_level: u32,
@@ -281,6 +282,9 @@ pub struct LogSettings {
     /// Messages the logger's queue holds before producers wait. Default 262144.
     pub queue_capacity: usize,
 }
+
+/// Largest `log.chunk_size_kib`: 64 MiB.
+pub const MAX_CHUNK_SIZE_KIB: u64 = 64 * 1024;
 
 impl Default for LogSettings {
     fn default() -> Self {
@@ -401,10 +405,14 @@ impl ServiceConfig {
         if !(1..=19).contains(&log.zstd_level) {
             return Err(invalid("log.zstd_level", "must be 1..=19".into()));
         }
-        if log.chunk_size_kib == 0 || log.queue_capacity == 0 {
+        if log.queue_capacity == 0 {
+            return Err(invalid("log.queue_capacity", "must be at least 1".into()));
+        }
+        // The open chunk is held in memory until it is compressed and written.
+        if !(1..=MAX_CHUNK_SIZE_KIB).contains(&log.chunk_size_kib) {
             return Err(invalid(
-                "log.chunk_size_kib / log.queue_capacity",
-                "must be at least 1".into(),
+                "log.chunk_size_kib",
+                format!("must be 1..={MAX_CHUNK_SIZE_KIB} (64 MiB)"),
             ));
         }
         if !log.file_name.ends_with(".mcap") {
@@ -557,6 +565,9 @@ mod tests {
         for (text, key) in [
             ("fleet = \"Bad Fleet\"", "fleet"),
             ("[log]\nflush_interval_s = 5.0", "log.flush_interval_s"),
+            ("[log]\nchunk_size_kib = 0", "log.chunk_size_kib"),
+            ("[log]\nchunk_size_kib = 1048576", "log.chunk_size_kib"),
+            ("[log]\nqueue_capacity = 0", "log.queue_capacity"),
             ("[estimates]\nrate_hz = 0", "estimates.rate_hz"),
             (
                 "[estimates]\nmodels = [\"dynamic\", \"dynamic\"]",

@@ -32,8 +32,9 @@ mod service;
 mod stats;
 
 pub use config::{
-    ConfigError, DescriptionCache, EstimateSettings, LogSettings, NeuralSettings, OverflowPolicy,
-    ServiceConfig, VehiclePattern, VehicleSettings, ZenohSettings, glob_match,
+    ConfigError, DescriptionCache, EstimateSettings, LogSettings, MAX_CHUNK_SIZE_KIB,
+    NeuralSettings, OverflowPolicy, ServiceConfig, VehiclePattern, VehicleSettings, ZenohSettings,
+    glob_match,
 };
 pub use logger::{
     LOG_BATCH_ITEMS, LogBatcher, LogCounters, LogItem, LogReport, LogSender, Logger, LoggerError,
