@@ -383,14 +383,13 @@ impl<W: Write> McapLog<W> {
             self.chunk_channels.push(id);
         }
         entries.push((log_time_ns, self.chunk.len() as u64));
-        let b = &mut self.chunk;
-        b.push(op::MESSAGE);
-        put_u64(b, 22 + payload.len() as u64);
-        put_u16(b, id);
-        put_u32(b, sequence);
-        put_u64(b, log_time_ns);
-        put_u64(b, publish_time_ns);
-        b.extend_from_slice(payload);
+        put_record(&mut self.chunk, op::MESSAGE, |b| {
+            put_u16(b, id);
+            put_u32(b, sequence);
+            put_u64(b, log_time_ns);
+            put_u64(b, publish_time_ns);
+            b.extend_from_slice(payload);
+        });
         let t = log_time_ns;
         self.chunk_bounds = Some(self.chunk_bounds.map_or((t, t), |m| widen(m, t)));
         self.message_bounds = Some(self.message_bounds.map_or((t, t), |m| widen(m, t)));
