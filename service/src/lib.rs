@@ -28,6 +28,7 @@ mod logger;
 mod ownership;
 mod pipeline;
 mod replay;
+mod routes;
 mod service;
 mod stats;
 

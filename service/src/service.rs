@@ -11,6 +11,7 @@
 //! queryable .../vehicles/*/state: routed to the owning worker, answered with every model's
 //!   current estimate
 //! liveliness token .../estimators/<id>/alive: announces the instance
+//! every per-vehicle key it sends or receives is declared (module `routes`: cached routes)
 //! ```
 
 use std::collections::{BTreeMap, HashMap};
@@ -39,6 +40,7 @@ use crate::config::{ConfigError, DescriptionCache, OverflowPolicy, ServiceConfig
 use crate::logger::{LogBatcher, LogItem, LogReport, LogSender, Logger, LoggerError};
 use crate::ownership::OwnershipPolicy;
 use crate::pipeline::{ModelKind, PipelineConfig, PipelineOutput, VehiclePipeline};
+use crate::routes::{self, DeclaredInputs};
 use crate::stats::{
     IngestCounters, LatencyHistogram, StatsSnapshot, WorkerCounters, estimate_latency_ns,
 };
@@ -245,6 +247,7 @@ impl EstimatorService {
         }
         let shards = Arc::new(shards);
         let ingest = Arc::new(IngestCounters::default());
+        let inputs = Arc::new(DeclaredInputs::new(session.clone(), fleet.clone()));
 
         let mut subscribers = Vec::new();
         {
@@ -253,10 +256,19 @@ impl EstimatorService {
             let fleet = fleet.clone();
             let overflow = config.overflow;
             let ownership = ownership.clone();
+            let inputs = inputs.clone();
             let sub = session
                 .declare_subscriber(keys::select::fleet_telemetry(&fleet))
                 .callback(move |sample: Sample| {
-                    on_telemetry(&sample, &fleet, &shards, &ingest, overflow, &*ownership);
+                    let ctx = IngestContext {
+                        fleet: &fleet,
+                        shards: &shards,
+                        ingest: &ingest,
+                        overflow,
+                        ownership: &*ownership,
+                        inputs: &inputs,
+                    };
+                    on_telemetry(&sample, &ctx);
                 })
                 .await
                 .map_err(zerr("telemetry subscriber"))?;
@@ -274,9 +286,13 @@ impl EstimatorService {
                 ),
             ] {
                 let log = log.clone();
+                let inputs = inputs.clone();
+                let fleet = fleet.clone();
                 let sub = session
                     .declare_subscriber(selector)
-                    .callback(move |sample: Sample| log_passthrough(&sample, msg_path, &log))
+                    .callback(move |sample: Sample| {
+                        log_passthrough(&sample, msg_path, &log, &fleet, &inputs);
+                    })
                     .await
                     .map_err(zerr("truth subscriber"))?;
                 subscribers.push(sub);
@@ -310,6 +326,8 @@ impl EstimatorService {
             let log = log_sender.clone();
             let topic: Arc<str> = keys::estimator_stats(&fleet, &instance).into();
             let period = Duration::from_secs_f64(config.stats_period_s);
+            let idle_epochs = (config.idle_timeout_s / config.stats_period_s).ceil() as u64;
+            let inputs = inputs.clone();
             let instance = config.instance.clone();
             std::thread::Builder::new()
                 .name("shoal-stats".into())
@@ -322,6 +340,10 @@ impl EstimatorService {
                             continue;
                         }
                         next += period;
+                        let forgotten = inputs.evict_idle(idle_epochs);
+                        if forgotten > 0 {
+                            debug!(forgotten, "idle vehicles: input keys undeclared");
+                        }
                         let s = snapshot(&ingest, &shards, log.as_ref());
                         let now = wall_clock_ns();
                         let msg = EstimatorStatistics {
@@ -495,14 +517,25 @@ fn snapshot(ingest: &IngestCounters, shards: &[Shard], log: Option<&LogSender>) 
 }
 
 /// The telemetry subscriber callback: runs on Zenoh's threads, so it only routes.
-fn on_telemetry(
-    sample: &Sample,
-    fleet: &Id,
-    shards: &[Shard],
-    ingest: &IngestCounters,
+/// What the telemetry callback needs.
+struct IngestContext<'a> {
+    fleet: &'a Id,
+    shards: &'a [Shard],
+    ingest: &'a IngestCounters,
     overflow: OverflowPolicy,
-    ownership: &dyn OwnershipPolicy,
-) {
+    ownership: &'a dyn OwnershipPolicy,
+    inputs: &'a DeclaredInputs,
+}
+
+fn on_telemetry(sample: &Sample, ctx: &IngestContext<'_>) {
+    let IngestContext {
+        fleet,
+        shards,
+        ingest,
+        overflow,
+        ownership,
+        inputs,
+    } = *ctx;
     ingest.received.fetch_add(1, Ordering::Relaxed);
     let key = sample.key_expr().as_str();
     let (vehicle, kind) = match keys::parse(key) {
@@ -516,6 +549,8 @@ fn on_telemetry(
             return;
         }
     };
+    // Owned or not: an undeclared key would be matched against every declared vehicle.
+    inputs.seen(vehicle);
     if !ownership.owns(fleet.as_str(), vehicle) {
         ingest.not_owned.fetch_add(1, Ordering::Relaxed);
         return;
@@ -551,7 +586,20 @@ fn on_telemetry(
 
 /// Truth and reference paths are only logged (when they decode: a foreign payload would
 /// make the channel unreadable for ros2 decoders).
-fn log_passthrough(sample: &Sample, msg_path: &'static str, log: &LogSender) {
+fn log_passthrough(
+    sample: &Sample,
+    msg_path: &'static str,
+    log: &LogSender,
+    fleet: &Id,
+    inputs: &DeclaredInputs,
+) {
+    if let Ok(ParsedKey::Vehicle {
+        fleet: f, vehicle, ..
+    }) = keys::parse(sample.key_expr().as_str())
+        && f == fleet.as_str()
+    {
+        inputs.seen(vehicle);
+    }
     let payload = sample.payload().to_bytes().into_owned();
     let stamp_ns = match msg_path {
         p if p == shoal_protocol::GroundTruth::MSG_PATH => {
@@ -595,7 +643,8 @@ struct VehicleState {
     estimate_topics: Vec<Arc<str>>,
     innovation_topics: Vec<Arc<str>>,
     coefficients_topic: Arc<str>,
-    /// Estimate keys, one per model in model order (see `put`: not declared).
+    /// Estimate keys, one per model in model order; these and the coefficient and
+    /// statistics keys are declared (module `routes`) and undeclared on eviction.
     estimate_keys: Vec<KeyExpr<'static>>,
     coefficients_key: KeyExpr<'static>,
     stats_key: KeyExpr<'static>,
@@ -798,9 +847,7 @@ impl Worker {
             .collect();
         let coefficients_topic = keys::coefficients(&self.fleet, &id);
         let stats_topic = keys::vehicle_stats(&self.fleet, &id);
-        let key_expr = |key: &String| {
-            KeyExpr::try_from(key.clone()).expect("protocol::keys builds valid key expressions")
-        };
+        let key_expr = |key: &String| routes::declare(&self.session, key.clone());
         let estimate_keys = estimate_topics.iter().map(key_expr).collect();
         let coefficients_key = key_expr(&coefficients_topic);
         let stats_key = key_expr(&stats_topic);
@@ -895,6 +942,18 @@ impl Worker {
         for vehicle in evict {
             if let Some(Slot::Running(state)) = self.vehicles.remove(&vehicle) {
                 self.evicted_late_dropped += state.pipeline.counters().late_dropped;
+                let VehicleState {
+                    estimate_keys,
+                    coefficients_key,
+                    stats_key,
+                    ..
+                } = *state;
+                routes::undeclare(
+                    &self.session,
+                    estimate_keys
+                        .into_iter()
+                        .chain([coefficients_key, stats_key]),
+                );
                 self.counters.vehicles.fetch_sub(1, Ordering::Relaxed);
                 info!(vehicle, "vehicle idle: filters forgotten");
             }
@@ -910,15 +969,9 @@ impl Worker {
 
 /// Publishes on one of a vehicle's keys, `Block` (estimates must not be lost).
 ///
-/// Why nothing per vehicle is declared to Zenoh (no `Publisher`, no declared key
-/// expression): every declaration adds a node under `vehicles/` in this session's routing
-/// tree, and Zenoh matches a key it has no cached route for (every telemetry message,
-/// since the route cache lives on resources) by visiting *all* children of each level.
-/// With a thousand vehicles declared that was 200 us per received message; declaring
-/// `Publisher`s also sent interests whose final replies dropped every cached route, and
-/// declaring input keys to get cached routes made each vehicle's arrival cost a tree walk
-/// per key. With only the fleet-wide wildcards in the tree, a match is a few steps
-/// whatever the fleet size (docs/performance.md).
+/// The keys are declared key expressions, not `Publisher`s: a `Publisher` sends an interest
+/// whose final reply drops every cached route of the session, once per declaration, which at
+/// a thousand vehicles arriving together kept the routes uncached (module `routes`).
 fn put(session: &zenoh::Session, key: &KeyExpr<'static>, bytes: Vec<u8>) -> zenoh::Result<()> {
     session
         .put(key, bytes)
