@@ -516,7 +516,6 @@ fn snapshot(ingest: &IngestCounters, shards: &[Shard], log: Option<&LogSender>) 
     s
 }
 
-/// The telemetry subscriber callback: runs on Zenoh's threads, so it only routes.
 /// What the telemetry callback needs.
 struct IngestContext<'a> {
     fleet: &'a Id,
@@ -527,6 +526,8 @@ struct IngestContext<'a> {
     inputs: &'a DeclaredInputs,
 }
 
+/// The telemetry subscriber callback: runs on Zenoh's threads, so it only routes (and
+/// declares a new vehicle's input keys, once).
 fn on_telemetry(sample: &Sample, ctx: &IngestContext<'_>) {
     let IngestContext {
         fleet,
