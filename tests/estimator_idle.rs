@@ -6,33 +6,12 @@
 mod support;
 
 use std::collections::BTreeMap;
-use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use shoal_protocol::keys::{self, ParsedKey, VehicleStream};
 use shoal_protocol::{Estimate, EstimatorStatistics, decode};
-
-/// A child process killed on drop unless it has exited.
-struct Proc(Child);
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn shoal(args: &[&str]) -> Proc {
-    Proc(
-        Command::new(env!("CARGO_BIN_EXE_shoal"))
-            .args(args)
-            .stdout(Stdio::null())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("start shoal"),
-    )
-}
+use support::{Proc, shoal};
 
 fn agents(fleet: &str, connect: &str) -> Proc {
     shoal(&[

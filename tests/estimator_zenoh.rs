@@ -8,7 +8,7 @@ mod support;
 
 use std::collections::BTreeMap;
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -17,27 +17,7 @@ use shoal_protocol::{
     Estimate, EstimatorStatistics, GroundTruth, Imu, LogEntry, MsgHeader, RunLog, Vector3, decode,
     encode,
 };
-
-/// A child process killed (SIGKILL) on drop unless it has exited.
-struct Proc(Child);
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn shoal(args: &[&str]) -> Proc {
-    Proc(
-        Command::new(env!("CARGO_BIN_EXE_shoal"))
-            .args(args)
-            .stdout(Stdio::null())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("start shoal"),
-    )
-}
+use support::{Proc, shoal};
 
 fn start_estimator(
     fleet: &str,

@@ -2,7 +2,7 @@
 #![allow(dead_code)] // each test binary uses a different subset
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Child, Command, Stdio};
 
 /// Root of the repository (where the root Cargo.toml is).
 pub fn repo_root() -> PathBuf {
@@ -141,4 +141,26 @@ pub fn zenoh_peer(listen: Option<&str>, connect: Option<&str>) -> zenoh::Config 
             .unwrap();
     }
     config
+}
+
+/// A child process killed (SIGKILL) on drop unless it has exited.
+pub struct Proc(pub Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Starts the `shoal` binary under test with `args` (stdout discarded, stderr inherited).
+pub fn shoal(args: &[&str]) -> Proc {
+    Proc(
+        Command::new(env!("CARGO_BIN_EXE_shoal"))
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("start shoal"),
+    )
 }
