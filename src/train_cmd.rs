@@ -43,11 +43,16 @@ pub struct TrainArgs {
     /// uses) or rotor (raw rotor commands; offline comparison only).
     #[arg(long, default_value = "thrust")]
     inputs: InputKind,
-    /// Acceleration targets: dvl (smoothed DVL derivative) or imu (specific force, gravity
-    /// removed, as the thesis). Default dvl: the IMU targets carry the accelerometer bias,
-    /// which the network cannot tell from dynamics (docs/neural.md has the measurements).
+    /// Acceleration targets: dvl (smoothed DVL derivative), dvl-window (DVL velocity change
+    /// over --window, matched by the mean output over the window's samples), imu (specific
+    /// force, gravity removed, as the thesis) or truth (differentiated ground truth of a
+    /// simulator log, for diagnosis). The IMU targets carry the accelerometer bias, which
+    /// the network cannot tell from dynamics (docs/neural.md has the measurements).
     #[arg(long, default_value = "dvl")]
     target: TargetSource,
+    /// Window length of --target dvl-window, s (whole 0.1 s grid cells).
+    #[arg(long, default_value_t = 1.0)]
+    window: f64,
     /// Most epochs.
     #[arg(long, default_value_t = 200)]
     epochs: usize,
@@ -88,8 +93,13 @@ fn load_all(
             .with_context(|| format!("reading {}", path.display()))?;
         if series.is_empty() {
             bail!(
-                "{}: no usable samples (needs IMU, DVL with bottom lock and thruster states)",
-                path.display()
+                "{}: no usable samples (needs IMU, DVL with bottom lock and thruster states{})",
+                path.display(),
+                if features.target == TargetSource::Truth {
+                    ", and ground truth for --target truth"
+                } else {
+                    ""
+                }
             );
         }
         all.extend(series);
@@ -111,25 +121,34 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     }
     let fallback = VehicleDescription::builtin_or_file(&args.vehicle)
         .with_context(|| format!("vehicle description {}", args.vehicle))?;
+    if !(args.window.is_finite() && args.window > 0.0) {
+        bail!("--window must be a positive number of seconds");
+    }
     let features = FeatureConfig {
         input_kind: args.inputs,
         target: args.target,
+        window_s: args.window,
         ..FeatureConfig::default()
     };
     let series = load_all(&args.logs, &features, &fallback)?;
     let (train_set, val_set) = split_by_time(&series, args.val_fraction);
-    let mut test_set = Dataset::new(train_set.inputs_per_sample);
+    let mut test_set = Dataset::windowed(train_set.inputs_per_sample, train_set.rows_per_target);
     for s in load_all(&args.test, &features, &fallback)? {
         test_set.extend(&s.data);
     }
     if !args.quiet {
         println!(
-            "{} training, {} validation, {} test samples ({} inputs, targets from {})",
-            train_set.len(),
-            val_set.len(),
-            test_set.len(),
+            "{} training, {} validation, {} test samples ({} inputs, targets from {}{})",
+            train_set.rows(),
+            val_set.rows(),
+            test_set.rows(),
             train_set.inputs_per_sample,
-            args.target
+            args.target,
+            if train_set.rows_per_target > 1 {
+                format!(", {} samples per target", train_set.rows_per_target)
+            } else {
+                String::new()
+            }
         );
     }
     let config_for =

@@ -180,6 +180,34 @@ fn train_cli_is_reproducible_and_the_model_drives_a_filter() {
         );
     }
 
+    // Window targets: 1 s windows of ten 0.1 s samples, reported against their own target
+    // and, row by row, against the truth.
+    let window = shoal(&[
+        "train",
+        s(&log),
+        "--target",
+        "dvl-window",
+        "--epochs",
+        "3",
+        "--hidden",
+        "8",
+        "--test",
+        s(&log),
+        "--out",
+        s(&c),
+    ]);
+    for needle in [
+        "10 samples per target",
+        "validation, vs dvl-window target",
+        "test, vs true acceleration",
+    ] {
+        assert!(
+            window.contains(needle),
+            "report lacks {needle:?}:\n{window}"
+        );
+    }
+    Network::load(&c).unwrap();
+
     // The trained file is a working process model: with the DVL on, a filter tracks BE1.
     let net = Network::load(&a).unwrap();
     assert_eq!(net.spec().hidden, vec![8]);

@@ -51,6 +51,97 @@ fn run_python(mode: &str, path: &std::path::Path, case: &Value, dir: &std::path:
     serde_json::from_slice(&out.stdout).expect("json from neural_torch.py")
 }
 
+/// Synthetic targets of one input row.
+fn synthetic_target(v: &[f64], noise: f64) -> [f64; 4] {
+    [
+        -0.5 * v[0] - 0.3 * v[0].abs() * v[0] + 0.6 * v[4] + 0.2 * v[1] * v[3],
+        -0.4 * v[1] + 0.5 * v[5] - 0.2 * v[0] * v[3],
+        (0.7 * v[6] - v[2]).tanh(),
+        -0.6 * v[3] + 0.4 * v[7] + 0.05 * noise,
+    ]
+}
+
+/// `STEPS` mini-batches of `BATCH` target indices below `targets`.
+fn batches(rng: &mut Lcg, targets: usize) -> Vec<Vec<usize>> {
+    (0..STEPS)
+        .map(|_| {
+            (0..BATCH)
+                .map(|_| ((rng.next() + 1.0) * 0.5 * targets as f64) as usize % targets)
+                .collect()
+        })
+        .collect()
+}
+
+/// One training case, ours against torch: the loss before every step to 1e-6 relative, the
+/// final weights to 1e-6. Returns our first and last loss and the largest difference.
+#[allow(clippy::too_many_arguments)]
+fn compare_training(
+    dir: &std::path::Path,
+    spec: NetworkSpec,
+    seed: u64,
+    kind: OptimizerKind,
+    x: &[f64],
+    y: &[[f64; 4]],
+    rows_per_target: usize,
+    rows: &[Vec<usize>],
+) -> (f64, f64, f64) {
+    let (arch, activation) = (spec.architecture, spec.activation);
+    let net = Network::new(spec, Normalisation::identity(8), seed).unwrap();
+    let init = dir.join(format!("init-{arch}-{kind}-{rows_per_target}.safetensors"));
+    net.save(&init).unwrap();
+    let optimizer = OptimizerConfig::new(kind);
+    let x_rows: Vec<Vec<f64>> = x.chunks(8).map(<[f64]>::to_vec).collect();
+    let torch = run_python(
+        "train",
+        &init,
+        &json!({"x": x_rows, "y": y, "rows": rows, "rows_per_target": rows_per_target,
+                "optimizer": kind.name(), "lr": optimizer.lr}),
+        dir,
+    );
+    let mut trainer = Trainer::new(net, optimizer);
+    let ours: Vec<f64> = rows
+        .iter()
+        .map(|r| trainer.step_windows(x, y, rows_per_target, r))
+        .collect();
+    let theirs: Vec<f64> = torch["losses"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert_eq!(theirs.len(), STEPS);
+    let rel = |a: f64, b: f64| (a - b).abs() / b.abs().max(1e-300);
+    let max_rel = ours
+        .iter()
+        .zip(&theirs)
+        .map(|(a, b)| rel(*a, *b))
+        .fold(0.0, f64::max);
+    for (step, (a, b)) in ours.iter().zip(&theirs).enumerate() {
+        assert!(
+            rel(*a, *b) < 1e-6,
+            "{arch} {kind} {activation} (rows per target {rows_per_target}) step {step}: ours {a}, torch {b}"
+        );
+    }
+    // The runs really train (a comparison of two frozen runs would prove nothing).
+    assert!(
+        ours[STEPS - 1] < 0.95 * ours[0],
+        "{arch} {kind}: {} -> {}",
+        ours[0],
+        ours[STEPS - 1]
+    );
+    let params = trainer.network().parameters();
+    let torch_params = torch["params"].as_array().unwrap();
+    assert_eq!(params.len(), torch_params.len());
+    for (i, (a, b)) in params.iter().zip(torch_params).enumerate() {
+        let b = b.as_f64().unwrap();
+        assert!(
+            (a - b).abs() <= 1e-6 * (1.0 + b.abs()),
+            "{arch} {kind} param {i}: {a} vs {b}"
+        );
+    }
+    (ours[0], ours[STEPS - 1], max_rel)
+}
+
 #[test]
 fn training_matches_pytorch_for_every_optimizer() {
     // Before anything time-limited: the torch venv takes minutes the first time.
@@ -59,25 +150,9 @@ fn training_matches_pytorch_for_every_optimizer() {
     let mut rng = Lcg(42);
     let x: Vec<f64> = (0..ROWS * 8).map(|_| rng.next() * 1.5).collect();
     let y: Vec<[f64; 4]> = (0..ROWS)
-        .map(|r| {
-            let v = &x[r * 8..r * 8 + 8];
-            [
-                -0.5 * v[0] - 0.3 * v[0].abs() * v[0] + 0.6 * v[4] + 0.2 * v[1] * v[3],
-                -0.4 * v[1] + 0.5 * v[5] - 0.2 * v[0] * v[3],
-                (0.7 * v[6] - v[2]).tanh(),
-                -0.6 * v[3] + 0.4 * v[7] + 0.05 * rng.next(),
-            ]
-        })
+        .map(|r| synthetic_target(&x[r * 8..r * 8 + 8], rng.next()))
         .collect();
-    let rows: Vec<Vec<usize>> = (0..STEPS)
-        .map(|_| {
-            (0..BATCH)
-                .map(|_| ((rng.next() + 1.0) * 0.5 * ROWS as f64) as usize % ROWS)
-                .collect()
-        })
-        .collect();
-    let x_rows: Vec<Vec<f64>> = x.chunks(8).map(<[f64]>::to_vec).collect();
-
+    let rows = batches(&mut rng, ROWS);
     let mut case_no = 0;
     println!(
         "{:<8} {:<8} {:<10} {:>12} {:>12} {:>10}",
@@ -93,64 +168,62 @@ fn training_matches_pytorch_for_every_optimizer() {
                 hidden: vec![16, 12],
                 ..NetworkSpec::default()
             };
-            let net = Network::new(spec, Normalisation::identity(8), 7 + case_no as u64).unwrap();
-            let init = dir.join(format!("init-{arch}-{kind}.safetensors"));
-            net.save(&init).unwrap();
-            let optimizer = OptimizerConfig::new(kind);
-            let torch = run_python(
-                "train",
-                &init,
-                &json!({"x": x_rows, "y": y, "rows": rows, "optimizer": kind.name(), "lr": optimizer.lr}),
-                &dir,
-            );
-            let mut trainer = Trainer::new(net, optimizer);
-            let ours: Vec<f64> = rows.iter().map(|r| trainer.step(&x, &y, r)).collect();
-            let theirs: Vec<f64> = torch["losses"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|v| v.as_f64().unwrap())
-                .collect();
-            assert_eq!(theirs.len(), STEPS);
-            let rel = |a: f64, b: f64| (a - b).abs() / b.abs().max(1e-300);
-            let max_rel = ours
-                .iter()
-                .zip(&theirs)
-                .map(|(a, b)| rel(*a, *b))
-                .fold(0.0, f64::max);
+            let (first, last, max_rel) =
+                compare_training(&dir, spec, 7 + case_no as u64, kind, &x, &y, 1, &rows);
             println!(
-                "{:<8} {:<8} {:<10} {:>12.6e} {:>12.6e} {:>10.2e}",
+                "{:<8} {:<8} {:<10} {first:>12.6e} {last:>12.6e} {max_rel:>10.2e}",
                 arch.name(),
                 kind.name(),
                 activation.name(),
-                ours[0],
-                ours[STEPS - 1],
-                max_rel
             );
-            for (step, (a, b)) in ours.iter().zip(&theirs).enumerate() {
-                assert!(
-                    rel(*a, *b) < 1e-6,
-                    "{arch} {kind} {activation} step {step}: ours {a}, torch {b}"
-                );
-            }
-            // The runs really train (a comparison of two frozen runs would prove nothing).
-            assert!(
-                ours[STEPS - 1] < 0.95 * ours[0],
-                "{arch} {kind}: {} -> {}",
-                ours[0],
-                ours[STEPS - 1]
-            );
-            let params = trainer.network().parameters();
-            let torch_params = torch["params"].as_array().unwrap();
-            assert_eq!(params.len(), torch_params.len());
-            for (i, (a, b)) in params.iter().zip(torch_params).enumerate() {
-                let b = b.as_f64().unwrap();
-                assert!(
-                    (a - b).abs() <= 1e-6 * (1.0 + b.abs()),
-                    "{arch} {kind} param {i}: {a} vs {b}"
-                );
-            }
         }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Window targets (`--target dvl-window`): the loss compares each target with the mean
+/// output over its rows; torch computes the same with `view(B, k, 4).mean(1)`.
+#[test]
+fn window_targets_train_as_in_pytorch() {
+    support::venv_python("requirements-torch.txt");
+    let dir = support::temp_dir("neural-torch-window");
+    const K: usize = 3;
+    let mut rng = Lcg(7);
+    let x: Vec<f64> = (0..ROWS * K * 8).map(|_| rng.next() * 1.5).collect();
+    // Each target is the mean of the synthetic function over its rows, as a window target
+    // is the mean acceleration over the window.
+    let y: Vec<[f64; 4]> = (0..ROWS)
+        .map(|t| {
+            let mut mean = [0.0; 4];
+            for r in t * K..(t + 1) * K {
+                let v = synthetic_target(&x[r * 8..r * 8 + 8], rng.next());
+                for (m, v) in mean.iter_mut().zip(v) {
+                    *m += v / K as f64;
+                }
+            }
+            mean
+        })
+        .collect();
+    let rows = batches(&mut rng, ROWS);
+    for (arch, kind, activation) in [
+        (
+            Architecture::PerDof,
+            OptimizerKind::AdaGrad,
+            Activation::Selu,
+        ),
+        (Architecture::Joint, OptimizerKind::Adam, Activation::Tanh),
+    ] {
+        let spec = NetworkSpec {
+            architecture: arch,
+            activation,
+            hidden: vec![16, 12],
+            ..NetworkSpec::default()
+        };
+        let (first, last, max_rel) = compare_training(&dir, spec, 3, kind, &x, &y, K, &rows);
+        println!(
+            "{arch} {kind} {activation}, {K} rows per target: loss {first:.6e} -> {last:.6e}, \
+             max relative difference {max_rel:.2e}"
+        );
     }
     let _ = std::fs::remove_dir_all(&dir);
 }

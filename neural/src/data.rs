@@ -14,7 +14,15 @@
 //!   turns the inertial acceleration into the body-frame derivative of (u, v, w);
 //!   [`TargetSource::Dvl`]: the slope of a least-squares line through the DVL velocities
 //!   within `smoothing_s` of `t`. Both take `r_dot` as the slope of the gyro z over that
-//!   window (no sensor measures angular acceleration);
+//!   window (no sensor measures angular acceleration). [`TargetSource::Truth`] takes the
+//!   truth column below (simulator logs only; a diagnosis of what target noise costs);
+//! - window targets, [`TargetSource::DvlWindow`]: the grid is cut into windows of
+//!   `window_s`, one after the other; a window's rows are its grid instants (cell centres)
+//!   and its one target is the DVL velocity change across the window over its length (and
+//!   the change of the cell-mean gyro z), i.e. the mean acceleration over the window. The
+//!   network is trained so that the mean of its outputs on the rows matches it (the
+//!   midpoint rule for the integral of the acceleration). The DVL noise then enters once
+//!   per window, divided by the window length, instead of through a 0.5 s slope;
 //! - truth (simulator logs only, for evaluation): the slope of the true body velocity and
 //!   yaw rate over +-0.15 s.
 //!
@@ -43,14 +51,28 @@ pub enum TargetSource {
     /// networks are 10-50x closer to the true acceleration, see docs/neural.md).
     #[default]
     Dvl,
+    /// The DVL velocity change over a window of [`FeatureConfig::window_s`], divided by
+    /// its length: the mean acceleration over the window, which the mean of the network's
+    /// outputs on the window's samples is trained to match. Nothing is differentiated
+    /// sample by sample, so the DVL noise enters once per window instead of amplified by a
+    /// short slope.
+    DvlWindow,
+    /// The differentiated ground truth (simulator logs only): what noise-free targets would
+    /// give, for diagnosis. A real vehicle has no such log.
+    Truth,
 }
 
 impl TargetSource {
+    /// Every source, in command-line order.
+    pub const ALL: [Self; 4] = [Self::Imu, Self::Dvl, Self::DvlWindow, Self::Truth];
+
     /// The command-line name.
     pub fn name(self) -> &'static str {
         match self {
             Self::Imu => "imu",
             Self::Dvl => "dvl",
+            Self::DvlWindow => "dvl-window",
+            Self::Truth => "truth",
         }
     }
 }
@@ -64,11 +86,13 @@ impl std::fmt::Display for TargetSource {
 impl FromStr for TargetSource {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s.to_ascii_lowercase().as_str() {
-            "imu" => Ok(Self::Imu),
-            "dvl" => Ok(Self::Dvl),
-            _ => Err(format!("unknown target source {s:?} (expected imu or dvl)")),
-        }
+        let lower = s.to_ascii_lowercase();
+        Self::ALL
+            .into_iter()
+            .find(|t| t.name() == lower)
+            .ok_or_else(|| {
+                format!("unknown target source {s:?} (expected imu, dvl, dvl-window or truth)")
+            })
     }
 }
 
@@ -83,6 +107,9 @@ pub struct FeatureConfig {
     pub sample_hz: f64,
     /// Width of the derivative windows (DVL target, r_dot), s. Default 0.5.
     pub smoothing_s: f64,
+    /// Length of a [`TargetSource::DvlWindow`] window, s (rounded to whole grid cells, at
+    /// least one). Default 1.
+    pub window_s: f64,
     /// Gravity, m/s^2. Default 9.81.
     pub gravity_mps2: f64,
 }
@@ -94,6 +121,7 @@ impl Default for FeatureConfig {
             target: TargetSource::Dvl,
             sample_hz: 10.0,
             smoothing_s: 0.5,
+            window_s: 1.0,
             gravity_mps2: 9.81,
         }
     }
@@ -105,6 +133,14 @@ impl FeatureConfig {
         match self.input_kind {
             InputKind::Thrust => 8,
             InputKind::Rotor => 4 + thrusters,
+        }
+    }
+
+    /// Grid samples per target: those of a window for [`TargetSource::DvlWindow`], else 1.
+    pub fn rows_per_target(&self) -> usize {
+        match self.target {
+            TargetSource::DvlWindow => ((self.window_s * self.sample_hz).round() as usize).max(1),
+            _ => 1,
         }
     }
 }
@@ -173,9 +209,9 @@ impl SeriesBuilder {
         self.dvl.sort_by(|a, b| by_time(&a.0, &b.0));
         self.rotor.sort_by(|a, b| by_time(&a.0, &b.0));
         self.truth.sort_by(|a, b| by_time(&a.0, &b.0));
-        let thrusters = description.thrusters.units.len();
-        let n_in = config.inputs(thrusters);
-        let mut data = Dataset::new(n_in);
+        let n_in = config.inputs(description.thrusters.units.len());
+        let k_rows = config.rows_per_target();
+        let mut data = Dataset::windowed(n_in, k_rows);
         let (Some(first_imu), Some(first_dvl), Some(first_rotor)) =
             (self.imu.first(), self.dvl.first(), self.rotor.first())
         else {
@@ -190,13 +226,51 @@ impl SeriesBuilder {
             .min(self.dvl.last().map_or(0.0, |s| s.0))
             - half_window;
         let dt = 1.0 / config.sample_hz;
-        let half_cell = 0.5 * dt;
-        let g_n = Vector3::new(0.0, 0.0, config.gravity_mps2);
-        let mut input = vec![0.0; n_in];
-        let imu_t: Vec<f64> = self.imu.iter().map(|s| s.t_s).collect();
-        let dvl_t: Vec<f64> = self.dvl.iter().map(|s| s.0).collect();
-        let rotor_t: Vec<f64> = self.rotor.iter().map(|s| s.0).collect();
-        let truth_t: Vec<f64> = self.truth.iter().map(|s| s.0).collect();
+        let grid = Grid {
+            series: &self,
+            imu_t: self.imu.iter().map(|s| s.t_s).collect(),
+            dvl_t: self.dvl.iter().map(|s| s.0).collect(),
+            rotor_t: self.rotor.iter().map(|s| s.0).collect(),
+            truth_t: self.truth.iter().map(|s| s.0).collect(),
+            half_cell: 0.5 * dt,
+            half_window,
+            g_n: Vector3::new(0.0, 0.0, config.gravity_mps2),
+            description,
+            config,
+        };
+        let mut input = vec![0.0; n_in * k_rows];
+        let mut truth = vec![[f64::NAN; OUTPUTS]; k_rows];
+        if config.target == TargetSource::DvlWindow {
+            // Windows of k_rows cells, one after the other: rows at the cell centres,
+            // the target from the DVL velocity at the window's two ends (the midpoint rule
+            // for the integral of the acceleration).
+            let length = k_rows as f64 * dt;
+            let mut w = 0u64;
+            loop {
+                let t0 = start + w as f64 * length;
+                w += 1;
+                if t0 + length > end {
+                    break;
+                }
+                let rows_ok = (0..k_rows).all(|j| {
+                    let row = &mut input[j * n_in..(j + 1) * n_in];
+                    grid.row(t0 + (j as f64 + 0.5) * dt, row)
+                        .map(|(_, t)| truth[j] = t)
+                        .is_some()
+                });
+                let ends = grid.dvl_at(t0).zip(grid.dvl_at(t0 + length));
+                let rates = grid.gyro_mean(t0).zip(grid.gyro_mean(t0 + length));
+                let (true, Some((v0, v1)), Some((r0, r1))) = (rows_ok, ends, rates) else {
+                    continue;
+                };
+                let dv = (v1 - v0) / length;
+                let target = [dv.x, dv.y, dv.z, (r1 - r0) / length];
+                if target.iter().all(|v| v.is_finite()) {
+                    data.push_window(&input, target, &truth);
+                }
+            }
+            return data;
+        }
         let mut k = 0u64;
         loop {
             let t = start + k as f64 * dt;
@@ -204,81 +278,127 @@ impl SeriesBuilder {
             if t > end {
                 break;
             }
-            // DVL velocity at t, interpolated between neighbours at most 0.5 s apart.
-            let i = dvl_t.partition_point(|&s| s <= t);
-            if i == 0 || i >= dvl_t.len() || dvl_t[i] - dvl_t[i - 1] > 0.5 {
+            let Some((vel, truth)) = grid.row(t, &mut input) else {
+                continue;
+            };
+            let window = range(&grid.imu_t, t - half_window, t + half_window);
+            if window.len() < 3 {
                 continue;
             }
-            let (t0, v0) = self.dvl[i - 1];
-            let (t1, v1) = self.dvl[i];
-            let vel = v0 + (v1 - v0) * ((t - t0) / (t1 - t0));
-            // Latest rotor commands.
-            let j = rotor_t.partition_point(|&s| s <= t);
-            if j == 0 || t - rotor_t[j - 1] > 1.0 {
-                continue;
-            }
-            let cmds = &self.rotor[j - 1].1;
-            // IMU samples of the grid cell and of the derivative window.
-            let cell = range(&imu_t, t - half_cell, t + half_cell);
-            let window = range(&imu_t, t - half_window, t + half_window);
-            if cell.is_empty() || window.len() < 3 {
-                continue;
-            }
-            let cell_n = cell.len() as f64;
-            let r = self.imu[cell.clone()].iter().map(|s| s.gyro.z).sum::<f64>() / cell_n;
             let r_dot = slope(self.imu[window].iter().map(|s| (s.t_s - t, s.gyro.z)));
-            let lin = match config.target {
+            let target = match config.target {
                 TargetSource::Imu => {
+                    let cell = range(&grid.imu_t, t - grid.half_cell, t + grid.half_cell);
                     let mut acc = Vector3::zeros();
-                    for s in &self.imu[cell] {
+                    for s in &self.imu[cell.clone()] {
                         let g_b = s
                             .ned_from_body
-                            .map_or(g_n, |q| q.inverse_transform_vector(&g_n));
+                            .map_or(grid.g_n, |q| q.inverse_transform_vector(&grid.g_n));
                         acc += s.accel + g_b - s.gyro.cross(&vel);
                     }
-                    acc / cell_n
+                    let acc = acc / cell.len() as f64;
+                    [acc.x, acc.y, acc.z, r_dot]
                 }
                 TargetSource::Dvl => {
-                    let w = range(&dvl_t, t - half_window, t + half_window);
+                    let w = range(&grid.dvl_t, t - half_window, t + half_window);
                     if w.len() < 3 {
                         continue;
                     }
                     let pts = &self.dvl[w];
-                    Vector3::from_fn(|a, _| slope(pts.iter().map(|(ts, v)| (ts - t, v[a]))))
+                    let lin =
+                        Vector3::from_fn(|a, _| slope(pts.iter().map(|(ts, v)| (ts - t, v[a]))));
+                    [lin.x, lin.y, lin.z, r_dot]
                 }
+                TargetSource::Truth => truth,
+                TargetSource::DvlWindow => unreachable!("windows are built above"),
             };
-            let truth = {
-                let w = range(&truth_t, t - 0.15, t + 0.15);
-                if w.len() >= 2 {
-                    let pts = &self.truth[w];
-                    std::array::from_fn(|a| slope(pts.iter().map(|(ts, v)| (ts - t, v[a]))))
-                } else {
-                    [f64::NAN; OUTPUTS]
-                }
-            };
-            input[..4].copy_from_slice(&[vel.x, vel.y, vel.z, r]);
-            match config.input_kind {
-                InputKind::Thrust => {
-                    let tau = generalized_thrust(description, cmds);
-                    input[4..].copy_from_slice(&[tau[0], tau[1], tau[2], tau[5]]);
-                }
-                InputKind::Rotor => {
-                    for (slot, c) in input[4..]
-                        .iter_mut()
-                        .zip(cmds.iter().chain(std::iter::repeat(&0.0)))
-                    {
-                        *slot = if c.is_finite() { *c } else { 0.0 };
-                    }
-                }
-            }
-            if input.iter().all(|v| v.is_finite())
-                && r_dot.is_finite()
-                && lin.iter().all(|v| v.is_finite())
-            {
-                data.push(&input, [lin.x, lin.y, lin.z, r_dot], truth);
+            if target.iter().all(|v| v.is_finite()) {
+                data.push(&input, target, truth);
             }
         }
         data
+    }
+}
+
+/// One vehicle's sorted series and their time stamps, sampled at grid instants.
+struct Grid<'a> {
+    series: &'a SeriesBuilder,
+    imu_t: Vec<f64>,
+    dvl_t: Vec<f64>,
+    rotor_t: Vec<f64>,
+    truth_t: Vec<f64>,
+    half_cell: f64,
+    half_window: f64,
+    g_n: Vector3<f64>,
+    description: &'a VehicleDescription,
+    config: &'a FeatureConfig,
+}
+
+impl Grid<'_> {
+    /// DVL velocity at `t`, interpolated between neighbours at most 0.5 s apart (DVL gaps
+    /// give none).
+    fn dvl_at(&self, t: f64) -> Option<Vector3<f64>> {
+        let i = self.dvl_t.partition_point(|&s| s <= t);
+        if i == 0 || i >= self.dvl_t.len() || self.dvl_t[i] - self.dvl_t[i - 1] > 0.5 {
+            return None;
+        }
+        let (t0, v0) = self.series.dvl[i - 1];
+        let (t1, v1) = self.series.dvl[i];
+        Some(v0 + (v1 - v0) * ((t - t0) / (t1 - t0)))
+    }
+
+    /// Mean gyro z over the grid cell centred on `t`.
+    fn gyro_mean(&self, t: f64) -> Option<f64> {
+        let cell = range(&self.imu_t, t - self.half_cell, t + self.half_cell);
+        if cell.is_empty() {
+            return None;
+        }
+        let n = cell.len() as f64;
+        Some(self.series.imu[cell].iter().map(|s| s.gyro.z).sum::<f64>() / n)
+    }
+
+    /// The network inputs at `t` into `input` (velocities, r, thrust or rotor commands),
+    /// with the DVL velocity and the true acceleration (NaN without truth); `None` where a
+    /// sensor has no data close enough or an input is not finite.
+    fn row(&self, t: f64, input: &mut [f64]) -> Option<(Vector3<f64>, [f64; OUTPUTS])> {
+        let vel = self.dvl_at(t)?;
+        // Latest rotor commands, at most 1 s old.
+        let j = self.rotor_t.partition_point(|&s| s <= t);
+        if j == 0 || t - self.rotor_t[j - 1] > 1.0 {
+            return None;
+        }
+        let cmds = &self.series.rotor[j - 1].1;
+        // The derivative windows of the per-sample targets need IMU samples around t too.
+        if range(&self.imu_t, t - self.half_window, t + self.half_window).len() < 3 {
+            return None;
+        }
+        let r = self.gyro_mean(t)?;
+        let truth = {
+            let w = range(&self.truth_t, t - 0.15, t + 0.15);
+            if w.len() >= 2 {
+                let pts = &self.series.truth[w];
+                std::array::from_fn(|a| slope(pts.iter().map(|(ts, v)| (ts - t, v[a]))))
+            } else {
+                [f64::NAN; OUTPUTS]
+            }
+        };
+        let input = &mut input[..self.config.inputs(self.description.thrusters.units.len())];
+        input[..4].copy_from_slice(&[vel.x, vel.y, vel.z, r]);
+        match self.config.input_kind {
+            InputKind::Thrust => {
+                let tau = generalized_thrust(self.description, cmds);
+                input[4..].copy_from_slice(&[tau[0], tau[1], tau[2], tau[5]]);
+            }
+            InputKind::Rotor => {
+                for (slot, c) in input[4..]
+                    .iter_mut()
+                    .zip(cmds.iter().chain(std::iter::repeat(&0.0)))
+                {
+                    *slot = if c.is_finite() { *c } else { 0.0 };
+                }
+            }
+        }
+        input.iter().all(|v| v.is_finite()).then_some((vel, truth))
     }
 }
 
@@ -373,8 +493,13 @@ pub fn read_series(
 /// validate (no shuffling across the cut, so neighbouring, correlated samples do not end
 /// up on both sides).
 pub fn split_by_time(series: &[VehicleSeries], val_fraction: f64) -> (Dataset, Dataset) {
-    let n_in = series.first().map_or(8, |s| s.data.inputs_per_sample);
-    let (mut train, mut val) = (Dataset::new(n_in), Dataset::new(n_in));
+    let (n_in, k_rows) = series.first().map_or((8, 1), |s| {
+        (s.data.inputs_per_sample, s.data.rows_per_target)
+    });
+    let (mut train, mut val) = (
+        Dataset::windowed(n_in, k_rows),
+        Dataset::windowed(n_in, k_rows),
+    );
     for s in series {
         let n = s.data.len();
         let cut = ((n as f64) * (1.0 - val_fraction)).round() as usize;
@@ -387,6 +512,93 @@ pub fn split_by_time(series: &[VehicleSeries], val_fraction: f64) -> (Dataset, D
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Noise-free telemetry of a smooth manoeuvre, 0-30 s: IMU 50 Hz, DVL 7 Hz, rotor
+    /// commands 10 Hz, truth 100 Hz.
+    fn smooth_series() -> SeriesBuilder {
+        let vel = |t: f64| {
+            Vector3::new(
+                0.5 + 0.3 * (0.4 * t).sin(),
+                0.2 * (0.3 * t).cos(),
+                0.05 * t.sin(),
+            )
+        };
+        let r = |t: f64| 0.1 * (0.5 * t).sin();
+        let mut b = SeriesBuilder::default();
+        for i in 0..1500 {
+            let t_s = i as f64 / 50.0;
+            b.imu.push(ImuSample {
+                t_s,
+                accel: Vector3::new(0.0, 0.0, -9.81),
+                gyro: Vector3::new(0.0, 0.0, r(t_s)),
+                ned_from_body: None,
+            });
+        }
+        for i in 0..210 {
+            let t = i as f64 / 7.0;
+            b.dvl.push((t, vel(t)));
+        }
+        for i in 0..300 {
+            b.rotor.push((i as f64 / 10.0, vec![0.0; 8]));
+        }
+        for i in 0..3000 {
+            let t = i as f64 / 100.0;
+            let v = vel(t);
+            b.truth.push((t, [v.x, v.y, v.z, r(t)]));
+        }
+        b
+    }
+
+    #[test]
+    fn window_targets_are_the_mean_acceleration_over_their_rows() {
+        let desc = VehicleDescription::builtin_or_file("rexrov").unwrap();
+        let config = FeatureConfig {
+            target: TargetSource::DvlWindow,
+            ..FeatureConfig::default()
+        };
+        assert_eq!(config.rows_per_target(), 10);
+        let data = smooth_series().build(&desc, &config);
+        assert_eq!(data.rows_per_target, 10);
+        // 1 s windows one after the other over the 29.4 s the sensors overlap.
+        assert!((27..=29).contains(&data.len()), "{} windows", data.len());
+        assert_eq!(data.rows(), 10 * data.len());
+        for i in 0..data.len() {
+            let rows = data.rows_of(i);
+            for k in 0..OUTPUTS {
+                // The truth column is each row's own acceleration; the window target must
+                // be their mean (midpoint rule), up to the DVL's linear interpolation.
+                let mean = data.truth[rows.clone()].iter().map(|t| t[k]).sum::<f64>() / 10.0;
+                assert!(
+                    (data.targets[i][k] - mean).abs() < 1e-3,
+                    "window {i} DOF {k}: target {} vs mean truth {mean}",
+                    data.targets[i][k]
+                );
+            }
+            // Consecutive rows are one grid cell apart, so their surge inputs differ.
+            assert_ne!(data.input(rows.start)[0], data.input(rows.start + 1)[0]);
+        }
+        // The per-sample targets of the same series: one row each, near the truth too.
+        let per_sample = smooth_series().build(&desc, &FeatureConfig::default());
+        assert_eq!(per_sample.rows_per_target, 1);
+        assert!(per_sample.len() > 280);
+        let truth_target = smooth_series().build(
+            &desc,
+            &FeatureConfig {
+                target: TargetSource::Truth,
+                ..FeatureConfig::default()
+            },
+        );
+        assert_eq!(truth_target.len(), per_sample.len());
+        assert_eq!(truth_target.targets, truth_target.truth);
+    }
+
+    #[test]
+    fn target_names_round_trip() {
+        for t in TargetSource::ALL {
+            assert_eq!(t.name().parse::<TargetSource>().unwrap(), t);
+        }
+        assert!("imu-window".parse::<TargetSource>().is_err());
+    }
 
     #[test]
     fn slope_of_a_line() {

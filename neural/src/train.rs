@@ -15,20 +15,40 @@ use crate::optimizer::{OptimizerConfig, OptimizerKind, OptimizerState};
 
 /// Samples: raw inputs (row-major, `inputs` per row) and acceleration targets, plus the
 /// true accelerations where a simulator logged ground truth (NaN otherwise).
-#[derive(Debug, Clone, Default, PartialEq)]
+///
+/// A target belongs to `rows_per_target` consecutive input rows: 1 for a target per
+/// sample (the acceleration at that instant), more for a window target (the mean
+/// acceleration over a window, which the mean of the network's outputs on the window's rows
+/// must match; see [`crate::TargetSource::DvlWindow`]). `truth` is per row.
+#[derive(Debug, Clone, PartialEq)]
 pub struct Dataset {
     /// Inputs per sample.
     pub inputs_per_sample: usize,
-    /// Row-major inputs, `len() == targets.len() * inputs_per_sample`.
+    /// Input rows per target (1: one target per sample).
+    pub rows_per_target: usize,
+    /// Row-major inputs, `len() == targets.len() * rows_per_target * inputs_per_sample`.
     pub inputs: Vec<f64>,
     /// Training targets (from the IMU or the DVL), m/s^2 and rad/s^2.
     pub targets: Vec<[f64; OUTPUTS]>,
-    /// True accelerations from differentiated ground truth; NaN where there is none.
+    /// True accelerations from differentiated ground truth, one per input row; NaN where
+    /// there is none.
     pub truth: Vec<[f64; OUTPUTS]>,
 }
 
+impl Default for Dataset {
+    fn default() -> Self {
+        Self {
+            inputs_per_sample: 0,
+            rows_per_target: 1,
+            inputs: Vec::new(),
+            targets: Vec::new(),
+            truth: Vec::new(),
+        }
+    }
+}
+
 impl Dataset {
-    /// An empty dataset of `inputs_per_sample` inputs.
+    /// An empty dataset of `inputs_per_sample` inputs, one row per target.
     pub fn new(inputs_per_sample: usize) -> Self {
         Self {
             inputs_per_sample,
@@ -36,7 +56,17 @@ impl Dataset {
         }
     }
 
-    /// Number of samples.
+    /// An empty dataset of `inputs_per_sample` inputs and `rows_per_target` rows per
+    /// target (at least 1).
+    pub fn windowed(inputs_per_sample: usize, rows_per_target: usize) -> Self {
+        Self {
+            inputs_per_sample,
+            rows_per_target: rows_per_target.max(1),
+            ..Self::default()
+        }
+    }
+
+    /// Number of targets (samples, or windows).
     pub fn len(&self) -> usize {
         self.targets.len()
     }
@@ -46,35 +76,60 @@ impl Dataset {
         self.targets.is_empty()
     }
 
+    /// Number of input rows (`len() * rows_per_target`).
+    pub fn rows(&self) -> usize {
+        self.truth.len()
+    }
+
     /// Input row `i`.
     pub fn input(&self, i: usize) -> &[f64] {
         &self.inputs[i * self.inputs_per_sample..(i + 1) * self.inputs_per_sample]
     }
 
-    /// Appends one sample.
-    pub fn push(&mut self, input: &[f64], target: [f64; OUTPUTS], truth: [f64; OUTPUTS]) {
-        assert_eq!(input.len(), self.inputs_per_sample);
-        self.inputs.extend_from_slice(input);
-        self.targets.push(target);
-        self.truth.push(truth);
+    /// The input rows of target `i`.
+    pub fn rows_of(&self, i: usize) -> std::ops::Range<usize> {
+        i * self.rows_per_target..(i + 1) * self.rows_per_target
     }
 
-    /// Appends all of `other` (same input count).
+    /// Appends one sample (a dataset of one row per target).
+    pub fn push(&mut self, input: &[f64], target: [f64; OUTPUTS], truth: [f64; OUTPUTS]) {
+        self.push_window(input, target, &[truth]);
+    }
+
+    /// Appends one target with its `rows_per_target` rows (`inputs` row-major, `truth` one
+    /// per row).
+    pub fn push_window(
+        &mut self,
+        inputs: &[f64],
+        target: [f64; OUTPUTS],
+        truth: &[[f64; OUTPUTS]],
+    ) {
+        assert_eq!(truth.len(), self.rows_per_target);
+        assert_eq!(inputs.len(), self.inputs_per_sample * self.rows_per_target);
+        self.inputs.extend_from_slice(inputs);
+        self.targets.push(target);
+        self.truth.extend_from_slice(truth);
+    }
+
+    /// Appends all of `other` (same input count and rows per target).
     pub fn extend(&mut self, other: &Dataset) {
         assert_eq!(other.inputs_per_sample, self.inputs_per_sample);
+        assert_eq!(other.rows_per_target, self.rows_per_target);
         self.inputs.extend_from_slice(&other.inputs);
         self.targets.extend_from_slice(&other.targets);
         self.truth.extend_from_slice(&other.truth);
     }
 
-    /// Samples `range` as a new dataset.
+    /// Targets `range` (with their rows) as a new dataset.
     pub fn slice(&self, range: std::ops::Range<usize>) -> Dataset {
         let n = self.inputs_per_sample;
+        let k = self.rows_per_target;
         Dataset {
             inputs_per_sample: n,
-            inputs: self.inputs[range.start * n..range.end * n].to_vec(),
+            rows_per_target: k,
+            inputs: self.inputs[range.start * k * n..range.end * k * n].to_vec(),
             targets: self.targets[range.clone()].to_vec(),
-            truth: self.truth[range].to_vec(),
+            truth: self.truth[range.start * k..range.end * k].to_vec(),
         }
     }
 
@@ -104,6 +159,9 @@ pub struct Trainer {
     states: Vec<OptimizerState>,
     grads: Vec<Vec<f64>>,
     scratch: Scratch,
+    /// One scratch per row of a window target (the forward passes are kept for the
+    /// backward ones).
+    window: Vec<Scratch>,
 }
 
 impl Trainer {
@@ -125,6 +183,7 @@ impl Trainer {
             states,
             grads,
             scratch,
+            window: Vec::new(),
         }
     }
 
@@ -139,46 +198,80 @@ impl Trainer {
         self.network
     }
 
-    /// Loss on normalised rows (`x` row-major, `y` normalised targets), and the gradient
-    /// into `self.grads` when `with_grad`.
+    /// Loss on normalised targets `rows` (`x` row-major inputs, `rows_per_target` rows per
+    /// target, `y` normalised targets), and the gradient into `self.grads` when `with_grad`.
+    /// A target of several rows is compared with the mean of the network's outputs on them.
     fn loss_and_grad(
         &mut self,
         x: &[f64],
         y: &[[f64; OUTPUTS]],
+        rows_per_target: usize,
         rows: &[usize],
         with_grad: bool,
     ) -> f64 {
         let n_in = self.network.spec.inputs;
         let (_, outs) = self.network.spec.architecture.layout();
+        let k_rows = rows_per_target.max(1);
         let b = rows.len() as f64;
         // Joint: mean over batch and outputs; per-DOF: each net's own mean over the batch.
-        let grad_scale = 2.0 / (b * outs as f64);
+        // The 1/k of the window mean goes into every row's share of the gradient.
+        let grad_scale = 2.0 / (b * outs as f64 * k_rows as f64);
         if with_grad {
             self.grads.iter_mut().for_each(|g| g.fill(0.0));
         }
+        if self.window.len() < k_rows {
+            self.window.resize(k_rows, self.scratch.clone());
+        }
         let mut sum_sq = 0.0;
         let act = self.network.spec.activation;
+        let mut mean = [0.0; OUTPUTS];
         for &r in rows {
-            let xr = &x[r * n_in..(r + 1) * n_in];
+            let first = r * k_rows;
             for (k, net) in self.network.nets.iter().enumerate() {
-                net.forward(act, xr, &mut self.scratch);
+                mean[..outs].fill(0.0);
+                for (j, scratch) in self.window[..k_rows].iter_mut().enumerate() {
+                    let xr = &x[(first + j) * n_in..(first + j + 1) * n_in];
+                    net.forward(act, xr, scratch);
+                    for (m, o) in mean[..outs].iter_mut().zip(net.output(scratch)) {
+                        *m += o;
+                    }
+                }
+                let mut e = [0.0; OUTPUTS];
                 for o in 0..outs {
-                    let e = net.output(&self.scratch)[o] - y[r][k * outs + o];
-                    sum_sq += e * e;
-                    self.scratch.delta_a[o] = grad_scale * e;
+                    e[o] = mean[o] / k_rows as f64 - y[r][k * outs + o];
+                    sum_sq += e[o] * e[o];
                 }
                 if with_grad {
-                    net.backward(xr, &mut self.scratch, Some(&mut self.grads[k]), None);
+                    for (j, scratch) in self.window[..k_rows].iter_mut().enumerate() {
+                        let xr = &x[(first + j) * n_in..(first + j + 1) * n_in];
+                        for (d, e) in scratch.delta_a[..outs].iter_mut().zip(&e) {
+                            *d = grad_scale * e;
+                        }
+                        net.backward(xr, scratch, Some(&mut self.grads[k]), None);
+                    }
                 }
             }
         }
         sum_sq / (b * OUTPUTS as f64)
     }
 
-    /// One optimiser step on the normalised rows `rows` of (`x`, `y`); returns the loss
-    /// before the step (what PyTorch's `loss.item()` prints in the same loop).
+    /// One optimiser step on the normalised rows `rows` of (`x`, `y`), one row per target;
+    /// returns the loss before the step (what PyTorch's `loss.item()` prints in the same
+    /// loop).
     pub fn step(&mut self, x: &[f64], y: &[[f64; OUTPUTS]], rows: &[usize]) -> f64 {
-        let loss = self.loss_and_grad(x, y, rows, true);
+        self.step_windows(x, y, 1, rows)
+    }
+
+    /// [`Trainer::step`] on window targets: target `i` of `y` belongs to input rows
+    /// `i * rows_per_target ..` of `x`, and is compared with the mean output over them.
+    pub fn step_windows(
+        &mut self,
+        x: &[f64],
+        y: &[[f64; OUTPUTS]],
+        rows_per_target: usize,
+        targets: &[usize],
+    ) -> f64 {
+        let loss = self.loss_and_grad(x, y, rows_per_target, targets, true);
         for ((net, state), grad) in self
             .network
             .nets
@@ -197,7 +290,18 @@ impl Trainer {
 
     /// Loss on normalised rows without updating.
     pub fn loss(&mut self, x: &[f64], y: &[[f64; OUTPUTS]], rows: &[usize]) -> f64 {
-        self.loss_and_grad(x, y, rows, false)
+        self.loss_and_grad(x, y, 1, rows, false)
+    }
+
+    /// Loss on normalised window targets without updating.
+    pub fn loss_windows(
+        &mut self,
+        x: &[f64],
+        y: &[[f64; OUTPUTS]],
+        rows_per_target: usize,
+        targets: &[usize],
+    ) -> f64 {
+        self.loss_and_grad(x, y, rows_per_target, targets, false)
     }
 }
 
@@ -288,6 +392,13 @@ pub fn train(
     let network = Network::new(config.spec.clone(), norm.clone(), config.seed)?;
     let (x, y) = train_set.normalised(&norm);
     let (xv, yv) = val_set.normalised(&norm);
+    if train_set.rows_per_target != val_set.rows_per_target {
+        return Err(NeuralError::Data(format!(
+            "training targets span {} rows, validation targets {}",
+            train_set.rows_per_target, val_set.rows_per_target
+        )));
+    }
+    let k_rows = train_set.rows_per_target;
     let val_rows: Vec<usize> = (0..val_set.len()).collect();
     let mut order: Vec<usize> = (0..train_set.len()).collect();
     // A separate stream for the batch order, so changing the epochs or batch size does not
@@ -302,10 +413,10 @@ pub fn train(
         let mut sum = 0.0;
         let mut batches = 0usize;
         for rows in order.chunks(config.batch_size) {
-            sum += trainer.step(&x, &y, rows);
+            sum += trainer.step_windows(&x, &y, k_rows, rows);
             batches += 1;
         }
-        let val_loss = trainer.loss(&xv, &yv, &val_rows);
+        let val_loss = trainer.loss_windows(&xv, &yv, k_rows, &val_rows);
         let report = EpochReport {
             epoch,
             train_loss: sum / batches as f64,
@@ -344,22 +455,30 @@ fn shuffle(v: &mut [usize], rng: &mut ChaCha8Rng) {
 }
 
 /// Mean squared error per DOF in physical units ((m/s^2)^2, (rad/s^2)^2) of `network`
-/// against the targets, and against the true accelerations (over the samples that have
-/// them; NaN when none do).
+/// against the targets (for window targets: of the mean output over each window's rows),
+/// and against the true accelerations, row by row (over the rows that have them; NaN when
+/// none do).
 pub fn mse_per_dof(network: &Network, data: &Dataset) -> ([f64; OUTPUTS], [f64; OUTPUTS]) {
     let mut target = [0.0; OUTPUTS];
     let mut truth = [0.0; OUTPUTS];
     let mut truth_n = 0usize;
+    let k_rows = data.rows_per_target as f64;
     for i in 0..data.len() {
-        let p = network.predict(data.input(i));
-        let has_truth = data.truth[i].iter().all(|v| v.is_finite());
-        for k in 0..OUTPUTS {
-            target[k] += (p[k] - data.targets[i][k]).powi(2);
-            if has_truth {
-                truth[k] += (p[k] - data.truth[i][k]).powi(2);
+        let mut mean = [0.0; OUTPUTS];
+        for row in data.rows_of(i) {
+            let p = network.predict(data.input(row));
+            let has_truth = data.truth[row].iter().all(|v| v.is_finite());
+            for k in 0..OUTPUTS {
+                mean[k] += p[k] / k_rows;
+                if has_truth {
+                    truth[k] += (p[k] - data.truth[row][k]).powi(2);
+                }
             }
+            truth_n += usize::from(has_truth);
         }
-        truth_n += usize::from(has_truth);
+        for k in 0..OUTPUTS {
+            target[k] += (mean[k] - data.targets[i][k]).powi(2);
+        }
     }
     let n = data.len().max(1) as f64;
     (
@@ -457,6 +576,100 @@ mod tests {
             let first = out.history[0].val_loss;
             let best = out.history[out.best_epoch - 1].val_loss;
             assert!(best < 0.8 * first, "{kind}: {first} -> {best}");
+        }
+    }
+
+    #[test]
+    fn window_loss_gradient_matches_central_differences() {
+        // Targets of 3 rows each: the gradient of the window-mean loss, per architecture.
+        let data = synthetic(12, 11);
+        let y: Vec<[f64; OUTPUTS]> = data.targets.chunks(3).map(|c| c[1]).collect();
+        for arch in Architecture::ALL {
+            let spec = NetworkSpec {
+                architecture: arch,
+                activation: Activation::Tanh,
+                hidden: vec![5],
+                ..NetworkSpec::default()
+            };
+            let net = Network::new(spec, Normalisation::identity(8), 4).unwrap();
+            let mut trainer = Trainer::new(net, OptimizerConfig::new(OptimizerKind::Sgd));
+            let targets = [0, 2, 3, 2];
+            trainer.loss_and_grad(&data.inputs, &y, 3, &targets, true);
+            let grads = trainer.grads.clone();
+            for (k, g) in grads.iter().enumerate() {
+                for i in (0..g.len()).step_by(7) {
+                    let h = 1e-6;
+                    let p0 = trainer.network.nets[k].params[i];
+                    trainer.network.nets[k].params[i] = p0 + h;
+                    trainer.network.nets[k].refresh();
+                    let lp = trainer.loss_and_grad(&data.inputs, &y, 3, &targets, false);
+                    trainer.network.nets[k].params[i] = p0 - h;
+                    trainer.network.nets[k].refresh();
+                    let lm = trainer.loss_and_grad(&data.inputs, &y, 3, &targets, false);
+                    trainer.network.nets[k].params[i] = p0;
+                    trainer.network.nets[k].refresh();
+                    // The per-DOF gradient of net k is that of its own loss, a quarter of
+                    // the reported mean over the four outputs times 4.
+                    let outs = if arch == Architecture::PerDof {
+                        4.0
+                    } else {
+                        1.0
+                    };
+                    let fd = outs * (lp - lm) / (2.0 * h);
+                    assert!(
+                        (fd - g[i]).abs() < 1e-6 * (1.0 + fd.abs()),
+                        "{arch} net {k} param {i}: {} vs {fd}",
+                        g[i]
+                    );
+                }
+            }
+        }
+    }
+
+    /// `synthetic` rows grouped `k` to a target: the mean of their accelerations.
+    fn windows(n: usize, k: usize, seed: u64) -> Dataset {
+        let rows = synthetic(n * k, seed);
+        let mut d = Dataset::windowed(8, k);
+        for t in 0..n {
+            let r = t * k..(t + 1) * k;
+            let mut mean = [0.0; OUTPUTS];
+            for a in &rows.targets[r.clone()] {
+                for (m, v) in mean.iter_mut().zip(a) {
+                    *m += v / k as f64;
+                }
+            }
+            d.push_window(&rows.inputs[r.start * 8..r.end * 8], mean, &rows.truth[r]);
+        }
+        d
+    }
+
+    #[test]
+    fn window_targets_teach_the_per_sample_function() {
+        // Only window means are given; the network must still learn each row's value,
+        // measured against the per-row truth.
+        let (tr, va) = (windows(400, 4, 21), windows(100, 4, 22));
+        let mut cfg = small_config(Architecture::Joint, OptimizerKind::Adam, 3);
+        cfg.epochs = 60;
+        cfg.patience = 0;
+        cfg.spec.hidden = vec![16];
+        let out = train(&tr, &va, &cfg, |_| ()).unwrap();
+        let (vs_target, vs_truth) = mse_per_dof(&out.network, &va);
+        let variance: [f64; OUTPUTS] = std::array::from_fn(|k| {
+            let n = va.rows() as f64;
+            let mean = va.truth.iter().map(|t| t[k]).sum::<f64>() / n;
+            va.truth.iter().map(|t| (t[k] - mean).powi(2)).sum::<f64>() / n
+        });
+        for k in 0..OUTPUTS {
+            assert!(
+                vs_truth[k] < 0.1 * variance[k],
+                "DOF {k}: per-row MSE {} against variance {}",
+                vs_truth[k],
+                variance[k]
+            );
+            assert!(
+                vs_target[k] <= vs_truth[k] + 1e-12,
+                "window means average errors out"
+            );
         }
     }
 

@@ -8,7 +8,8 @@ with safetensors metadata format=shoal-neural-v1, architecture, activation, inpu
   neural_torch.py train INIT.safetensors CASE.json   -> JSON {"losses": [...], "params": [...]}
       loads the initial weights, takes normalised inputs/targets, the row indices of each step,
       the optimiser and learning rate from CASE.json, runs len(rows) steps, prints the loss
-      before each step (float64 throughout).
+      before each step (float64 throughout). With "rows_per_target": k, target i is the mean
+      output over input rows i*k .. i*k+k-1 (window targets).
   neural_torch.py export OUT.safetensors CASE.json   -> JSON {"outputs": [[...], ...]}
       builds a model with torch's own initialisation (torch.manual_seed), non-trivial
       normalisation, trains it a few Adam steps, saves it with safetensors.torch.save_file and
@@ -112,11 +113,15 @@ def train(init_path, case_path):
     x = torch.tensor(case["x"], dtype=torch.float64)
     y = torch.tensor(case["y"], dtype=torch.float64)
     opt = make_optimizer(case["optimizer"], net.parameters(), case["lr"])
+    # Window targets: target i belongs to input rows i*k .. i*k+k-1 and is compared with the
+    # mean of the outputs on them.
+    k = case.get("rows_per_target", 1)
     losses = []
     for rows in case["rows"]:
         idx = torch.tensor(rows, dtype=torch.long)
         opt.zero_grad()
-        pred = net.forward_normalised(x[idx])
+        ridx = (idx[:, None] * k + torch.arange(k)[None, :]).flatten()
+        pred = net.forward_normalised(x[ridx]).view(len(rows), k, -1).mean(dim=1)
         err2 = (pred - y[idx]) ** 2
         if net.architecture == "per-dof":
             # Each 1-output network minimises its own MSE: the sum of the four losses.
