@@ -47,7 +47,8 @@ pub struct TrainArgs {
     /// over --window, matched by the mean output over the window's samples), imu (specific
     /// force, gravity removed, as the thesis) or truth (differentiated ground truth of a
     /// simulator log, for diagnosis). The IMU targets carry the accelerometer bias, which
-    /// the network cannot tell from dynamics (docs/neural.md has the measurements).
+    /// the network cannot tell from dynamics, and dvl-window networks came out worse in
+    /// surge on RexROV (docs/neural.md has the measurements).
     #[arg(long, default_value = "dvl")]
     target: TargetSource,
     /// Window length of --target dvl-window, s (whole 0.1 s grid cells).
