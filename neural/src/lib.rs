@@ -23,7 +23,9 @@
 //!   give bit-identical weights.
 //! - **Data** ([`read_series`], [`SeriesBuilder`]): telemetry resampled on a 10 Hz grid;
 //!   velocities from the DVL and gyro, targets from the IMU's specific force with gravity
-//!   removed, or from the smoothed DVL derivative ([`TargetSource`]).
+//!   removed, from the smoothed DVL derivative, or from the DVL velocity change over a
+//!   window, which the mean of the network's outputs on the window's samples must match
+//!   (a [`Dataset`] with several rows per target) ([`TargetSource`]).
 //! - **Weights** ([`Network::save`], [`Network::load`]): safetensors with the names and
 //!   layout of a PyTorch `state_dict()` (`nets.{k}.layers.{l}.weight` as `[out, in]`, ...),
 //!   so a model trained in PyTorch loads here; wrong names, shapes or dtypes are refused
