@@ -155,57 +155,44 @@ fn train_cli_is_reproducible_and_the_model_drives_a_filter() {
     );
     assert!(a_bytes != c_bytes, "another seed gives other weights");
 
-    // The report names every DOF, on validation and on the test log.
-    let report = shoal(&[
-        "train",
-        s(&log),
-        "--epochs",
-        "3",
-        "--hidden",
-        "8",
-        "--test",
-        s(&log),
-        "--out",
-        s(&c),
-    ]);
-    for needle in [
-        "u_dot",
-        "r_dot",
-        "validation, vs dvl target",
-        "test, vs true acceleration",
-    ] {
-        assert!(
-            report.contains(needle),
-            "report lacks {needle:?}:\n{report}"
-        );
-    }
-
-    // Window targets: 1 s windows of ten 0.1 s samples, reported against their own target
-    // and, row by row, against the truth.
-    let window = shoal(&[
-        "train",
-        s(&log),
-        "--target",
-        "dvl-window",
-        "--epochs",
-        "3",
-        "--hidden",
-        "8",
-        "--test",
-        s(&log),
-        "--out",
-        s(&c),
-    ]);
-    for needle in [
-        "10 samples per target",
-        "validation, vs dvl-window target",
-        "test, vs true acceleration",
-    ] {
-        assert!(
-            window.contains(needle),
-            "report lacks {needle:?}:\n{window}"
-        );
-    }
+    // The report names every DOF, on validation and on the test log; with window targets
+    // (1 s windows of ten 0.1 s samples) against their own target and, row by row, against
+    // the truth.
+    let report = |extra: &[&str], needles: &[&str]| {
+        let mut args = vec!["train", s(&log)];
+        args.extend_from_slice(extra);
+        args.extend([
+            "--epochs",
+            "3",
+            "--hidden",
+            "8",
+            "--test",
+            s(&log),
+            "--out",
+            s(&c),
+        ]);
+        let out = shoal(&args);
+        for needle in needles {
+            assert!(out.contains(needle), "report lacks {needle:?}:\n{out}");
+        }
+    };
+    report(
+        &[],
+        &[
+            "u_dot",
+            "r_dot",
+            "validation, vs dvl target",
+            "test, vs true acceleration",
+        ],
+    );
+    report(
+        &["--target", "dvl-window"],
+        &[
+            "10 samples per target",
+            "validation, vs dvl-window target",
+            "test, vs true acceleration",
+        ],
+    );
     Network::load(&c).unwrap();
 
     // The trained file is a working process model: with the DVL on, a filter tracks BE1.
