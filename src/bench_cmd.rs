@@ -22,7 +22,9 @@ use shoal_protocol::{
     Depth, Dvl, FixSource, Heading, Id, Imu, MsgHeader, Point, PositionFix, Telemetry,
     TelemetryKind, ThrusterState, Vector3, keys,
 };
-use shoal_service::{EstimatorService, OwnAll, ServiceConfig, ZenohSettings, wall_clock_ns};
+use shoal_service::{
+    EstimatorService, LatencyHistogram, OwnAll, ServiceConfig, ZenohSettings, wall_clock_ns,
+};
 use tracing::info;
 use zenoh::qos::CongestionControl;
 
@@ -85,6 +87,8 @@ pub struct LoadArgs {
 
 const FLEET: &str = "bench";
 const WARMUP_S: f64 = 3.0;
+/// Length of the realistic phase's latency windows (`latency_windows` in bench.json).
+const LATENCY_WINDOW_S: f64 = 5.0;
 
 /// utime + stime in seconds from a `/proc/.../stat` line (fields 14 and 15, counted after
 /// the parenthesised command name, which may contain spaces).
@@ -215,18 +219,30 @@ fn spawn_load(
     cmd.spawn().context("starting the load generator")
 }
 
-/// Waits for the generator and parses its report (`{"published": n, "seconds": s}`).
-fn finish_load(child: std::process::Child) -> Result<(u64, f64)> {
+/// What the generator reports when it exits.
+struct LoadReport {
+    published: u64,
+    publish_seconds: f64,
+    /// Wall-clock bounds of its publishing (the first and after the last message).
+    publish_start_ns: u64,
+    publish_end_ns: u64,
+}
+
+/// Waits for the generator and parses its report (`{"published": n, "publish_seconds": s,
+/// "publish_start_ns": t0, "publish_end_ns": t1}`).
+fn finish_load(child: std::process::Child) -> Result<LoadReport> {
     let out = child.wait_with_output()?;
     if !out.status.success() {
         bail!("load generator failed: {}", out.status);
     }
     let v: serde_json::Value = serde_json::from_slice(&out.stdout)
         .with_context(|| format!("load report {:?}", String::from_utf8_lossy(&out.stdout)))?;
-    Ok((
-        v["published"].as_u64().unwrap_or(0),
-        v["publish_seconds"].as_f64().unwrap_or(f64::NAN),
-    ))
+    Ok(LoadReport {
+        published: v["published"].as_u64().unwrap_or(0),
+        publish_seconds: v["publish_seconds"].as_f64().unwrap_or(f64::NAN),
+        publish_start_ns: v["publish_start_ns"].as_u64().unwrap_or(0),
+        publish_end_ns: v["publish_end_ns"].as_u64().unwrap_or(0),
+    })
 }
 
 fn session_config(listen: &str) -> Result<zenoh::Config> {
@@ -275,6 +291,56 @@ fn service_config(args: &BenchArgs, phase: &str) -> Result<ServiceConfig> {
     Ok(config)
 }
 
+/// One saturation run, as the generator reports it, plus the subscriber's steady rate.
+struct SaturationRun {
+    published: u64,
+    seconds: f64,
+    /// Messages per second received from [`WARMUP_S`] after the generator's first message
+    /// to its last: the sustained rate, without a fresh estimator's first vehicle arrivals
+    /// in it. `None` when the generator published for less than the warm-up plus 1 s.
+    steady_msgs_per_s: Option<f64>,
+}
+
+/// Waits for a saturating generator, sampling `received` every 100 ms.
+async fn saturation_run(
+    load: std::process::Child,
+    received: impl Fn() -> u64,
+) -> Result<SaturationRun> {
+    let mut finished = tokio::task::spawn_blocking(move || finish_load(load));
+    let mut series = vec![(wall_clock_ns(), received())];
+    let mut tick = tokio::time::interval(Duration::from_millis(100));
+    let report = loop {
+        tokio::select! {
+            report = &mut finished => break report??,
+            _ = tick.tick() => series.push((wall_clock_ns(), received())),
+        }
+    };
+    series.push((wall_clock_ns(), received()));
+    let from_ns = report.publish_start_ns + (WARMUP_S * 1e9) as u64;
+    let to_ns = report.publish_end_ns;
+    let steady_msgs_per_s = (to_ns > from_ns + 1_000_000_000).then(|| {
+        (count_at(&series, to_ns) - count_at(&series, from_ns)) / ((to_ns - from_ns) as f64 * 1e-9)
+    });
+    Ok(SaturationRun {
+        published: report.published,
+        seconds: report.publish_seconds,
+        steady_msgs_per_s,
+    })
+}
+
+/// The count at `t_ns`, interpolated linearly in a series of (time, count) samples in
+/// time order (clamped to its ends).
+fn count_at(series: &[(u64, u64)], t_ns: u64) -> f64 {
+    let i = series.partition_point(|&(t, _)| t <= t_ns);
+    match (i.checked_sub(1).map(|j| series[j]), series.get(i)) {
+        (Some((t0, c0)), Some(&(t1, c1))) => {
+            c0 as f64 + (c1 as f64 - c0 as f64) * (t_ns - t0) as f64 / (t1 - t0) as f64
+        }
+        (Some((_, c)), None) | (None, Some(&(_, c))) => c as f64,
+        (None, None) => 0.0,
+    }
+}
+
 async fn wait_received(service: &EstimatorService, published: u64) -> u64 {
     // Drained when nothing is queued and the count stops moving.
     let deadline = Instant::now() + Duration::from_secs(30);
@@ -317,13 +383,34 @@ async fn run_async(args: &BenchArgs) -> Result<()> {
     let (cpu0, wall0, recv0) = (cpu_seconds(), Instant::now(), service.stats().received);
     let threads0 = thread_cpu_seconds();
     let jiffies0 = machine_jiffies();
-    let (published, _) = tokio::task::spawn_blocking(move || finish_load(load)).await??;
+    // Latency per window as well as over the phase: whether the p99 is a transient (the
+    // backlog of a thousand vehicles arriving at once) or sustained.
+    let mut latency = LatencyHistogram::default();
+    let mut windows = Vec::new();
+    let mut add_window = |latency: &mut LatencyHistogram, w: LatencyHistogram| {
+        windows.push(json!({
+            "end_s": wall0.elapsed().as_secs_f64(),
+            "samples": w.count(),
+            "p50_ms": w.quantile_ms(0.5),
+            "p99_ms": w.quantile_ms(0.99),
+        }));
+        latency.merge(&w);
+    };
+    let mut finished = tokio::task::spawn_blocking(move || finish_load(load));
+    let window = Duration::from_secs_f64(LATENCY_WINDOW_S);
+    let mut tick = tokio::time::interval_at((wall0 + window).into(), window);
+    let published = loop {
+        tokio::select! {
+            report = &mut finished => break report??.published,
+            _ = tick.tick() => add_window(&mut latency, service.take_latency()),
+        }
+    };
     let (cpu1, wall1) = (cpu_seconds(), Instant::now());
     let threads1 = thread_cpu_seconds();
     let steal = steal_percent(jiffies0, machine_jiffies());
     let received = wait_received(&service, published).await;
     let recv1 = service.stats().received;
-    let latency = service.latency();
+    add_window(&mut latency, service.take_latency());
     let (rss, rss_peak) = rss_mib();
     let measured_s = (wall1 - wall0).as_secs_f64();
     let ingest = (recv1.min(received) - recv0) as f64 / measured_s;
@@ -352,7 +439,9 @@ async fn run_async(args: &BenchArgs) -> Result<()> {
         .map_err(|e| anyhow!("{e}"))?;
     info!("saturation phase: bare subscriber");
     let load = spawn_load(&endpoint, args.vehicles, args.saturation_duration, true)?;
-    let (bare_published, bare_s) = tokio::task::spawn_blocking(move || finish_load(load)).await??;
+    let c = count.clone();
+    let bare = saturation_run(load, move || c.load(Ordering::Relaxed)).await?;
+    let (bare_published, bare_s) = (bare.published, bare.seconds);
     tokio::time::sleep(Duration::from_millis(500)).await;
     let bare_received = count.load(Ordering::Relaxed);
     sub.undeclare().await.map_err(|e| anyhow!("{e}"))?;
@@ -374,7 +463,8 @@ async fn run_async(args: &BenchArgs) -> Result<()> {
     info!("saturation phase: estimator");
     let load = spawn_load(&endpoint, args.vehicles, args.saturation_duration, true)?;
     let sat_jiffies0 = machine_jiffies();
-    let (sat_published, sat_s) = tokio::task::spawn_blocking(move || finish_load(load)).await??;
+    let sat = saturation_run(load, || service.stats().received).await?;
+    let (sat_published, sat_s) = (sat.published, sat.seconds);
     let sat_steal = steal_percent(sat_jiffies0, machine_jiffies());
     let sat_received = wait_received(&service, sat_published).await;
     let sat_report = service.shutdown().await?;
@@ -397,6 +487,7 @@ async fn run_async(args: &BenchArgs) -> Result<()> {
         "latency_p50_ms": latency.quantile_ms(0.5),
         "latency_p99_ms": latency.quantile_ms(0.99),
         "latency_samples": latency.count(),
+        "latency_windows": windows,
         "cpu_percent": cpu_percent,
         "cpu_us_per_msg_by_thread": by_thread,
         "rss_mib": rss,
@@ -410,6 +501,9 @@ async fn run_async(args: &BenchArgs) -> Result<()> {
         "saturation_bare_received": bare_received,
         "saturation_bare_msgs_per_s": bare_rate,
         "saturation_ratio": sat_rate / bare_rate,
+        "saturation_steady_ingest_msgs_per_s": sat.steady_msgs_per_s,
+        "saturation_steady_bare_msgs_per_s": bare.steady_msgs_per_s,
+        "saturation_steady_ratio": sat.steady_msgs_per_s.zip(bare.steady_msgs_per_s).map(|(e, b)| e / b),
         "cores": std::thread::available_parallelism().map_or(0, |n| n.get()),
         "steal_percent": steal,
         "saturation_steal_percent": sat_steal,
@@ -421,6 +515,14 @@ async fn run_async(args: &BenchArgs) -> Result<()> {
     }
     println!("{:<34} {:>14}", "metric", "value");
     for (k, v) in results.as_object().expect("object") {
+        if let Some(windows) = v.as_array() {
+            let p99: Vec<String> = windows
+                .iter()
+                .map(|w| format!("{:.1}", w["p99_ms"].as_f64().unwrap_or(f64::NAN)))
+                .collect();
+            println!("{:<34} {:>14}", "latency_p99_ms per window", p99.join(" "));
+            continue;
+        }
         let v = v
             .as_f64()
             .filter(|_| !v.is_u64())
@@ -608,12 +710,18 @@ async fn load_async(args: &LoadArgs) -> Result<()> {
         }
     }
     let publish_seconds = start.elapsed().as_secs_f64();
+    let t1_ns = wall_clock_ns();
     // Give the last messages time to leave before closing the session.
     tokio::time::sleep(Duration::from_millis(500)).await;
     session.close().await.map_err(|e| anyhow!("{e}"))?;
     println!(
         "{}",
-        json!({ "published": published, "publish_seconds": publish_seconds })
+        json!({
+            "published": published,
+            "publish_seconds": publish_seconds,
+            "publish_start_ns": t0_ns,
+            "publish_end_ns": t1_ns,
+        })
     );
     Ok(())
 }
@@ -621,6 +729,17 @@ async fn load_async(args: &LoadArgs) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn counts_are_interpolated_between_samples_and_clamped_outside() {
+        let series = [(1_000, 10), (2_000, 30), (4_000, 30)];
+        assert_eq!(count_at(&series, 1_500), 20.0);
+        assert_eq!(count_at(&series, 2_000), 30.0);
+        assert_eq!(count_at(&series, 3_000), 30.0);
+        assert_eq!(count_at(&series, 500), 10.0);
+        assert_eq!(count_at(&series, 9_000), 30.0);
+        assert_eq!(count_at(&[], 9_000), 0.0);
+    }
 
     #[test]
     fn schedule_matches_the_realistic_rates_at_every_phase() {

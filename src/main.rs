@@ -8,6 +8,12 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+// The estimator's records are allocated on one thread (Zenoh's receive thread, the
+// workers) and freed on another (the MCAP logger); mimalloc's thread-free lists handle
+// that cross-thread traffic without the contention of glibc's arenas (docs/performance.md).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 mod agents_cmd;
 mod analyze_cmd;
 mod bench_cmd;

@@ -148,8 +148,9 @@ pub enum PipelineOutput {
     Estimate {
         /// Index into [`VehiclePipeline::models`].
         model: usize,
-        /// The estimate.
-        estimate: Estimate,
+        /// The estimate (boxed: it is several times the size of the other variants, which
+        /// would otherwise be copied at its size through the output buffer).
+        estimate: Box<Estimate>,
         /// Stamp of the measurement whose processing made it due (latency reference).
         trigger_stamp_ns: u64,
     },
@@ -468,12 +469,12 @@ impl VehiclePipeline {
             if stamp_ns < filter_ns || filter_ns < slot.next_publish_ns {
                 continue;
             }
-            let estimate = slot.filter.estimate(
+            let estimate = Box::new(slot.filter.estimate(
                 self.vehicle.as_str(),
                 slot.id.as_str(),
                 slot.seq,
                 has_current(slot.kind),
-            );
+            ));
             slot.seq = slot.seq.wrapping_add(1);
             slot.next_publish_ns = (filter_ns / self.period_ns + 1) * self.period_ns;
             out.push(PipelineOutput::Estimate {
@@ -642,4 +643,24 @@ fn build_filter(
         }
     };
     Ok(filter)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every output goes through the worker's output buffer by value: the estimate (792
+    /// bytes) is boxed, so that an innovation (the most frequent output, 96 bytes) is not
+    /// copied at an estimate's size.
+    #[test]
+    fn outputs_are_not_copied_at_an_estimates_size() {
+        let output = std::mem::size_of::<PipelineOutput>();
+        let largest_unboxed =
+            std::mem::size_of::<Innovation>().max(std::mem::size_of::<Coefficients>());
+        assert!(
+            output <= largest_unboxed + 8,
+            "PipelineOutput is {output} bytes"
+        );
+        assert!(4 * output < std::mem::size_of::<Estimate>());
+    }
 }

@@ -827,7 +827,7 @@ impl Worker<'_> {
                     estimate,
                     trigger_stamp_ns,
                 } => {
-                    if encode_into(&estimate, &mut self.scratch).is_err() {
+                    if encode_into(&*estimate, &mut self.scratch).is_err() {
                         continue;
                     }
                     // The live rule, with the log time in place of the wall clock.

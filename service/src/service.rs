@@ -122,7 +122,8 @@ pub fn wall_clock_ns() -> u64 {
 
 enum WorkItem {
     Telemetry {
-        key: String,
+        /// The vehicle id, parsed from the key once, in the subscriber callback.
+        vehicle: Box<str>,
         kind: TelemetryKind,
         payload: Vec<u8>,
         receive_ns: u64,
@@ -428,6 +429,18 @@ impl EstimatorService {
         h
     }
 
+    /// The latency histogram since the last reset or take, and a reset, under each
+    /// worker's lock (no sample is lost between the two): for latency over time windows.
+    pub fn take_latency(&self) -> LatencyHistogram {
+        let mut h = LatencyHistogram::default();
+        for s in self.shards.iter() {
+            h.merge(&std::mem::take(
+                &mut *s.latency.lock().expect("worker never panics holding it"),
+            ));
+        }
+        h
+    }
+
     /// Resets the latency histograms (e.g. after a warm-up).
     pub fn reset_latency(&self) {
         for s in self.shards.iter() {
@@ -558,7 +571,7 @@ fn on_telemetry(sample: &Sample, ctx: &IngestContext<'_>) {
     }
     let shard = &shards[shard_of(vehicle, shards.len())];
     let item = WorkItem::Telemetry {
-        key: key.to_owned(),
+        vehicle: vehicle.into(),
         kind,
         payload: sample.payload().to_bytes().into_owned(),
         receive_ns: wall_clock_ns(),
@@ -697,13 +710,13 @@ impl Worker {
             };
             match item {
                 Ok(WorkItem::Telemetry {
-                    key,
+                    vehicle,
                     kind,
                     payload,
                     receive_ns,
                 }) => {
                     self.counters.queue_depth.fetch_sub(1, Ordering::Relaxed);
-                    self.handle(&key, kind, payload, receive_ns, &mut outputs);
+                    self.handle(&vehicle, kind, payload, receive_ns, &mut outputs);
                 }
                 Ok(WorkItem::Query(query)) => self.answer(&query),
                 Ok(WorkItem::Stop) | Err(RecvTimeoutError::Disconnected) => break,
@@ -720,15 +733,12 @@ impl Worker {
 
     fn handle(
         &mut self,
-        key: &str,
+        vehicle: &str,
         kind: TelemetryKind,
         payload: Vec<u8>,
         receive_ns: u64,
         outputs: &mut Vec<PipelineOutput>,
     ) {
-        let Ok(ParsedKey::Vehicle { vehicle, .. }) = keys::parse(key) else {
-            unreachable!("the callback only queues valid telemetry keys");
-        };
         let msg = match Telemetry::decode(kind, &payload) {
             Ok(m) => m,
             Err(e) => {
@@ -768,7 +778,7 @@ impl Worker {
                     estimate,
                     trigger_stamp_ns,
                 } => {
-                    let Ok(bytes) = encode(&estimate) else {
+                    let Ok(bytes) = encode(&*estimate) else {
                         continue;
                     };
                     if let Err(e) = put(&self.session, &state.estimate_keys[model], bytes.clone()) {
