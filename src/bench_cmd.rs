@@ -471,6 +471,10 @@ async fn run_async(args: &BenchArgs) -> Result<()> {
     session.close().await.map_err(|e| anyhow!("{e}"))?;
     let sat_rate = sat_received as f64 / sat_s;
 
+    let steady_ratio = sat
+        .steady_msgs_per_s
+        .zip(bare.steady_msgs_per_s)
+        .map(|(estimator, bare)| estimator / bare);
     let results = json!({
         "vehicles": args.vehicles,
         "mcap_logging": realistic_config.log.enabled,
@@ -503,7 +507,7 @@ async fn run_async(args: &BenchArgs) -> Result<()> {
         "saturation_ratio": sat_rate / bare_rate,
         "saturation_steady_ingest_msgs_per_s": sat.steady_msgs_per_s,
         "saturation_steady_bare_msgs_per_s": bare.steady_msgs_per_s,
-        "saturation_steady_ratio": sat.steady_msgs_per_s.zip(bare.steady_msgs_per_s).map(|(e, b)| e / b),
+        "saturation_steady_ratio": steady_ratio,
         "cores": std::thread::available_parallelism().map_or(0, |n| n.get()),
         "steal_percent": steal,
         "saturation_steal_percent": sat_steal,
