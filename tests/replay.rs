@@ -325,3 +325,46 @@ fn a_simulated_run_gets_estimates() {
     let log = RunLog::read(&out).unwrap();
     assert!(log.summary.metadata.contains_key("shoal.sim"));
 }
+
+/// What a vehicle's filters log carries its id (the `vehicle` span around its pipeline).
+/// rov7 of this simulated fleet (BE1, `dvl-outage`) has its first three fixes gated, so
+/// both of its filters reset at 30 s (docs/accuracy.md, "Gating lock-out").
+#[test]
+fn a_filter_reset_is_logged_with_its_vehicle() {
+    let dir = support::temp_dir("replay-span");
+    let sim = dir.join("sim.mcap");
+    shoal(&[
+        "sim",
+        "--vehicles",
+        "7",
+        "--duration",
+        "40",
+        "--course",
+        "be1,be2,be3",
+        "--scenario",
+        "dvl-outage",
+        "--quiet",
+        "--out",
+        s(&sim),
+    ]);
+    let (_, stderr) = shoal(&["replay", s(&sim), "--out", s(&dir.join("replay.mcap"))]);
+    // Without the terminal colours.
+    let mut plain = String::new();
+    let mut chars = stderr.chars();
+    while let Some(c) = chars.next() {
+        if c == '\u{1b}' {
+            chars.by_ref().find(|&c| c == 'm');
+        } else {
+            plain.push(c);
+        }
+    }
+    let resets: Vec<&str> = plain
+        .lines()
+        .filter(|l| l.contains("EKF diverged"))
+        .collect();
+    assert!(!resets.is_empty(), "no reset logged:\n{plain}");
+    for line in &resets {
+        assert!(line.contains("vehicle{id=rov7}"), "{line}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -643,6 +643,8 @@ struct Vehicle {
     last_log_ns: u64,
     next_stats_ns: u64,
     stats_seq: u32,
+    /// `vehicle{id=...}`, entered around the pipeline, as in the live worker.
+    span: tracing::Span,
 }
 
 struct Worker<'a> {
@@ -754,6 +756,7 @@ impl Worker<'_> {
             last_log_ns: log_ns,
             next_stats_ns: (log_ns / self.period_ns + 1) * self.period_ns,
             stats_seq: 0,
+            span: tracing::info_span!("vehicle", id = %vehicle),
             pipeline,
         }))
     }
@@ -816,7 +819,8 @@ impl Worker<'_> {
         );
         v.last_log_ns = log_time_ns;
         self.outputs.clear();
-        v.pipeline.handle(&telemetry, &mut self.outputs);
+        v.span
+            .in_scope(|| v.pipeline.handle(&telemetry, &mut self.outputs));
         // Outputs are logged after their trigger: its log time + 1 ns.
         let out_log_ns = log_time_ns.saturating_add(1);
         for out in self.outputs.drain(..) {

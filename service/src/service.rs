@@ -667,6 +667,9 @@ struct VehicleState {
     latency: LatencyHistogram,
     last_seen: Instant,
     stats_seq: u32,
+    /// `vehicle{id=...}`, entered around the vehicle's message handling, so that what the
+    /// filters log (a reset, say) names the vehicle.
+    span: tracing::Span,
 }
 
 enum Slot {
@@ -758,6 +761,7 @@ impl Worker {
                 .fetch_add(1, Ordering::Relaxed);
             return;
         };
+        let _enter = state.span.enter();
         state.last_seen = Instant::now();
         let stamp_ns = msg.stamp_ns();
         if let Some(log) = &mut self.log {
@@ -782,7 +786,7 @@ impl Worker {
                         continue;
                     };
                     if let Err(e) = put(&self.session, &state.estimate_keys[model], bytes.clone()) {
-                        warn!(vehicle, "publishing estimate: {e}");
+                        warn!("publishing estimate: {e}");
                     }
                     let now = wall_clock_ns();
                     let latency_ns = estimate_latency_ns(now, trigger_stamp_ns, receive_ns);
@@ -819,7 +823,7 @@ impl Worker {
                         continue;
                     };
                     if let Err(e) = put(&self.session, &state.coefficients_key, bytes.clone()) {
-                        warn!(vehicle, "publishing coefficients: {e}");
+                        warn!("publishing coefficients: {e}");
                     }
                     if let Some(log) = &mut self.log {
                         log.push(LogItem {
@@ -882,6 +886,7 @@ impl Worker {
             latency: LatencyHistogram::default(),
             last_seen: Instant::now(),
             stats_seq: 0,
+            span: span.clone(),
             pipeline,
         }))
     }
