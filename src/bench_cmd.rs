@@ -486,6 +486,7 @@ async fn run_async(args: &BenchArgs) -> Result<()> {
         "lost": lost,
         "rejected": report.stats.rejected(),
         "dropped_overflow": report.stats.dropped_overflow,
+        "dropped_late": report.stats.dropped_late,
         "estimates": report.stats.estimates,
         "logged": report.stats.logged,
         "latency_p50_ms": latency.quantile_ms(0.5),

@@ -840,7 +840,7 @@ impl Worker {
     }
 
     fn create(&mut self, vehicle: &str) -> Slot {
-        let span = tracing::info_span!("vehicle", id = vehicle);
+        let span = tracing::info_span!("vehicle", id = %vehicle);
         let _enter = span.enter();
         let id = Id::new(vehicle).expect("parsed keys hold valid ids");
         let description = match self.descriptions.get(&self.config.vehicles, vehicle) {
