@@ -31,6 +31,8 @@ fn a_small_bench_writes_every_documented_field() {
     };
     assert_eq!(num("lost"), 0.0);
     assert_eq!(num("saturation_lost"), 0.0);
+    assert_eq!(num("dropped_late"), 0.0);
+    assert_eq!(num("dropped_overflow"), 0.0);
     assert!(num("published") > 0.0 && num("received") == num("published"));
     // 4 vehicles offer 4 x 87.1 msgs/s.
     let ingest = num("ingest_msgs_per_s");
