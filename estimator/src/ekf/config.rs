@@ -122,7 +122,12 @@ pub struct InitialSigmas {
     pub position_from_fix: bool,
     /// Down (m). Default 2.
     pub down_m: f64,
-    /// Yaw (rad), when no heading was seen before initialisation. Default 0.5.
+    /// Yaw (rad), when no heading was seen before initialisation: the yaw is then set to 0
+    /// but is unknown, so the default is pi. With a smaller value a vehicle whose first
+    /// fix comes before its first heading had that heading (and every later one) gated as
+    /// an outlier, dead-reckoned on the wrong yaw until its fixes were gated too, and was
+    /// reset by the gated-fix guard (seen in `shoal bench` for the vehicles whose schedule
+    /// starts with a fix, with 0.5).
     pub yaw_rad: f64,
     /// Surge and sway u, v (m/s). Default 0.5.
     pub velocity_mps: f64,
@@ -138,7 +143,7 @@ impl Default for InitialSigmas {
             horizontal_m: 10.0,
             position_from_fix: true,
             down_m: 2.0,
-            yaw_rad: 0.5,
+            yaw_rad: std::f64::consts::PI,
             velocity_mps: 0.5,
             heave_mps: 0.2,
             yaw_rate_radps: 0.05,

@@ -390,6 +390,32 @@ fn divergence_guard_resets_on_nan_and_recovers_at_next_fix() {
     assert_eq!(ekf.counters().initialisations, 2);
 }
 
+/// A fix before any heading initialises an unknown yaw: the first heading, whatever its
+/// angle, is accepted and sets the yaw, instead of being gated against a made-up prior.
+#[test]
+fn a_first_heading_after_an_unseeded_initialisation_is_accepted_at_any_angle() {
+    for yaw_rad in [0.3, 1.5, 2.5, -3.0] {
+        let mut ekf = Ekf::new(cv_model(), EkfConfig::default()).unwrap();
+        let fix = ekf.update_position(S, Vector3::new(1.0, 2.0, 3.0), Matrix3::identity());
+        assert_eq!(fix, UpdateOutcome::Initialised);
+        assert_eq!(ekf.state()[IX_YAW], 0.0);
+        let out = ekf.update_heading(S + S / 10, yaw_rad, 0.01);
+        assert_eq!(out, UpdateOutcome::Accepted, "heading {yaw_rad} rad");
+        let err = wrap_angle(ekf.state()[IX_YAW] - yaw_rad).abs();
+        assert!(err < 1e-3, "heading {yaw_rad} rad: yaw off by {err}");
+        assert!(ekf.covariance()[(IX_YAW, IX_YAW)].sqrt() < 0.011);
+    }
+    // With the former default of 0.5 rad the same heading of 2.5 rad was an outlier.
+    let mut cfg = EkfConfig::default();
+    cfg.initial_sigma.yaw_rad = 0.5;
+    let mut ekf = Ekf::new(cv_model(), cfg).unwrap();
+    ekf.update_position(S, Vector3::new(1.0, 2.0, 3.0), Matrix3::identity());
+    assert_eq!(
+        ekf.update_heading(S + S / 10, 2.5, 0.01),
+        UpdateOutcome::Gated
+    );
+}
+
 #[test]
 fn divergence_guard_resets_on_huge_covariance() {
     let mut model = cv_model();
