@@ -443,10 +443,7 @@ impl EstimatorService {
 
     /// Resets the latency histograms (e.g. after a warm-up).
     pub fn reset_latency(&self) {
-        for s in self.shards.iter() {
-            *s.latency.lock().expect("worker never panics holding it") =
-                LatencyHistogram::default();
-        }
+        self.take_latency();
     }
 
     /// Stops ingest, lets every worker finish its queue, finishes the MCAP file.
