@@ -2,14 +2,16 @@
 //! the activation x optimiser grid and prints it in the shape of the thesis' Tables 8 and 9.
 
 use std::path::PathBuf;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use shoal_neural::{
     Activation, Architecture, DOF_NAMES, Dataset, FeatureConfig, InputKind, Network, NetworkSpec,
-    OUTPUTS, OptimizerConfig, OptimizerKind, TargetSource, TrainConfig, mse_per_dof, read_series,
-    split_by_time, train,
+    NeuralError, OUTPUTS, OptimizerConfig, OptimizerKind, TargetSource, TrainConfig, TrainOutcome,
+    mse_per_dof, read_series, split_by_time, train,
 };
 use shoal_protocol::VehicleDescription;
 
@@ -67,8 +69,16 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 0.2)]
     val_fraction: f64,
     /// Seed of the initial weights and the batch order: same seed and data, same weights.
+    /// Member m of an ensemble uses seed + m.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Networks in the model: an ensemble of this many, trained alike with seeds seed,
+    /// seed + 1, ..., whose mean the filter uses (one file). 1 gives a single network at a
+    /// fifth of the default's cost per filter step; ensembles came out better and less
+    /// seed-dependent in the filter (docs/neural.md, "Ensembles"). Ignored by --sweep, which
+    /// trains single networks as the thesis did.
+    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..=64))]
+    ensemble: u64,
     /// Output model (safetensors). Not written with --sweep.
     #[arg(long, default_value = "model.safetensors")]
     out: PathBuf,
@@ -176,38 +186,101 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     let [arch] = args.arch[..] else {
         bail!("--arch takes one architecture unless --sweep");
     };
-    let config = config_for(arch, args.activation, args.optimizer);
+    let members = args.ensemble as usize;
+    let configs: Vec<TrainConfig> = (0..members as u64)
+        .map(|m| TrainConfig {
+            seed: args.seed.wrapping_add(m),
+            ..config_for(arch, args.activation, args.optimizer)
+        })
+        .collect();
     let progress = bar(
         args.quiet,
-        args.epochs as u64,
-        "{spinner} epoch {pos}/{len} [{bar:30}] {msg} ({eta} left)",
+        (args.epochs * members) as u64,
+        if members == 1 {
+            "{spinner} epoch {pos}/{len} [{bar:30}] {msg} ({eta} left)"
+        } else {
+            "{spinner} member-epochs {pos}/{len} [{bar:30}] {msg} ({eta} left)"
+        },
     );
-    let outcome = train(&train_set, &val_set, &config, |e| {
-        progress.set_position(e.epoch as u64);
-        progress.set_message(format!("train {:.4} val {:.4}", e.train_loss, e.val_loss));
-    })?;
+    let outcomes = train_members(&train_set, &val_set, &configs, &progress)?;
     progress.finish_and_clear();
-    outcome.network.save(&args.out)?;
+    let networks: Vec<Network> = outcomes.iter().map(|o| o.network.clone()).collect();
+    Network::save_ensemble(&networks, &args.out)?;
     if !args.quiet {
-        println!(
-            "{} {} {} hidden {:?}: best validation loss {:.5} at epoch {} of {}{}",
-            arch,
-            args.activation,
-            args.optimizer,
-            args.hidden,
-            outcome.history[outcome.best_epoch - 1].val_loss,
-            outcome.best_epoch,
-            outcome.history.len(),
-            if outcome.stopped_early {
-                " (stopped early)"
-            } else {
-                ""
-            }
-        );
-        report(&outcome.network, &val_set, &test_set, args.target);
+        for (config, outcome) in configs.iter().zip(&outcomes) {
+            println!(
+                "{} {} {} hidden {:?}{}: best validation loss {:.5} at epoch {} of {}{}",
+                arch,
+                args.activation,
+                args.optimizer,
+                args.hidden,
+                if members > 1 {
+                    format!(", seed {}", config.seed)
+                } else {
+                    String::new()
+                },
+                outcome.history[outcome.best_epoch - 1].val_loss,
+                outcome.best_epoch,
+                outcome.history.len(),
+                if outcome.stopped_early {
+                    " (stopped early)"
+                } else {
+                    ""
+                }
+            );
+        }
+        if members > 1 {
+            println!("ensemble of {members} (the mean of the members' outputs):");
+        }
+        report(&networks, &val_set, &test_set, args.target);
         println!("wrote {}", args.out.display());
     }
     Ok(())
+}
+
+/// Trains one network per config, on up to as many threads as the machine has cores. Each
+/// member is seeded by its own config and trained single-threaded, so the weights do not
+/// depend on the number of threads or their scheduling.
+fn train_members(
+    train_set: &Dataset,
+    val_set: &Dataset,
+    configs: &[TrainConfig],
+    progress: &ProgressBar,
+) -> Result<Vec<TrainOutcome>> {
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(configs.len());
+    let next = AtomicUsize::new(0);
+    let results: Mutex<Vec<Option<Result<TrainOutcome, NeuralError>>>> =
+        Mutex::new((0..configs.len()).map(|_| None).collect());
+    std::thread::scope(|scope| {
+        for _ in 0..threads {
+            scope.spawn(|| {
+                loop {
+                    let m = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(config) = configs.get(m) else { break };
+                    let outcome = train(train_set, val_set, config, |e| {
+                        progress.inc(1);
+                        progress.set_message(format!(
+                            "seed {} train {:.4} val {:.4}",
+                            config.seed, e.train_loss, e.val_loss
+                        ));
+                    });
+                    results.lock().expect("no panics while held")[m] = Some(outcome);
+                }
+            });
+        }
+    });
+    results
+        .into_inner()
+        .expect("no panics while held")
+        .into_iter()
+        .zip(configs)
+        .map(|(r, config)| {
+            r.expect("every member trained")
+                .with_context(|| format!("training the member with seed {}", config.seed))
+        })
+        .collect()
 }
 
 fn bar(quiet: bool, len: u64, template: &str) -> ProgressBar {
@@ -221,8 +294,9 @@ fn bar(quiet: bool, len: u64, template: &str) -> ProgressBar {
     )
 }
 
-/// MSE per DOF on validation and test, against the targets and against truth.
-fn report(network: &Network, val: &Dataset, test: &Dataset, target: TargetSource) {
+/// MSE per DOF on validation and test, against the targets and against truth, of the
+/// members' mean.
+fn report(members: &[Network], val: &Dataset, test: &Dataset, target: TargetSource) {
     println!(
         "MSE per DOF ((m/s^2)^2, r_dot (rad/s^2)^2)   {}",
         DOF_NAMES.map(|n| format!("{n:>10}")).join(" ")
@@ -232,7 +306,7 @@ fn report(network: &Network, val: &Dataset, test: &Dataset, target: TargetSource
         rows.push(("test", test));
     }
     for (name, data) in rows {
-        let (vs_target, vs_truth) = mse_per_dof(network, data);
+        let (vs_target, vs_truth) = mse_per_dof(members, data);
         println!(
             "{:<44} {}",
             format!("{name}, vs {target} target"),
@@ -280,7 +354,8 @@ fn sweep(
                     &config_for(arch, activation, optimizer),
                     |_| (),
                 )?;
-                let (vs_target, vs_truth) = mse_per_dof(&outcome.network, eval_set);
+                let (vs_target, vs_truth) =
+                    mse_per_dof(std::slice::from_ref(&outcome.network), eval_set);
                 // Mean over the four DOF, as the thesis averages its model outputs; against
                 // the true acceleration when the logs have ground truth.
                 let mse = if vs_truth.iter().all(|v| v.is_finite()) {

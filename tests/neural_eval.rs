@@ -127,8 +127,8 @@ fn train_cli_is_reproducible_and_the_model_drives_a_filter() {
         "--out",
         s(&log),
     ]);
-    let train = |out: &PathBuf, seed: &str| {
-        shoal(&[
+    let train = |out: &PathBuf, seed: &str, extra: &[&str]| {
+        let mut args = vec![
             "train",
             s(&log),
             "--epochs",
@@ -140,20 +140,36 @@ fn train_cli_is_reproducible_and_the_model_drives_a_filter() {
             "--quiet",
             "--out",
             s(out),
-        ]);
+        ];
+        args.extend_from_slice(extra);
+        shoal(&args);
         std::fs::read(out).unwrap()
     };
-    let (a, b, c) = (
-        dir.join("a.safetensors"),
-        dir.join("b.safetensors"),
-        dir.join("c.safetensors"),
+    let path = |name: &str| dir.join(format!("{name}.safetensors"));
+    let (a, b, c) = (path("a"), path("b"), path("c"));
+    // The default: an ensemble of five, members trained on parallel threads.
+    let (a_bytes, b_bytes, c_bytes) = (
+        train(&a, "3", &[]),
+        train(&b, "3", &[]),
+        train(&c, "4", &[]),
     );
-    let (a_bytes, b_bytes, c_bytes) = (train(&a, "3"), train(&b, "3"), train(&c, "4"));
     assert!(
         a_bytes == b_bytes,
         "same seed and data must give the same file, byte for byte"
     );
     assert!(a_bytes != c_bytes, "another seed gives other weights");
+    // Member m is the single network of seed + m, whatever thread trained it.
+    let members = Network::load_ensemble(&a).unwrap();
+    assert_eq!(members.len(), 5);
+    for (m, seed) in [(0, "3"), (1, "4"), (4, "7")] {
+        let single = path(&format!("single-{seed}"));
+        train(&single, seed, &["--ensemble", "1"]);
+        assert_eq!(
+            members[m],
+            Network::load(&single).unwrap(),
+            "member {m} is not the single network of seed {seed}"
+        );
+    }
 
     // The report names every DOF, on validation and on the test log; with window targets
     // (1 s windows of ten 0.1 s samples) against their own target and, row by row, against
@@ -181,12 +197,14 @@ fn train_cli_is_reproducible_and_the_model_drives_a_filter() {
         &[
             "u_dot",
             "r_dot",
+            "seed 5: best validation loss",
+            "ensemble of 5",
             "validation, vs dvl target",
             "test, vs true acceleration",
         ],
     );
     report(
-        &["--target", "dvl-window"],
+        &["--target", "dvl-window", "--ensemble", "1"],
         &[
             "10 samples per target",
             "validation, vs dvl-window target",
@@ -196,8 +214,7 @@ fn train_cli_is_reproducible_and_the_model_drives_a_filter() {
     Network::load(&c).unwrap();
 
     // The trained file is a working process model: with the DVL on, a filter tracks BE1.
-    let net = Network::load(&a).unwrap();
-    assert_eq!(net.spec().hidden, vec![8]);
+    assert_eq!(members[0].spec().hidden, vec![8]);
     let desc = VehicleDescription::builtin_or_file("rexrov").unwrap();
     let results = run(
         CourseSpec::Be1,
@@ -216,12 +233,46 @@ fn train_cli_is_reproducible_and_the_model_drives_a_filter() {
         "neural filter with DVL: {} m",
         rmse(&e.all)
     );
+
+    // And through the service: `shoal demo` with the ensemble file as its neural model.
+    let runs = dir.join("runs");
+    shoal(&[
+        "demo",
+        "--vehicles",
+        "1",
+        "--course",
+        "be1",
+        "--scenario",
+        "nominal",
+        "--duration",
+        "40",
+        "--models",
+        "kinematic,neural",
+        "--neural-model",
+        s(&a),
+        "--quiet",
+        "--out",
+        s(&runs),
+    ]);
+    let run_dir = std::fs::read_dir(&runs)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.is_dir())
+        .expect("the demo's run directory");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("summary.json")).unwrap())
+            .unwrap();
+    let neural = &summary["vehicles"][0]["models"]["neural"];
+    let rmse_m = neural["rmse_m"].as_f64().expect("a neural rmse_m");
+    assert!(rmse_m < 1.0, "demo neural filter: {neural}");
+    assert_eq!(summary["messages"]["rejected"].as_u64(), Some(0));
     let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// The evaluation of docs/neural.md: the dynamic filter with true coefficients, the two
 /// kinematic filters and one neural filter per model named in `SHOAL_NEURAL_MODELS`
-/// (comma-separated safetensors paths) on BE1-BE3 `dvl-outage`, seed 7, 300 s, as in
+/// (comma-separated safetensors paths; `a+b+c` is an ensemble of the members of those
+/// files) on BE1-BE3 `dvl-outage`, seed 7, 300 s, as in
 /// docs/accuracy.md. Prints the outage and whole-run RMSE.
 #[test]
 #[ignore = "needs trained models: SHOAL_NEURAL_MODELS=a.safetensors,b.safetensors"]
@@ -277,7 +328,7 @@ fn neural_ekf_against_dynamic_and_kinematic_on_dvl_outage() {
             ),
         ];
         for m in &models {
-            let mut model = NeuralModel::load(m).unwrap_or_else(|e| panic!("{m}: {e}"));
+            let mut model = load(m);
             model.set_imu(&desc.sensors.imu).unwrap();
             filters.push((m.clone(), with_thrust(model, &desc)));
         }
@@ -290,7 +341,7 @@ fn neural_ekf_against_dynamic_and_kinematic_on_dvl_outage() {
                 "{name}: non-finite error"
             );
             println!(
-                "{:<6} {:<40} {:>10.3} {:>10.3} {:>12.2}",
+                "{:<6} {:<40} {:>10.4} {:>10.4} {:>12.3}",
                 String::from(course.clone()),
                 name,
                 rmse(&e.outage),
@@ -299,6 +350,15 @@ fn neural_ekf_against_dynamic_and_kinematic_on_dvl_outage() {
             );
         }
     }
+}
+
+/// A model file, or `a+b+c`: an ensemble of the members of the files.
+fn load(spec: &str) -> NeuralModel {
+    let members = spec
+        .split('+')
+        .flat_map(|p| Network::load_ensemble(p).unwrap_or_else(|e| panic!("{p}: {e}")))
+        .collect();
+    NeuralModel::ensemble(members, &NeuralConfig::default()).unwrap()
 }
 
 /// Why the filters differ: per-DOF MSE against the true acceleration of the dynamic model
@@ -357,7 +417,7 @@ fn acceleration_errors(course: CourseSpec, desc: &VehicleDescription, models: &[
     };
     row("dynamic (true coefficients)", mse(&fossen));
     for m in models {
-        let net = Network::load(m).unwrap();
+        let net = load(m);
         row(m, mse(&|x: &[f64]| net.predict(x)));
     }
 }

@@ -271,5 +271,37 @@ fn models_trained_in_pytorch_load_and_agree() {
         // The same model through the EKF's loader.
         shoal_neural::NeuralModel::load(&path).unwrap();
     }
+
+    // An ensemble saved from PyTorch (a `ModuleList` named `members` of the same module)
+    // loads as one process model whose accelerations are the members' mean.
+    let path = dir.join("torch-ensemble.safetensors");
+    let torch = run_python(
+        "export",
+        &path,
+        &json!({"architecture": "per-dof", "activation": "selu", "hidden": [20, 10],
+                "dtype": "f64", "seed": 5, "members": 3, "inputs": inputs}),
+        &dir,
+    );
+    let err = Network::load(&path).unwrap_err().to_string();
+    assert!(err.contains("ensemble of 3"), "{err}");
+    let members = Network::load_ensemble(&path).unwrap();
+    assert_eq!(members.len(), 3);
+    let model = shoal_neural::NeuralModel::load(&path).unwrap();
+    let expected = torch["outputs"].as_array().unwrap();
+    for (input, row) in inputs.iter().zip(expected) {
+        let ours = model.predict(input);
+        for k in 0..4 {
+            let b = row[k].as_f64().unwrap();
+            assert!(
+                (ours[k] - b).abs() <= 1e-12 * (1.0 + b.abs()),
+                "ensemble output {k} at {input:?}: ours {}, torch {b}",
+                ours[k]
+            );
+        }
+    }
+    // Our writer gives the same tensors back (names, shapes and values).
+    let ours = dir.join("ours-ensemble.safetensors");
+    Network::save_ensemble(&members, &ours).unwrap();
+    assert_eq!(Network::load_ensemble(&ours).unwrap(), members);
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -1,7 +1,7 @@
 //! EKF hot path of the neural model: one network evaluation plus its exact input Jacobian
 //! (the target: under 2 us for the default size, per-DOF 4 x [8, 32, 32, 1]), for both
 //! architectures, and the full `ProcessModel::derivative` (pose rows + network) that the
-//! filter calls per sub-step.
+//! filter calls per sub-step, for one network and for the default ensemble of five.
 
 // `criterion_group!` defines an undocumented public function.
 #![allow(missing_docs)]
@@ -14,13 +14,17 @@ use shoal_estimator::{Inputs, ProcessModel};
 use shoal_neural::{Architecture, Network, NetworkSpec, NeuralConfig, NeuralModel, Normalisation};
 
 fn network(arch: Architecture) -> Network {
+    network_seeded(arch, 1)
+}
+
+fn network_seeded(arch: Architecture, seed: u64) -> Network {
     let spec = NetworkSpec {
         architecture: arch,
         ..NetworkSpec::default()
     };
     let mut norm = Normalisation::identity(8);
     norm.input_std[4..].iter_mut().for_each(|s| *s = 500.0);
-    Network::new(spec, norm, 1).expect("valid spec")
+    Network::new(spec, norm, seed).expect("valid spec")
 }
 
 fn bench(c: &mut Criterion) {
@@ -46,6 +50,14 @@ fn bench(c: &mut Criterion) {
         c.bench_function(&format!("{arch} 2x32 ProcessModel::derivative"), |b| {
             b.iter(|| black_box(model.derivative(black_box(&x), &inputs)))
         });
+        // `shoal train`'s default model: five members, one evaluation each per call.
+        let members = (1..=5).map(|seed| network_seeded(arch, seed)).collect();
+        let ensemble =
+            NeuralModel::ensemble(members, &NeuralConfig::default()).expect("thrust models");
+        c.bench_function(
+            &format!("{arch} 2x32 ensemble of 5 ProcessModel::derivative"),
+            |b| b.iter(|| black_box(ensemble.derivative(black_box(&x), &inputs))),
+        );
     }
 }
 

@@ -15,6 +15,12 @@
 //! `input_mean`. Every tensor is checked against the shapes the metadata implies, and an
 //! error names the first tensor that is missing, extra, mis-shaped, of another dtype or
 //! non-finite.
+//!
+//! An ensemble file holds each member's tensors under `members.{m}.`, e.g.
+//! `members.0.nets.0.layers.0.weight` to `members.4.output_std`: the `state_dict()` of a
+//! module with an `nn.ModuleList` named `members` (`ShoalEnsemble` in the same script). Its
+//! metadata adds `members` (the count) to the members' shared spec. A file without `members` is a
+//! single network; [`Network::load`] refuses an ensemble rather than take one member.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -28,12 +34,18 @@ use crate::network::{Architecture, InputKind, Mlp, Network, NetworkSpec, Normali
 /// The `format` metadata value of this layout.
 pub const FORMAT: &str = "shoal-neural-v1";
 
-fn weight_name(k: usize, l: usize) -> String {
-    format!("nets.{k}.layers.{l}.weight")
+fn weight_name(prefix: &str, k: usize, l: usize) -> String {
+    format!("{prefix}nets.{k}.layers.{l}.weight")
 }
 
-fn bias_name(k: usize, l: usize) -> String {
-    format!("nets.{k}.layers.{l}.bias")
+fn bias_name(prefix: &str, k: usize, l: usize) -> String {
+    format!("{prefix}nets.{k}.layers.{l}.bias")
+}
+
+/// The tensor-name prefix of member `m` of an ensemble file: `members.{m}.`, as a PyTorch
+/// `nn.ModuleList` named `members` writes it.
+fn member_prefix(m: usize) -> String {
+    format!("members.{m}.")
 }
 
 fn le_bytes(v: &[f64]) -> Vec<u8> {
@@ -43,40 +55,48 @@ fn le_bytes(v: &[f64]) -> Vec<u8> {
 impl Network {
     /// The safetensors bytes of this network.
     pub fn to_safetensors(&self) -> Result<Vec<u8>, NeuralError> {
+        let mut owned = self.tensors("");
+        Ok(serialize_sorted(&mut owned, &self.metadata()))
+    }
+
+    /// The tensors of this network, each name prefixed with `prefix`.
+    fn tensors(&self, prefix: &str) -> Vec<(String, Vec<usize>, Vec<u8>)> {
         let mut owned: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
         let sizes = self.spec.layer_sizes();
         for (k, net) in self.nets.iter().enumerate() {
             for (l, &(w, b)) in net.offsets.iter().enumerate() {
                 let (i_n, o_n) = (sizes[l], sizes[l + 1]);
                 owned.push((
-                    weight_name(k, l),
+                    weight_name(prefix, k, l),
                     vec![o_n, i_n],
                     le_bytes(&net.params[w..b]),
                 ));
                 owned.push((
-                    bias_name(k, l),
+                    bias_name(prefix, k, l),
                     vec![o_n],
                     le_bytes(&net.params[b..b + o_n]),
                 ));
             }
         }
         let n = &self.norm;
-        owned.push((
-            "input_mean".into(),
-            vec![n.input_mean.len()],
-            le_bytes(&n.input_mean),
-        ));
-        owned.push((
-            "input_std".into(),
-            vec![n.input_std.len()],
-            le_bytes(&n.input_std),
-        ));
-        owned.push((
-            "output_mean".into(),
-            vec![OUTPUTS],
-            le_bytes(&n.output_mean),
-        ));
-        owned.push(("output_std".into(), vec![OUTPUTS], le_bytes(&n.output_std)));
+        let buffers = [
+            ("input_mean", &n.input_mean[..]),
+            ("input_std", &n.input_std[..]),
+            ("output_mean", &n.output_mean[..]),
+            ("output_std", &n.output_std[..]),
+        ];
+        for (name, values) in buffers {
+            owned.push((
+                format!("{prefix}{name}"),
+                vec![values.len()],
+                le_bytes(values),
+            ));
+        }
+        owned
+    }
+
+    /// The string metadata of this network's spec.
+    fn metadata(&self) -> Vec<(&'static str, String)> {
         let hidden = self
             .spec
             .hidden
@@ -84,39 +104,86 @@ impl Network {
             .map(|h| h.to_string())
             .collect::<Vec<_>>()
             .join(",");
-        let metadata = [
+        vec![
             ("activation", self.spec.activation.name().to_owned()),
             ("architecture", self.spec.architecture.name().to_owned()),
             ("format", FORMAT.to_owned()),
             ("hidden", hidden),
             ("input_kind", self.spec.input_kind.name().to_owned()),
-        ];
-        Ok(serialize_sorted(&mut owned, &metadata))
+        ]
     }
 
     /// Writes the network to `path` (safetensors).
     pub fn save(&self, path: impl AsRef<Path>) -> Result<(), NeuralError> {
-        let path = path.as_ref();
-        let bytes = self.to_safetensors()?;
-        std::fs::write(path, bytes).map_err(|source| NeuralError::Io {
-            path: path.display().to_string(),
-            source,
-        })
+        write(path.as_ref(), &self.to_safetensors()?)
     }
 
     /// Reads a network from a safetensors file (ours or one saved from PyTorch with the same
-    /// names, see the module docs).
+    /// names, see the module docs). An ensemble file is refused (see
+    /// [`Network::load_ensemble`]).
     pub fn load(path: impl AsRef<Path>) -> Result<Self, NeuralError> {
-        let path = path.as_ref();
-        let bytes = std::fs::read(path).map_err(|source| NeuralError::Io {
-            path: path.display().to_string(),
-            source,
-        })?;
-        Self::from_safetensors(&bytes)
+        Self::from_safetensors(&read(path.as_ref())?)
     }
 
     /// Parses safetensors bytes; see [`Network::load`].
     pub fn from_safetensors(bytes: &[u8]) -> Result<Self, NeuralError> {
+        let mut members = Self::ensemble_from_safetensors(bytes)?;
+        if members.len() != 1 {
+            return Err(NeuralError::Metadata {
+                key: "members",
+                message: format!(
+                    "the file holds an ensemble of {} networks, not one network \
+                     (NeuralModel::load and Network::load_ensemble read ensembles)",
+                    members.len()
+                ),
+            });
+        }
+        Ok(members.remove(0))
+    }
+
+    /// The safetensors bytes of an ensemble: member `m`'s tensors under `members.{m}.`
+    /// and the metadata `members` = the count, besides the members' shared spec (one
+    /// member is written as a plain single-network file). Members must share their spec.
+    pub fn ensemble_to_safetensors(members: &[Network]) -> Result<Vec<u8>, NeuralError> {
+        match members {
+            [] => Err(NeuralError::InvalidSpec(
+                "an ensemble needs at least one network".into(),
+            )),
+            [one] => one.to_safetensors(),
+            [first, rest @ ..] => {
+                if let Some(m) = rest.iter().position(|n| n.spec != first.spec) {
+                    return Err(NeuralError::InvalidSpec(format!(
+                        "ensemble member {} has another spec than member 0 ({:?} vs {:?})",
+                        m + 1,
+                        rest[m].spec,
+                        first.spec
+                    )));
+                }
+                let mut owned: Vec<_> = members
+                    .iter()
+                    .enumerate()
+                    .flat_map(|(m, n)| n.tensors(&member_prefix(m)))
+                    .collect();
+                let mut metadata = first.metadata();
+                metadata.push(("members", members.len().to_string()));
+                Ok(serialize_sorted(&mut owned, &metadata))
+            }
+        }
+    }
+
+    /// Writes an ensemble to `path`; see [`Network::ensemble_to_safetensors`].
+    pub fn save_ensemble(members: &[Network], path: impl AsRef<Path>) -> Result<(), NeuralError> {
+        write(path.as_ref(), &Self::ensemble_to_safetensors(members)?)
+    }
+
+    /// Reads the members of an ensemble file, or a single-network file as an ensemble of
+    /// one.
+    pub fn load_ensemble(path: impl AsRef<Path>) -> Result<Vec<Self>, NeuralError> {
+        Self::ensemble_from_safetensors(&read(path.as_ref())?)
+    }
+
+    /// Parses safetensors bytes; see [`Network::load_ensemble`].
+    pub fn ensemble_from_safetensors(bytes: &[u8]) -> Result<Vec<Self>, NeuralError> {
         let (_, header) =
             SafeTensors::read_metadata(bytes).map_err(|e| NeuralError::Format(e.to_string()))?;
         let tensors =
@@ -138,6 +205,19 @@ impl Network {
         }
         let parse_err =
             |key: &'static str| move |message: String| NeuralError::Metadata { key, message };
+        // Absent in a single-network file; its tensors have no prefix.
+        let prefixes: Vec<String> = match meta.get("members") {
+            None => vec![String::new()],
+            Some(count) => match count.parse::<usize>() {
+                Ok(n) if n >= 1 => (0..n).map(member_prefix).collect(),
+                _ => {
+                    return Err(NeuralError::Metadata {
+                        key: "members",
+                        message: format!("{count:?}, expected a count of at least 1"),
+                    });
+                }
+            },
+        };
         let architecture: Architecture = get("architecture")?
             .parse()
             .map_err(parse_err("architecture"))?;
@@ -155,7 +235,7 @@ impl Network {
                 key: "hidden",
                 message: format!("expected comma-separated widths: {e}"),
             })?;
-        let inputs = tensor_shape(&tensors, "input_mean")?
+        let inputs = tensor_shape(&tensors, &format!("{}input_mean", prefixes[0]))?
             .first()
             .copied()
             .unwrap_or(0);
@@ -168,21 +248,23 @@ impl Network {
         };
         spec.validate()?;
 
-        // The exact set of tensors this spec has, with shapes.
+        // The exact set of tensors this spec has, with shapes, for every member.
         let sizes = spec.layer_sizes();
         let (count, _) = architecture.layout();
         let mut expected: Vec<(String, Vec<usize>)> = Vec::new();
-        for k in 0..count {
-            for l in 0..sizes.len() - 1 {
-                expected.push((weight_name(k, l), vec![sizes[l + 1], sizes[l]]));
-                expected.push((bias_name(k, l), vec![sizes[l + 1]]));
+        for prefix in &prefixes {
+            for k in 0..count {
+                for l in 0..sizes.len() - 1 {
+                    expected.push((weight_name(prefix, k, l), vec![sizes[l + 1], sizes[l]]));
+                    expected.push((bias_name(prefix, k, l), vec![sizes[l + 1]]));
+                }
             }
-        }
-        for name in ["input_mean", "input_std"] {
-            expected.push((name.into(), vec![inputs]));
-        }
-        for name in ["output_mean", "output_std"] {
-            expected.push((name.into(), vec![OUTPUTS]));
+            for name in ["input_mean", "input_std"] {
+                expected.push((format!("{prefix}{name}"), vec![inputs]));
+            }
+            for name in ["output_mean", "output_std"] {
+                expected.push((format!("{prefix}{name}"), vec![OUTPUTS]));
+            }
         }
         let mut names: Vec<&str> = tensors.names();
         names.sort_unstable();
@@ -214,28 +296,46 @@ impl Network {
             values.insert(name.clone(), data);
         }
         let mut take = |name: &str| values.remove(name).unwrap_or_default();
-        let mut nets = Vec::with_capacity(count);
-        for k in 0..count {
-            let mut mlp = Mlp::zeros(&sizes);
-            for l in 0..sizes.len() - 1 {
-                let (w, b) = mlp.offsets[l];
-                let o_n = sizes[l + 1];
-                mlp.params[w..b].copy_from_slice(&take(&weight_name(k, l)));
-                mlp.params[b..b + o_n].copy_from_slice(&take(&bias_name(k, l)));
+        let mut members = Vec::with_capacity(prefixes.len());
+        for prefix in &prefixes {
+            let mut nets = Vec::with_capacity(count);
+            for k in 0..count {
+                let mut mlp = Mlp::zeros(&sizes);
+                for l in 0..sizes.len() - 1 {
+                    let (w, b) = mlp.offsets[l];
+                    let o_n = sizes[l + 1];
+                    mlp.params[w..b].copy_from_slice(&take(&weight_name(prefix, k, l)));
+                    mlp.params[b..b + o_n].copy_from_slice(&take(&bias_name(prefix, k, l)));
+                }
+                mlp.refresh();
+                nets.push(mlp);
             }
-            mlp.refresh();
-            nets.push(mlp);
+            let out4 = |v: Vec<f64>| -> [f64; OUTPUTS] { std::array::from_fn(|i| v[i]) };
+            let norm = Normalisation {
+                input_mean: take(&format!("{prefix}input_mean")),
+                input_std: take(&format!("{prefix}input_std")),
+                output_mean: out4(take(&format!("{prefix}output_mean"))),
+                output_std: out4(take(&format!("{prefix}output_std"))),
+            };
+            norm.validate(inputs)?;
+            members.push(Network::from_parts(spec.clone(), norm, nets));
         }
-        let out4 = |v: Vec<f64>| -> [f64; OUTPUTS] { std::array::from_fn(|i| v[i]) };
-        let norm = Normalisation {
-            input_mean: take("input_mean"),
-            input_std: take("input_std"),
-            output_mean: out4(take("output_mean")),
-            output_std: out4(take("output_std")),
-        };
-        norm.validate(inputs)?;
-        Ok(Network::from_parts(spec, norm, nets))
+        Ok(members)
     }
+}
+
+fn read(path: &Path) -> Result<Vec<u8>, NeuralError> {
+    std::fs::read(path).map_err(|source| NeuralError::Io {
+        path: path.display().to_string(),
+        source,
+    })
+}
+
+fn write(path: &Path, bytes: &[u8]) -> Result<(), NeuralError> {
+    std::fs::write(path, bytes).map_err(|source| NeuralError::Io {
+        path: path.display().to_string(),
+        source,
+    })
 }
 
 /// The safetensors layout written by hand (8-byte little-endian header length, JSON header,
@@ -364,6 +464,81 @@ mod tests {
             let a = net(arch);
             let b = Network::from_safetensors(&a.to_safetensors().unwrap()).unwrap();
             assert_eq!(a, b);
+        }
+    }
+
+    fn member(seed: u64) -> Network {
+        let spec = NetworkSpec {
+            hidden: vec![6, 5],
+            ..NetworkSpec::default()
+        };
+        Network::new(spec, Normalisation::identity(8), seed).unwrap()
+    }
+
+    #[test]
+    fn ensembles_round_trip_under_member_prefixes() {
+        let members = vec![member(1), member(2), member(3)];
+        let bytes = Network::ensemble_to_safetensors(&members).unwrap();
+        assert_eq!(Network::ensemble_from_safetensors(&bytes).unwrap(), members);
+        let (_, header) = SafeTensors::read_metadata(&bytes).unwrap();
+        assert_eq!(header.metadata().as_ref().unwrap()["members"], "3");
+        let st = SafeTensors::deserialize(&bytes).unwrap();
+        assert!(st.tensor("members.2.nets.3.layers.2.bias").is_ok());
+        assert!(st.tensor("members.0.input_std").is_ok());
+        // One network, one way: a plain file is an ensemble of one, and an ensemble of one
+        // is written as a plain file.
+        let one = member(4);
+        let plain = one.to_safetensors().unwrap();
+        assert!(Network::ensemble_to_safetensors(std::slice::from_ref(&one)).unwrap() == plain);
+        assert_eq!(
+            Network::ensemble_from_safetensors(&plain).unwrap(),
+            vec![one]
+        );
+        // A reader of one network refuses an ensemble rather than take one member.
+        let err = Network::from_safetensors(&bytes).unwrap_err().to_string();
+        assert!(
+            err.contains("members") && err.contains("ensemble of 3"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn bad_ensembles_are_rejected_naming_what_is_wrong() {
+        assert!(Network::ensemble_to_safetensors(&[]).is_err());
+        let joint = net(Architecture::Joint);
+        let err = Network::ensemble_to_safetensors(&[member(1), joint])
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("member 1 has another spec"), "{err}");
+        let bytes = Network::ensemble_to_safetensors(&[member(1), member(2)]).unwrap();
+        let err = Network::ensemble_from_safetensors(&edit(
+            &bytes,
+            "members.1.nets.0.layers.0.weight",
+            None,
+        ))
+        .unwrap_err()
+        .to_string();
+        assert_eq!(err, "tensor members.1.nets.0.layers.0.weight is missing");
+        // A tensor without a member prefix in an ensemble file is not part of it.
+        let stray = edit(
+            &bytes,
+            "input_mean",
+            Some((Dtype::F64, vec![8], vec![0; 64])),
+        );
+        let err = Network::ensemble_from_safetensors(&stray)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("unexpected tensor input_mean"), "{err}");
+        for count in ["0", "two"] {
+            let (_, header) = SafeTensors::read_metadata(&bytes).unwrap();
+            let mut meta = header.metadata().clone().unwrap();
+            meta.insert("members".into(), count.into());
+            let st = SafeTensors::deserialize(&bytes).unwrap();
+            let rewritten = safetensors::serialize(st.tensors(), Some(meta)).unwrap();
+            let err = Network::ensemble_from_safetensors(&rewritten)
+                .unwrap_err()
+                .to_string();
+            assert!(err.starts_with("metadata members:"), "{err}");
         }
     }
 

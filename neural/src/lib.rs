@@ -30,6 +30,11 @@
 //!   layout of a PyTorch `state_dict()` (`nets.{k}.layers.{l}.weight` as `[out, in]`, ...),
 //!   so a model trained in PyTorch loads here; wrong names, shapes or dtypes are refused
 //!   naming the tensor.
+//! - **Ensembles** ([`NeuralModel::ensemble`], [`Network::save_ensemble`]): several
+//!   networks trained alike with consecutive seeds, in one file, whose mean output (and
+//!   mean Jacobian) is the process model. Seeds land on different small errors; their
+//!   mean is closer to the vehicle, and in the filter less dependent on the seed. `shoal
+//!   train` writes an ensemble of five by default, at five evaluations per filter step.
 //! - **The process model** ([`NeuralModel`]): `ProcessModel<14>`, the state layout of the
 //!   dynamic model (gyro z bias and trim pitch included) with the shared pose kinematics
 //!   and the network's accelerations, plus four acceleration-bias states that learn the

@@ -76,7 +76,8 @@ impl Default for NeuralConfig {
 /// with the true coefficients does not need them (with them it is 5-23 % worse).
 #[derive(Debug, Clone)]
 pub struct NeuralModel {
-    network: Network,
+    /// One network, or the members of an ensemble (their outputs and Jacobians averaged).
+    members: Vec<Network>,
     config: NeuralConfig,
     gyro_bias: GyroBias,
     q: SMatrix<f64, 14, 14>,
@@ -89,12 +90,29 @@ impl NeuralModel {
     /// Wraps a network. Fails for networks fed rotor commands (the filter's `Inputs` carry
     /// the generalized thrust) and for negative or non-finite noise settings.
     pub fn new(network: Network, config: &NeuralConfig) -> Result<Self, NeuralError> {
-        if network.spec().input_kind != InputKind::Thrust {
-            return Err(NeuralError::Unsupported(format!(
-                "the network takes {} inputs; the filter provides generalized thrust \
-                 (train with --inputs thrust)",
-                network.spec().input_kind
-            )));
+        Self::ensemble(vec![network], config)
+    }
+
+    /// Wraps an ensemble: the process model's accelerations (and their Jacobian) are the
+    /// mean of the members'. Members are networks trained alike with different seeds; their
+    /// errors are partly independent, and the mean's offset at a cruise equilibrium is
+    /// smaller than a single member's (docs/neural.md, "Ensembles"). Each member costs one
+    /// evaluation per step. Fails for an empty list and, as [`NeuralModel::new`], for
+    /// members fed rotor commands.
+    pub fn ensemble(members: Vec<Network>, config: &NeuralConfig) -> Result<Self, NeuralError> {
+        if members.is_empty() {
+            return Err(NeuralError::Unsupported(
+                "an ensemble needs at least one network".into(),
+            ));
+        }
+        for (m, network) in members.iter().enumerate() {
+            if network.spec().input_kind != InputKind::Thrust {
+                return Err(NeuralError::Unsupported(format!(
+                    "network {m} takes {} inputs; the filter provides generalized thrust \
+                     (train with --inputs thrust)",
+                    network.spec().input_kind
+                )));
+            }
         }
         let psds = config
             .accel_psd
@@ -115,7 +133,7 @@ impl NeuralModel {
         let gyro_bias = GyroBias::new(&ImuConfig::default())
             .map_err(|e| NeuralError::Unsupported(e.to_string()))?;
         let mut model = Self {
-            network,
+            members,
             config: config.clone(),
             gyro_bias,
             q: SMatrix::zeros(),
@@ -151,7 +169,8 @@ impl NeuralModel {
         q
     }
 
-    /// Loads a safetensors model (see [`Network::load`]) with the default noise settings.
+    /// Loads a safetensors model, one network or an ensemble (see [`Network::load`] and
+    /// [`Network::load_ensemble`]), with the default noise settings.
     pub fn load(path: impl AsRef<Path>) -> Result<Self, NeuralError> {
         Self::load_with_config(path, &NeuralConfig::default())
     }
@@ -161,12 +180,30 @@ impl NeuralModel {
         path: impl AsRef<Path>,
         config: &NeuralConfig,
     ) -> Result<Self, NeuralError> {
-        Self::new(Network::load(path)?, config)
+        Self::ensemble(Network::load_ensemble(path)?, config)
     }
 
-    /// The network.
+    /// The first (for a single network, the only) member.
     pub fn network(&self) -> &Network {
-        &self.network
+        &self.members[0]
+    }
+
+    /// The ensemble's members (one for a single network).
+    pub fn members(&self) -> &[Network] {
+        &self.members
+    }
+
+    /// The accelerations `[u_dot, v_dot, w_dot, r_dot]` the model uses, before its bias
+    /// states: the network's, or the mean of the ensemble's, at raw inputs `(u, v, w, r,
+    /// X, Y, Z, N)`.
+    pub fn predict(&self, input: &[f64]) -> [f64; OUTPUTS] {
+        let mut acc = [0.0; OUTPUTS];
+        for network in &self.members {
+            acc.iter_mut()
+                .zip(network.predict(input))
+                .for_each(|(s, v)| *s += v);
+        }
+        acc.map(|v| v / self.members.len() as f64)
     }
 }
 
@@ -198,7 +235,21 @@ impl ProcessModel<14> for NeuralModel {
             x[IX_U], x[IX_V], x[IX_W], x[IX_R], tau[0], tau[1], tau[2], tau[3],
         ];
         let mut jac = [0.0; OUTPUTS * 8];
-        let acc = self.network.predict_with_jacobian(&input, &mut jac);
+        let acc = if let [network] = self.members.as_slice() {
+            network.predict_with_jacobian(&input, &mut jac)
+        } else {
+            let mut acc = [0.0; OUTPUTS];
+            let mut member_jac = [0.0; OUTPUTS * 8];
+            for network in &self.members {
+                let a = network.predict_with_jacobian(&input, &mut member_jac);
+                acc.iter_mut().zip(a).for_each(|(s, v)| *s += v);
+                jac.iter_mut().zip(member_jac).for_each(|(s, v)| *s += v);
+            }
+            let scale = 1.0 / self.members.len() as f64;
+            acc.iter_mut().for_each(|v| *v *= scale);
+            jac.iter_mut().for_each(|v| *v *= scale);
+            acc
+        };
         const VEL: [usize; 4] = [IX_U, IX_V, IX_W, IX_R];
         for k in 0..OUTPUTS {
             f[VEL[k]] = acc[k] + x[IX_ACC_BIAS_NEURAL + k];
@@ -296,6 +347,63 @@ mod tests {
             };
             assert_eq!(model.derivative(&x, &with_imu), (f0, j));
         }
+    }
+
+    #[test]
+    fn an_ensemble_is_the_mean_of_its_members_with_their_mean_jacobian() {
+        let spec = NetworkSpec {
+            hidden: vec![7, 5],
+            ..NetworkSpec::default()
+        };
+        let mut norm = Normalisation::identity(8);
+        norm.input_std[4..].iter_mut().for_each(|s| *s = 500.0);
+        let nets: Vec<Network> = (1..=3)
+            .map(|seed| Network::new(spec.clone(), norm.clone(), seed).unwrap())
+            .collect();
+        let config = NeuralConfig::default();
+        let ensemble = NeuralModel::ensemble(nets.clone(), &config).unwrap();
+        assert_eq!(ensemble.members().len(), 3);
+        let x = SVector::<f64, 14>::from_column_slice(&[
+            3.0, -2.0, 20.0, 0.7, 0.8, -0.1, 0.05, 0.02, 0.003, 0.01, -0.004, 0.002, -0.001, 0.04,
+        ]);
+        let inputs = Inputs {
+            tau_body: Vector6::new(300.0, -50.0, 20.0, 0.0, 0.0, 40.0),
+            thrust_valid: true,
+            ..Inputs::default()
+        };
+        let (f, j) = ensemble.derivative(&x, &inputs);
+        let singles: Vec<_> = nets
+            .iter()
+            .map(|n| {
+                NeuralModel::new(n.clone(), &config)
+                    .unwrap()
+                    .derivative(&x, &inputs)
+            })
+            .collect();
+        let mean_f = singles.iter().map(|(f, _)| f).sum::<SVector<f64, 14>>() / 3.0;
+        let mean_j = singles.iter().map(|(_, j)| j).sum::<SMatrix<f64, 14, 14>>() / 3.0;
+        assert!((f - mean_f).amax() < 1e-12, "{f} vs {mean_f}");
+        assert!((j - mean_j).amax() < 1e-12);
+        // And its Jacobian is exact.
+        for col in 0..14 {
+            let h = 1e-6;
+            let (mut xp, mut xm) = (x, x);
+            xp[col] += h;
+            xm[col] -= h;
+            let fd = (ensemble.derivative(&xp, &inputs).0 - ensemble.derivative(&xm, &inputs).0)
+                / (2.0 * h);
+            for row in 0..14 {
+                assert!((fd[row] - j[(row, col)]).abs() < 1e-6 * (1.0 + fd[row].abs()));
+            }
+        }
+        let input = [0.8, -0.1, 0.05, 0.02, 300.0, -50.0, 20.0, 40.0];
+        let p = ensemble.predict(&input);
+        for k in 0..OUTPUTS {
+            let mean = nets.iter().map(|n| n.predict(&input)[k]).sum::<f64>() / 3.0;
+            assert!((p[k] - mean).abs() < 1e-12);
+            assert!((p[k] - f[IX_U + k] + x[IX_ACC_BIAS_NEURAL + k]).abs() < 1e-12);
+        }
+        assert!(NeuralModel::ensemble(Vec::new(), &config).is_err());
     }
 
     #[test]

@@ -454,11 +454,12 @@ fn shuffle(v: &mut [usize], rng: &mut ChaCha8Rng) {
     }
 }
 
-/// Mean squared error per DOF in physical units ((m/s^2)^2, (rad/s^2)^2) of `network`
-/// against the targets (for window targets: of the mean output over each window's rows),
+/// Mean squared error per DOF in physical units ((m/s^2)^2, (rad/s^2)^2) of `members`
+/// (one network, or an ensemble whose outputs are averaged) against the targets (for window targets: of the mean output over each window's rows),
 /// and against the true accelerations, row by row (over the rows that have them; NaN when
 /// none do).
-pub fn mse_per_dof(network: &Network, data: &Dataset) -> ([f64; OUTPUTS], [f64; OUTPUTS]) {
+pub fn mse_per_dof(members: &[Network], data: &Dataset) -> ([f64; OUTPUTS], [f64; OUTPUTS]) {
+    let scale = 1.0 / members.len().max(1) as f64;
     let mut target = [0.0; OUTPUTS];
     let mut truth = [0.0; OUTPUTS];
     let mut truth_n = 0usize;
@@ -466,7 +467,11 @@ pub fn mse_per_dof(network: &Network, data: &Dataset) -> ([f64; OUTPUTS], [f64; 
     for i in 0..data.len() {
         let mut mean = [0.0; OUTPUTS];
         for row in data.rows_of(i) {
-            let p = network.predict(data.input(row));
+            let mut p = [0.0; OUTPUTS];
+            for network in members {
+                let m = network.predict(data.input(row));
+                p.iter_mut().zip(m).for_each(|(s, v)| *s += v * scale);
+            }
             let has_truth = data.truth[row].iter().all(|v| v.is_finite());
             for k in 0..OUTPUTS {
                 mean[k] += p[k] / k_rows;
@@ -653,7 +658,7 @@ mod tests {
         cfg.patience = 0;
         cfg.spec.hidden = vec![16];
         let out = train(&tr, &va, &cfg, |_| ()).unwrap();
-        let (vs_target, vs_truth) = mse_per_dof(&out.network, &va);
+        let (vs_target, vs_truth) = mse_per_dof(std::slice::from_ref(&out.network), &va);
         let variance: [f64; OUTPUTS] = std::array::from_fn(|k| {
             let n = va.rows() as f64;
             let mean = va.truth.iter().map(|t| t[k]).sum::<f64>() / n;

@@ -98,8 +98,10 @@ pub struct ServiceConfig {
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct NeuralSettings {
-    /// Weights file written by `shoal train` (safetensors), relative to the config file.
-    /// Required when `estimates.models` lists `neural`. Default: none.
+    /// Weights file written by `shoal train` (safetensors), relative to the config file:
+    /// one network or an ensemble (`shoal train --ensemble`, the default), whose members'
+    /// mean is the process model. Required when `estimates.models` lists `neural`.
+    /// Default: none.
     pub model: Option<PathBuf>,
 }
 

@@ -13,7 +13,8 @@ with safetensors metadata format=shoal-neural-v1, architecture, activation, inpu
   neural_torch.py export OUT.safetensors CASE.json   -> JSON {"outputs": [[...], ...]}
       builds a model with torch's own initialisation (torch.manual_seed), non-trivial
       normalisation, trains it a few Adam steps, saves it with safetensors.torch.save_file and
-      prints its outputs on CASE.json's raw inputs.
+      prints its outputs on CASE.json's raw inputs. With "members": n, an ensemble
+      (ShoalEnsemble) of n such models, seeds seed..seed+n-1, and the mean of their outputs.
 """
 
 import json
@@ -135,17 +136,30 @@ def train(init_path, case_path):
     print(json.dumps({"losses": losses, "params": params}))
 
 
-def export(out_path, case_path):
-    case = json.load(open(case_path))
-    dtype = torch.float64 if case["dtype"] == "f64" else torch.float32
-    torch.manual_seed(case["seed"])
+class ShoalEnsemble(torch.nn.Module):
+    """An ensemble file's layout: member m's ShoalNet state_dict under members.{m}., and the
+    metadata of the (shared) member spec plus members=<count>. Output: the members' mean."""
+
+    def __init__(self, members):
+        super().__init__()
+        self.members = torch.nn.ModuleList(members)
+
+    def forward(self, x):
+        return torch.stack([m(x) for m in self.members]).mean(dim=0)
+
+    def metadata(self):
+        return {**self.members[0].metadata(), "members": str(len(self.members))}
+
+
+def torch_trained_net(case, dtype, seed):
+    torch.manual_seed(seed)
     net = ShoalNet(case["architecture"], case["activation"], 8, case["hidden"]).to(dtype)
     net.input_mean.copy_(torch.tensor([0.5, 0.0, 0.1, 0.0, 200.0, -30.0, 10.0, 40.0]))
     net.input_std.copy_(torch.tensor([0.4, 0.2, 0.1, 0.1, 600.0, 400.0, 300.0, 150.0]))
     net.output_mean.copy_(torch.tensor([0.01, -0.02, 0.0, 0.003]))
     net.output_std.copy_(torch.tensor([0.2, 0.15, 0.1, 0.05]))
     # A few Adam steps on a made-up target, so the weights are torch-trained, not just init.
-    g = torch.Generator().manual_seed(case["seed"])
+    g = torch.Generator().manual_seed(seed)
     xs = torch.randn(256, 8, generator=g, dtype=dtype)
     ys = torch.tanh(xs[:, :4] - 0.5 * xs[:, 4:])
     opt = torch.optim.Adam(net.parameters(), lr=1e-2)
@@ -153,6 +167,17 @@ def export(out_path, case_path):
         opt.zero_grad()
         ((net.forward_normalised(xs) - ys) ** 2).mean().backward()
         opt.step()
+    return net
+
+
+def export(out_path, case_path):
+    case = json.load(open(case_path))
+    dtype = torch.float64 if case["dtype"] == "f64" else torch.float32
+    members = case.get("members")
+    if members is None:
+        net = torch_trained_net(case, dtype, case["seed"])
+    else:
+        net = ShoalEnsemble([torch_trained_net(case, dtype, case["seed"] + m) for m in range(members)])
     state = {k: v.detach().contiguous() for k, v in net.state_dict().items()}
     save_file(state, out_path, metadata=net.metadata())
     with torch.no_grad():
