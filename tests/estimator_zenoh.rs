@@ -2,7 +2,8 @@
 //! and are accurate, state queries and the liveliness token answer, malformed payloads are
 //! counted and dropped while estimates stay correct, a Python client following
 //! docs/protocol.md gets estimates for a vehicle of its own, Ctrl-C finishes a log that Python
-//! decodes, and `kill -9` leaves a log readable up to its last flush.
+//! decodes, and `kill -9` leaves a log readable up to its last flush (with identification on,
+//! whose coefficients reach a subscriber).
 
 mod support;
 
@@ -423,7 +424,13 @@ async fn kill_9_leaves_a_log_readable_up_to_the_last_flush() {
     let agents_ep = format!("tcp/127.0.0.1:{agents_port}");
     let dir = support::temp_dir("estimator-kill9");
     let config = dir.join("estimator.toml");
-    std::fs::write(&config, "[log]\nflush_interval_s = 0.5\n").unwrap();
+    // Identification on as well: its coefficients key is declared on first use, so this
+    // run also checks that they reach a subscriber.
+    std::fs::write(
+        &config,
+        "[log]\nflush_interval_s = 0.5\n\n[identification]\nenabled = true\n",
+    )
+    .unwrap();
     let mut estimator = start_estimator(
         "k9",
         &est_ep,
@@ -432,17 +439,49 @@ async fn kill_9_leaves_a_log_readable_up_to_the_last_flush() {
         &["--config", config.to_str().unwrap()],
     );
     let _agents = start_agents("k9", &agents_ep, "120", "dvl-outage");
+    let mut zconfig = support::zenoh_peer(None, None);
+    zconfig
+        .insert_json5(
+            "connect/endpoints",
+            &format!(r#"["{est_ep}", "{agents_ep}"]"#),
+        )
+        .unwrap();
+    let session = zenoh::open(zconfig).await.unwrap();
+    let coefficients: Arc<Mutex<BTreeMap<String, usize>>> = Arc::default();
+    let sink = coefficients.clone();
+    let _sub = session
+        .declare_subscriber("shoal/k9/vehicles/*/coefficients")
+        .callback(move |sample| {
+            if let Ok(ParsedKey::Vehicle {
+                vehicle,
+                stream: VehicleStream::Coefficients,
+                ..
+            }) = keys::parse(sample.key_expr().as_str())
+            {
+                decode::<shoal_protocol::Coefficients>(&sample.payload().to_bytes())
+                    .expect("coefficients decode");
+                *sink.lock().unwrap().entry(vehicle.to_owned()).or_default() += 1;
+            }
+        })
+        .await
+        .unwrap();
     let log_path = dir.join("fleet.mcap");
-    // Wait until a good amount is flushed, then kill without warning.
+    // Wait until a good amount is flushed and both vehicles published coefficients, then
+    // kill without warning.
     let deadline = Instant::now() + Duration::from_secs(40);
     let before_kill = loop {
         if let Ok(bytes) = std::fs::read(&log_path)
             && let Ok(s) = shoal_protocol::read_log_bytes(&bytes, |_| {})
             && s.records > 5000
+            && coefficients.lock().unwrap().len() == 2
         {
             break s.records;
         }
-        assert!(Instant::now() < deadline, "log did not grow");
+        assert!(
+            Instant::now() < deadline,
+            "log did not grow or no coefficients: {:?}",
+            coefficients.lock().unwrap()
+        );
         tokio::time::sleep(Duration::from_millis(200)).await;
     };
     estimator.0.kill().unwrap(); // SIGKILL
@@ -477,5 +516,6 @@ async fn kill_9_leaves_a_log_readable_up_to_the_last_flush() {
             .iter()
             .any(|r| matches!(r.entry, LogEntry::Estimate { .. }))
     );
+    session.close().await.unwrap();
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -12,10 +12,16 @@
 //! costs O(N) per message. Hence:
 //!
 //! - inputs ([`DeclaredInputs`]): the first message of a vehicle, owned or not, declares
-//!   all its input keys (telemetry of every kind, truth, reference) right in the subscriber
-//!   callback, before its next message arrives;
-//! - outputs: the worker that creates a vehicle's filters declares its estimate,
-//!   coefficient and statistics keys ([`declare`]);
+//!   its telemetry keys (every kind) right in the subscriber callback, before its next
+//!   message arrives; truth and reference keys are declared on their own first message,
+//!   so that a fleet outside a simulation never declares them. Both costs count: every
+//!   declaration, and every message on a key not yet declared, walks the routing tree past
+//!   every declared vehicle, so a fleet arriving at once costs O(N^2) in them. Declaring
+//!   each telemetry kind on its own first message instead was measured worse (one
+//!   undeclared first message per kind instead of per vehicle; docs/performance.md);
+//! - outputs: the worker that creates a vehicle's filters declares its estimate and
+//!   statistics keys ([`declare`]), and its coefficients key when it first publishes
+//!   coefficients (identification on);
 //! - both are undeclared when the vehicle has been idle for the idle timeout.
 //!
 //! What stays undeclared is off the hot path: instance statistics, replies to state
@@ -53,17 +59,50 @@ pub(crate) fn undeclare(
     }
 }
 
+/// An input key of a vehicle: what a subscriber callback saw a message on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Input {
+    /// A telemetry stream.
+    Telemetry(TelemetryKind),
+    /// Simulator ground truth.
+    Truth,
+    /// Reference path.
+    Reference,
+}
+
+/// Input keys per vehicle: every telemetry kind, truth, reference.
+const INPUT_SLOTS: usize = TelemetryKind::ALL.len() + 2;
+
+impl Input {
+    fn slot(self) -> usize {
+        match self {
+            Self::Telemetry(kind) => kind.index(),
+            Self::Truth => TelemetryKind::ALL.len(),
+            Self::Reference => TelemetryKind::ALL.len() + 1,
+        }
+    }
+
+    fn key(self, fleet: &Id, vehicle: &Id) -> String {
+        match self {
+            Self::Telemetry(kind) => keys::telemetry(fleet, vehicle, kind),
+            Self::Truth => keys::truth(fleet, vehicle),
+            Self::Reference => keys::reference(fleet, vehicle),
+        }
+    }
+}
+
 struct VehicleInputs {
-    keys: Vec<KeyExpr<'static>>,
+    /// Per [`Input::slot`], declared once the first message on the key was seen.
+    keys: [Option<KeyExpr<'static>>; INPUT_SLOTS],
     /// Epoch of the last message seen from the vehicle.
     seen_epoch: u64,
 }
 
-/// The input keys of every vehicle heard from, declared on first sight.
+/// The input keys of every vehicle heard from, each declared on its first message.
 ///
-/// Called from Zenoh's callback threads: one uncontended lock and one hash lookup per
-/// message; the declarations (a walk of the routing tree each) only on a vehicle's first
-/// message.
+/// Called from Zenoh's callback threads: one uncontended lock, one hash lookup and one
+/// array check per message; a declaration (a walk of the routing tree) only on a key's
+/// first message.
 pub(crate) struct DeclaredInputs {
     session: zenoh::Session,
     fleet: Id,
@@ -83,32 +122,37 @@ impl DeclaredInputs {
         }
     }
 
-    /// Records a message of `vehicle` (a valid id), declaring its input keys on first sight.
-    pub(crate) fn seen(&self, vehicle: &str) {
+    /// Records a message of `vehicle` (a valid id) on `input`: declares the vehicle's
+    /// telemetry keys on its first message, and a truth or reference key on its own first
+    /// message.
+    pub(crate) fn seen(&self, vehicle: &str, input: Input) {
         let epoch = self.epoch.load(Ordering::Relaxed);
         let mut vehicles = self
             .vehicles
             .lock()
             .expect("never poisoned: no panics while held");
+        let slot = input.slot();
         if let Some(v) = vehicles.get_mut(vehicle) {
             v.seen_epoch = epoch;
-            return;
+            if v.keys[slot].is_some() {
+                return;
+            }
         }
         let Ok(id) = Id::new(vehicle) else { return };
-        let fleet = &self.fleet;
-        let keys = TelemetryKind::ALL
-            .iter()
-            .map(|kind| keys::telemetry(fleet, &id, *kind))
-            .chain([keys::truth(fleet, &id), keys::reference(fleet, &id)])
-            .map(|key| declare(&self.session, key))
-            .collect();
-        vehicles.insert(
-            vehicle.into(),
+        let entry = vehicles.entry(vehicle.into()).or_insert_with(|| {
+            let mut keys: [Option<KeyExpr<'static>>; INPUT_SLOTS] = std::array::from_fn(|_| None);
+            for kind in TelemetryKind::ALL {
+                let input = Input::Telemetry(kind);
+                keys[input.slot()] = Some(declare(&self.session, input.key(&self.fleet, &id)));
+            }
             VehicleInputs {
                 keys,
                 seen_epoch: epoch,
-            },
-        );
+            }
+        });
+        if entry.keys[slot].is_none() {
+            entry.keys[slot] = Some(declare(&self.session, input.key(&self.fleet, &id)));
+        }
     }
 
     /// Advances the epoch and undeclares the vehicles not seen for more than `idle_epochs`
@@ -129,7 +173,12 @@ impl DeclaredInputs {
         };
         // Undeclared outside the lock: the callbacks keep running meanwhile.
         let n = evicted.len();
-        undeclare(&self.session, evicted.into_iter().flat_map(|v| v.keys));
+        undeclare(
+            &self.session,
+            evicted
+                .into_iter()
+                .flat_map(|v| v.keys.into_iter().flatten()),
+        );
         n
     }
 
@@ -160,23 +209,41 @@ mod tests {
     async fn inputs_are_declared_once_and_forgotten_when_idle() {
         let session = session().await;
         let inputs = DeclaredInputs::new(session.clone(), Id::new("f").unwrap());
-        inputs.seen("a");
-        inputs.seen("a");
-        inputs.seen("b");
+        let imu = Input::Telemetry(TelemetryKind::Imu);
+        inputs.seen("a", imu);
+        inputs.seen("a", imu);
+        inputs.seen("a", Input::Truth);
+        inputs.seen("b", Input::Reference);
         assert_eq!(inputs.len(), 2);
-        {
-            let vehicles = inputs.vehicles.lock().unwrap();
-            let a = &vehicles["a"];
-            assert_eq!(a.keys.len(), TelemetryKind::ALL.len() + 2);
-            let id = Id::new("a").unwrap();
-            let fleet = Id::new("f").unwrap();
-            let declared: Vec<&str> = a.keys.iter().map(|k| k.as_str()).collect();
-            assert!(declared.contains(&keys::telemetry(&fleet, &id, TelemetryKind::Imu).as_str()));
-            assert!(declared.contains(&keys::truth(&fleet, &id).as_str()));
-        }
+        let declared = |v: &str| -> Vec<String> {
+            inputs.vehicles.lock().unwrap()[v]
+                .keys
+                .iter()
+                .flatten()
+                .map(|k| k.as_str().to_owned())
+                .collect()
+        };
+        let fleet = Id::new("f").unwrap();
+        let (a, b) = (Id::new("a").unwrap(), Id::new("b").unwrap());
+        let telemetry = |id: &Id| -> Vec<String> {
+            TelemetryKind::ALL
+                .iter()
+                .map(|k| keys::telemetry(&fleet, id, *k))
+                .collect()
+        };
+        // Every telemetry key on first sight, truth and reference only once seen, each once.
+        let mut expected_a = telemetry(&a);
+        expected_a.push(keys::truth(&fleet, &a));
+        assert_eq!(declared("a"), expected_a);
+        let mut expected_b = telemetry(&b);
+        expected_b.push(keys::reference(&fleet, &b));
+        assert_eq!(declared("b"), expected_b);
+        inputs.seen("b", Input::Truth);
+        inputs.seen("b", Input::Telemetry(TelemetryKind::Fix));
+        assert_eq!(declared("b").len(), TelemetryKind::ALL.len() + 2);
         // idle_epochs = 1: forgotten once more than one epoch passed without a message.
         assert_eq!(inputs.evict_idle(1), 0, "one epoch of silence is kept");
-        inputs.seen("a");
+        inputs.seen("a", imu);
         assert_eq!(inputs.evict_idle(1), 1, "b: two epochs without a message");
         assert_eq!(inputs.len(), 1);
         assert_eq!(
@@ -185,10 +252,10 @@ mod tests {
             "a: two epochs since its last message"
         );
         assert_eq!(inputs.len(), 0);
-        inputs.seen("a");
+        inputs.seen("a", imu);
         assert_eq!(inputs.len(), 1, "a returning vehicle is declared again");
         // An invalid id (the callers pass parsed ones) is ignored, not declared.
-        inputs.seen("no/such");
+        inputs.seen("no/such", imu);
         assert_eq!(inputs.len(), 1);
         session.close().await.unwrap();
     }
@@ -205,7 +272,7 @@ mod tests {
             .await
             .unwrap();
         let inputs = DeclaredInputs::new(session.clone(), Id::new("f").unwrap());
-        inputs.seen("a");
+        inputs.seen("a", Input::Telemetry(TelemetryKind::Dvl));
         let dvl = keys::telemetry(
             &Id::new("f").unwrap(),
             &Id::new("a").unwrap(),

@@ -40,7 +40,7 @@ use crate::config::{ConfigError, DescriptionCache, OverflowPolicy, ServiceConfig
 use crate::logger::{LogBatcher, LogItem, LogReport, LogSender, Logger, LoggerError};
 use crate::ownership::OwnershipPolicy;
 use crate::pipeline::{ModelKind, PipelineConfig, PipelineOutput, VehiclePipeline};
-use crate::routes::{self, DeclaredInputs};
+use crate::routes::{self, DeclaredInputs, Input};
 use crate::stats::{
     IngestCounters, LatencyHistogram, StatsSnapshot, WorkerCounters, estimate_latency_ns,
 };
@@ -561,7 +561,7 @@ fn on_telemetry(sample: &Sample, ctx: &IngestContext<'_>) {
         }
     };
     // Owned or not: an undeclared key would be matched against every declared vehicle.
-    inputs.seen(vehicle);
+    inputs.seen(vehicle, Input::Telemetry(kind));
     if !ownership.owns(fleet.as_str(), vehicle) {
         ingest.not_owned.fetch_add(1, Ordering::Relaxed);
         return;
@@ -605,11 +605,17 @@ fn log_passthrough(
     inputs: &DeclaredInputs,
 ) {
     if let Ok(ParsedKey::Vehicle {
-        fleet: f, vehicle, ..
+        fleet: f,
+        vehicle,
+        stream,
     }) = keys::parse(sample.key_expr().as_str())
         && f == fleet.as_str()
     {
-        inputs.seen(vehicle);
+        match stream {
+            VehicleStream::Truth => inputs.seen(vehicle, Input::Truth),
+            VehicleStream::Reference => inputs.seen(vehicle, Input::Reference),
+            _ => {}
+        }
     }
     let payload = sample.payload().to_bytes().into_owned();
     let stamp_ns = match msg_path {
@@ -657,7 +663,8 @@ struct VehicleState {
     /// Estimate keys, one per model in model order; these and the coefficient and
     /// statistics keys are declared (module `routes`) and undeclared on eviction.
     estimate_keys: Vec<KeyExpr<'static>>,
-    coefficients_key: KeyExpr<'static>,
+    /// Declared when the vehicle first publishes coefficients (identification on).
+    coefficients_key: Option<KeyExpr<'static>>,
     stats_key: KeyExpr<'static>,
     stats_topic: Arc<str>,
     state_key: String,
@@ -819,7 +826,11 @@ impl Worker {
                     let Ok(bytes) = encode(&coefficients) else {
                         continue;
                     };
-                    if let Err(e) = put(&self.session, &state.coefficients_key, bytes.clone()) {
+                    // Declared on first use: only vehicles with identification publish here.
+                    let key = state.coefficients_key.get_or_insert_with(|| {
+                        routes::declare(&self.session, state.coefficients_topic.to_string())
+                    });
+                    if let Err(e) = put(&self.session, key, bytes.clone()) {
                         warn!("publishing coefficients: {e}");
                     }
                     if let Some(log) = &mut self.log {
@@ -861,7 +872,6 @@ impl Worker {
         let stats_topic = keys::vehicle_stats(&self.fleet, &id);
         let key_expr = |key: &String| routes::declare(&self.session, key.clone());
         let estimate_keys = estimate_topics.iter().map(key_expr).collect();
-        let coefficients_key = key_expr(&coefficients_topic);
         let stats_key = key_expr(&stats_topic);
         debug!(models = ?pipeline.models(), worker = self.index, "new vehicle");
         self.counters.vehicles.fetch_add(1, Ordering::Relaxed);
@@ -876,7 +886,7 @@ impl Worker {
             coefficients_topic: coefficients_topic.into(),
             estimate_topics: estimate_topics.into_iter().map(Into::into).collect(),
             estimate_keys,
-            coefficients_key,
+            coefficients_key: None,
             stats_key,
             stats_topic: stats_topic.into(),
             state_key: keys::vehicle_state(&self.fleet, &id),
@@ -965,7 +975,8 @@ impl Worker {
                     &self.session,
                     estimate_keys
                         .into_iter()
-                        .chain([coefficients_key, stats_key]),
+                        .chain(coefficients_key)
+                        .chain([stats_key]),
                 );
                 self.counters.vehicles.fetch_sub(1, Ordering::Relaxed);
                 info!(vehicle, "vehicle idle: filters forgotten");
