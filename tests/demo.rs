@@ -28,11 +28,7 @@ fn demo(out: &Path) -> PathBuf {
         "shoal demo failed:\n{}",
         String::from_utf8_lossy(&o.stderr)
     );
-    std::fs::read_dir(out)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .find(|p| p.is_dir())
-        .expect("the demo's run directory")
+    support::demo_run_dir(out)
 }
 
 #[test]

@@ -254,11 +254,7 @@ fn train_cli_is_reproducible_and_the_model_drives_a_filter() {
         "--out",
         s(&runs),
     ]);
-    let run_dir = std::fs::read_dir(&runs)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .find(|p| p.is_dir())
-        .expect("the demo's run directory");
+    let run_dir = support::demo_run_dir(&runs);
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run_dir.join("summary.json")).unwrap())
             .unwrap();

@@ -40,12 +40,7 @@ fn demo_log() -> &'static Path {
             "--out",
             s(&dir),
         ]);
-        let run = std::fs::read_dir(&dir)
-            .unwrap()
-            .map(|e| e.unwrap().path())
-            .find(|p| p.is_dir())
-            .expect("the demo's run directory");
-        run.join("fleet.mcap")
+        support::demo_run_dir(&dir).join("fleet.mcap")
     })
 }
 

@@ -294,6 +294,32 @@ mod tests {
     use crate::network::{Architecture, NetworkSpec, Normalisation};
     use nalgebra::Vector6;
 
+    /// The model's Jacobian at `x` against central differences of its derivative.
+    fn assert_jacobian_matches_central_differences(
+        model: &NeuralModel,
+        x: &SVector<f64, 14>,
+        inputs: &Inputs,
+        label: &str,
+    ) {
+        let (_, j) = model.derivative(x, inputs);
+        for col in 0..14 {
+            let h = 1e-6;
+            let (mut xp, mut xm) = (*x, *x);
+            xp[col] += h;
+            xm[col] -= h;
+            let fd =
+                (model.derivative(&xp, inputs).0 - model.derivative(&xm, inputs).0) / (2.0 * h);
+            for row in 0..14 {
+                assert!(
+                    (fd[row] - j[(row, col)]).abs() < 1e-6 * (1.0 + fd[row].abs()),
+                    "{label} J[{row},{col}] {} vs {}",
+                    j[(row, col)],
+                    fd[row]
+                );
+            }
+        }
+    }
+
     #[test]
     fn jacobian_matches_finite_differences() {
         for arch in Architecture::ALL {
@@ -319,22 +345,7 @@ mod tests {
                 ..Inputs::default()
             };
             let (f0, j) = model.derivative(&x, &inputs);
-            for col in 0..14 {
-                let h = 1e-6;
-                let (mut xp, mut xm) = (x, x);
-                xp[col] += h;
-                xm[col] -= h;
-                let fd = (model.derivative(&xp, &inputs).0 - model.derivative(&xm, &inputs).0)
-                    / (2.0 * h);
-                for row in 0..14 {
-                    assert!(
-                        (fd[row] - j[(row, col)]).abs() < 1e-6 * (1.0 + fd[row].abs()),
-                        "{arch} J[{row},{col}] {} vs {}",
-                        j[(row, col)],
-                        fd[row]
-                    );
-                }
-            }
+            assert_jacobian_matches_central_differences(&model, &x, &inputs, arch.name());
             assert!(f0.iter().all(|v| v.is_finite()));
             // `uses_imu` is false: the filter skips IMU samples, which is only right if
             // they cannot change the derivative.
@@ -385,17 +396,7 @@ mod tests {
         assert!((f - mean_f).amax() < 1e-12, "{f} vs {mean_f}");
         assert!((j - mean_j).amax() < 1e-12);
         // And its Jacobian is exact.
-        for col in 0..14 {
-            let h = 1e-6;
-            let (mut xp, mut xm) = (x, x);
-            xp[col] += h;
-            xm[col] -= h;
-            let fd = (ensemble.derivative(&xp, &inputs).0 - ensemble.derivative(&xm, &inputs).0)
-                / (2.0 * h);
-            for row in 0..14 {
-                assert!((fd[row] - j[(row, col)]).abs() < 1e-6 * (1.0 + fd[row].abs()));
-            }
-        }
+        assert_jacobian_matches_central_differences(&ensemble, &x, &inputs, "ensemble");
         let input = [0.8, -0.1, 0.05, 0.02, 300.0, -50.0, 20.0, 40.0];
         let p = ensemble.predict(&input);
         for k in 0..OUTPUTS {
