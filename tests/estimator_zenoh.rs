@@ -69,6 +69,18 @@ fn start_agents(fleet: &str, listen: &str, duration_s: &str, scenario: &str) -> 
     ])
 }
 
+/// A test's own peer session, connected to the estimator and to the agents.
+async fn open_client(est_ep: &str, agents_ep: &str) -> zenoh::Session {
+    let mut config = support::zenoh_peer(None, None);
+    config
+        .insert_json5(
+            "connect/endpoints",
+            &format!(r#"["{est_ep}", "{agents_ep}"]"#),
+        )
+        .unwrap();
+    zenoh::open(config).await.unwrap()
+}
+
 fn sigint(p: &Proc) {
     let status = Command::new("kill")
         .args(["-INT", &p.0.id().to_string()])
@@ -132,14 +144,7 @@ async fn estimator_process_tracks_agents_and_survives_malformed_input() {
     let mut estimator = start_estimator(fleet, &est_ep, &agents_ep, &dir, &[]);
     let _agents = start_agents(fleet, &agents_ep, "60", "nominal");
 
-    let mut config = support::zenoh_peer(None, None);
-    config
-        .insert_json5(
-            "connect/endpoints",
-            &format!(r#"["{est_ep}", "{agents_ep}"]"#),
-        )
-        .unwrap();
-    let session = zenoh::open(config).await.unwrap();
+    let session = open_client(&est_ep, &agents_ep).await;
     let seen = Arc::new(Mutex::new(Seen::default()));
     let sink = seen.clone();
     let _sub = session
@@ -439,14 +444,7 @@ async fn kill_9_leaves_a_log_readable_up_to_the_last_flush() {
         &["--config", config.to_str().unwrap()],
     );
     let _agents = start_agents("k9", &agents_ep, "120", "dvl-outage");
-    let mut zconfig = support::zenoh_peer(None, None);
-    zconfig
-        .insert_json5(
-            "connect/endpoints",
-            &format!(r#"["{est_ep}", "{agents_ep}"]"#),
-        )
-        .unwrap();
-    let session = zenoh::open(zconfig).await.unwrap();
+    let session = open_client(&est_ep, &agents_ep).await;
     let coefficients: Arc<Mutex<BTreeMap<String, usize>>> = Arc::default();
     let sink = coefficients.clone();
     let _sub = session

@@ -228,6 +228,30 @@ fn window_targets_train_as_in_pytorch() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// Our outputs on `inputs` against torch's (`"outputs"` of `neural_torch.py export`), to
+/// `tol` relative (plus `tol` absolute near zero).
+fn assert_outputs_match(
+    torch: &Value,
+    inputs: &[[f64; 8]],
+    ours: impl Fn(&[f64]) -> [f64; 4],
+    tol: f64,
+    label: &str,
+) {
+    let expected = torch["outputs"].as_array().unwrap();
+    assert_eq!(expected.len(), inputs.len());
+    for (input, row) in inputs.iter().zip(expected) {
+        let ours = ours(input);
+        for k in 0..4 {
+            let b = row[k].as_f64().unwrap();
+            assert!(
+                (ours[k] - b).abs() <= tol * (1.0 + b.abs()),
+                "{label} output {k} at {input:?}: ours {}, torch {b}",
+                ours[k]
+            );
+        }
+    }
+}
+
 #[test]
 fn models_trained_in_pytorch_load_and_agree() {
     support::venv_python("requirements-torch.txt");
@@ -256,18 +280,13 @@ fn models_trained_in_pytorch_load_and_agree() {
         assert_eq!(net.spec().architecture, arch);
         assert_eq!(net.spec().activation, activation);
         assert_eq!(net.spec().hidden, vec![20, 10]);
-        let expected = torch["outputs"].as_array().unwrap();
-        for (input, row) in inputs.iter().zip(expected) {
-            let ours = net.predict(input);
-            for k in 0..4 {
-                let b = row[k].as_f64().unwrap();
-                assert!(
-                    (ours[k] - b).abs() <= tol * (1.0 + b.abs()),
-                    "{arch} {dtype} output {k} at {input:?}: ours {}, torch {b}",
-                    ours[k]
-                );
-            }
-        }
+        assert_outputs_match(
+            &torch,
+            &inputs,
+            |x| net.predict(x),
+            tol,
+            &format!("{arch} {dtype}"),
+        );
         // The same model through the EKF's loader.
         shoal_neural::NeuralModel::load(&path).unwrap();
     }
@@ -287,18 +306,7 @@ fn models_trained_in_pytorch_load_and_agree() {
     let members = Network::load_ensemble(&path).unwrap();
     assert_eq!(members.len(), 3);
     let model = shoal_neural::NeuralModel::load(&path).unwrap();
-    let expected = torch["outputs"].as_array().unwrap();
-    for (input, row) in inputs.iter().zip(expected) {
-        let ours = model.predict(input);
-        for k in 0..4 {
-            let b = row[k].as_f64().unwrap();
-            assert!(
-                (ours[k] - b).abs() <= 1e-12 * (1.0 + b.abs()),
-                "ensemble output {k} at {input:?}: ours {}, torch {b}",
-                ours[k]
-            );
-        }
-    }
+    assert_outputs_match(&torch, &inputs, |x| model.predict(x), 1e-12, "ensemble");
     // Our writer gives the same tensors back (names, shapes and values).
     let ours = dir.join("ours-ensemble.safetensors");
     Network::save_ensemble(&members, &ours).unwrap();
