@@ -15,7 +15,7 @@ use shoal_estimator::{
     KinematicBiasModel, KinematicConfig, KinematicModel, ProcessModel, generalized_thrust,
 };
 use shoal_neural::{FeatureConfig, Network, NeuralConfig, NeuralModel, SeriesBuilder};
-use shoal_protocol::{Telemetry, VehicleDescription};
+use shoal_protocol::{RunLog, Telemetry, VehicleDescription};
 
 fn shoal(args: &[&str]) -> String {
     let out = Command::new(env!("CARGO_BIN_EXE_shoal"))
@@ -234,12 +234,13 @@ fn train_cli_is_reproducible_and_the_model_drives_a_filter() {
         rmse(&e.all)
     );
 
-    // And through the service: `shoal demo` with the ensemble file as its neural model.
+    // And through the service: `shoal demo` with the ensemble file as its neural model,
+    // three vehicles, whose neural predictions the workers batch.
     let runs = dir.join("runs");
     shoal(&[
         "demo",
         "--vehicles",
-        "1",
+        "3",
         "--course",
         "be1",
         "--scenario",
@@ -258,10 +259,41 @@ fn train_cli_is_reproducible_and_the_model_drives_a_filter() {
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run_dir.join("summary.json")).unwrap())
             .unwrap();
-    let neural = &summary["vehicles"][0]["models"]["neural"];
-    let rmse_m = neural["rmse_m"].as_f64().expect("a neural rmse_m");
-    assert!(rmse_m < 1.0, "demo neural filter: {neural}");
+    // (A working filter, not an accuracy figure: the network had three epochs; a broken
+    // neural path gives tens of metres or none.)
+    for v in 0..3 {
+        let neural = &summary["vehicles"][v]["models"]["neural"];
+        let rmse_m = neural["rmse_m"].as_f64().expect("a neural rmse_m");
+        assert!(rmse_m < 1.5, "demo neural filter: {neural}");
+    }
     assert_eq!(summary["messages"]["rejected"].as_u64(), Some(0));
+    // Replayed (batched over the log's blocks instead of the live queue), the neural
+    // estimates come back bit for bit: batching does not depend on what was batched.
+    let live_log = run_dir.join("fleet.mcap");
+    let replayed = dir.join("replayed.mcap");
+    shoal(&[
+        "replay",
+        s(&live_log),
+        "--out",
+        s(&replayed),
+        "--models",
+        "kinematic,neural",
+        "--neural-model",
+        s(&a),
+        "--quiet",
+    ]);
+    let neural_of = |path: &Path| {
+        let log = RunLog::read(path).unwrap();
+        let mut e = support::estimates(&log);
+        e.retain(|k, _| k.1 == "neural");
+        e
+    };
+    let (live, replay) = (neural_of(&live_log), neural_of(&replayed));
+    assert!(live.len() > 300, "{} live neural estimates", live.len());
+    assert!(
+        live == replay,
+        "replayed neural estimates differ from the live ones"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -3,7 +3,6 @@
 
 mod support;
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::OnceLock;
@@ -48,28 +47,6 @@ fn replay(input: &Path, out: &Path, extra: &[&str]) -> String {
     let mut args = vec!["replay", s(input), "--out", s(out)];
     args.extend_from_slice(extra);
     shoal(&args).0
-}
-
-/// Every estimate by (topic, stamp, seq).
-fn estimates(log: &RunLog) -> BTreeMap<(String, String, u64, u32), Estimate> {
-    let mut out = BTreeMap::new();
-    for r in &log.records {
-        if let LogEntry::Estimate {
-            vehicle,
-            model,
-            estimate,
-        } = &r.entry
-        {
-            let key = (
-                vehicle.to_string(),
-                model.to_string(),
-                estimate.header.stamp.as_ns(),
-                estimate.header.seq,
-            );
-            assert!(out.insert(key, estimate.clone()).is_none(), "duplicate");
-        }
-    }
-    out
 }
 
 fn innovations(log: &RunLog) -> Vec<(String, String, Innovation)> {
@@ -160,7 +137,7 @@ fn replay_of_a_live_log_reproduces_its_estimates() {
     assert_eq!(rep.summary.truncated, None);
 
     // Every live estimate, by key and stamp, and nothing else.
-    let (le, re) = (estimates(&live), estimates(&rep));
+    let (le, re) = (support::estimates(&live), support::estimates(&rep));
     assert!(le.len() > 500, "live estimates: {}", le.len());
     assert_eq!(
         le.keys().collect::<Vec<_>>(),
@@ -285,7 +262,7 @@ fn a_truncated_log_is_replayed_up_to_its_last_chunk() {
     };
     assert!(telemetry(&source) > 1000);
     assert_eq!(telemetry(&log), telemetry(&source));
-    assert!(!estimates(&log).is_empty());
+    assert!(!support::estimates(&log).is_empty());
     shoal_analysis::analyze_file(&out).unwrap();
 }
 

@@ -16,6 +16,13 @@
 //! networking here: the live service, replay and tests all drive the same filters with
 //! [`Ekf::apply_telemetry`].
 //!
+//! Batched prediction ([`Ekf::predict_batch`], [`BatchProcessModel`]): several filters
+//! whose models share one derivative (vehicles running the same neural network) integrate
+//! in lockstep, their derivatives evaluated in one call per round of sub-steps. The results
+//! are bit for bit those of predicting one filter at a time, so a caller may batch
+//! whatever happens to be queued; [`Ekf::prediction_stamp`] says where a message will make
+//! a filter predict to.
+//!
 //! Online identification ([`Identifier`]): per vehicle, a sliding window of regression
 //! rows of the 4-DOF model (linear in added mass, linear and quadratic damping and the heave
 //! bias), refitted about once a second with faer (QR, SVD for the excitation verdicts),
@@ -34,9 +41,10 @@ mod model;
 mod models;
 
 pub use ekf::{
-    CHI2_999_1, CHI2_999_2, CHI2_999_3, ConfigError, Counters, DivergenceBounds, Ekf, EkfConfig,
-    GateConfig, InitialSigmas, Innovation, InnovationEvent, KindCounters, LinearModel, Measurement,
-    MeasurementKind, ResetReason, ThrustFn, UpdateOutcome, discretise, substep_plan, wrap_angle,
+    BatchProcessModel, BatchScratch, CHI2_999_1, CHI2_999_2, CHI2_999_3, ConfigError, Counters,
+    DivergenceBounds, Ekf, EkfConfig, GateConfig, InitialSigmas, Innovation, InnovationEvent,
+    KindCounters, LinearModel, Measurement, MeasurementKind, ResetReason, ThrustFn, UpdateOutcome,
+    discretise, substep_plan, wrap_angle,
 };
 pub use ident::{
     AccelerationSource, CoefficientEstimate, Decision, IX_ADDED_MASS_UV, IX_ADDED_MASS_VR,

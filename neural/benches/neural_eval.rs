@@ -1,16 +1,18 @@
 //! EKF hot path of the neural model: one network evaluation plus its exact input Jacobian
 //! (the target: under 2 us for the default size, per-DOF 4 x [8, 32, 32, 1]), for both
 //! architectures, and the full `ProcessModel::derivative` (pose rows + network) that the
-//! filter calls per sub-step, for one network and for the default ensemble of five.
+//! filter calls per sub-step, for one network and for the default ensemble of five; and the
+//! same derivative batched across 16 vehicles (`BatchProcessModel::derivative_batch`, as the
+//! service's workers call it), reported per vehicle as a throughput.
 
 // `criterion_group!` defines an undocumented public function.
 #![allow(missing_docs)]
 
 use std::hint::black_box;
 
-use criterion::{Criterion, criterion_group, criterion_main};
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use nalgebra::{SVector, Vector6};
-use shoal_estimator::{Inputs, ProcessModel};
+use shoal_estimator::{BatchProcessModel, Inputs, ProcessModel};
 use shoal_neural::{Architecture, Network, NetworkSpec, NeuralConfig, NeuralModel, Normalisation};
 
 fn network(arch: Architecture) -> Network {
@@ -58,6 +60,29 @@ fn bench(c: &mut Criterion) {
             &format!("{arch} 2x32 ensemble of 5 ProcessModel::derivative"),
             |b| b.iter(|| black_box(ensemble.derivative(black_box(&x), &inputs))),
         );
+        // 16 vehicles' states (slightly different speeds) through one batch call.
+        const VEHICLES: usize = 16;
+        let xs: Vec<SVector<f64, 14>> = (0..VEHICLES)
+            .map(|i| {
+                let mut xi = x;
+                xi[4] += 0.01 * i as f64;
+                xi[7] -= 0.001 * i as f64;
+                xi
+            })
+            .collect();
+        let batch_inputs = vec![inputs; VEHICLES];
+        let mut out = vec![(SVector::zeros(), nalgebra::SMatrix::zeros()); VEHICLES];
+        let mut group = c.benchmark_group(format!("{arch} 2x32 batch of {VEHICLES}"));
+        group.throughput(Throughput::Elements(VEHICLES as u64));
+        for (name, m) in [
+            ("derivative_batch", &model),
+            ("ensemble of 5 derivative_batch", &ensemble),
+        ] {
+            group.bench_function(name, |b| {
+                b.iter(|| m.derivative_batch(black_box(&xs), &batch_inputs, &mut out))
+            });
+        }
+        group.finish();
     }
 }
 

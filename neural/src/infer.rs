@@ -45,7 +45,7 @@ use crate::network::{Architecture, MAX_INPUTS, MAX_WIDTH, Mlp, OUTPUTS, Scratch}
 /// Largest hidden-layer count of the fast path.
 pub(crate) const MAX_FAST_HIDDEN: usize = 4;
 /// Inputs of the fast path (padded to this).
-const NI: usize = 8;
+pub(crate) const NI: usize = 8;
 
 /// Gradient rows of the networks' outputs with respect to their (normalised) inputs.
 pub(crate) type Rows = [[f64; MAX_INPUTS]; OUTPUTS];
@@ -405,6 +405,117 @@ impl Fast {
     }
 }
 
+impl Fast {
+    /// [`Fast::eval`] with the Jacobian for several inputs at once (vehicles sharing the
+    /// network): the same values, bit for bit, as one `eval` per input. Inputs go four at a
+    /// time (then two, then one) through [`eval_fast_batch`], which loads each weight block
+    /// once for all of them instead of once per input. Widths above 64 go one at a time
+    /// (the batch's stack buffers grow with the width).
+    pub(crate) fn eval_batch(
+        &self,
+        x: &[[f64; NI]],
+        raw: &mut [[f64; OUTPUTS]],
+        rows: &mut [Rows],
+    ) {
+        assert!(
+            x.len() == raw.len() && x.len() == rows.len(),
+            "one output per input"
+        );
+        let mut at = 0;
+        while at < x.len() {
+            let left = x.len() - at;
+            let v = if self.cap > 64 || left == 1 {
+                1
+            } else if left >= 4 {
+                4
+            } else {
+                2
+            };
+            let span = at..at + v;
+            match v {
+                4 => self.batch_arch::<4>(
+                    x[span.clone()].try_into().expect("4 inputs"),
+                    (&mut raw[span.clone()]).try_into().expect("4 outputs"),
+                    (&mut rows[span]).try_into().expect("4 gradients"),
+                ),
+                2 => self.batch_arch::<2>(
+                    x[span.clone()].try_into().expect("2 inputs"),
+                    (&mut raw[span.clone()]).try_into().expect("2 outputs"),
+                    (&mut rows[span]).try_into().expect("2 gradients"),
+                ),
+                _ => self.eval(&x[at], &mut raw[at], Some(&mut rows[at])),
+            }
+            at += v;
+        }
+    }
+
+    fn batch_arch<const V: usize>(
+        &self,
+        x: &[[f64; NI]; V],
+        raw: &mut [[f64; OUTPUTS]; V],
+        rows: &mut [Rows; V],
+    ) {
+        match (self.arch, self.cap) {
+            (Architecture::PerDof, 32) => self.batch_level::<4, 1, 4, 32, V>(x, raw, rows),
+            (Architecture::PerDof, _) => self.batch_level::<4, 1, 4, 64, V>(x, raw, rows),
+            (Architecture::Joint, 32) => self.batch_level::<1, 4, 1, 32, V>(x, raw, rows),
+            (Architecture::Joint, _) => self.batch_level::<1, 4, 1, 64, V>(x, raw, rows),
+        }
+    }
+
+    fn batch_level<
+        const NETS: usize,
+        const OUTS: usize,
+        const WS: usize,
+        const CAP: usize,
+        const V: usize,
+    >(
+        &self,
+        x: &[[f64; NI]; V],
+        raw: &mut [[f64; OUTPUTS]; V],
+        rows: &mut [Rows; V],
+    ) {
+        debug_assert!(self.cap == CAP);
+        match self.level {
+            Level::Sse2 => eval_fast_batch::<NETS, OUTS, WS, CAP, 4, false, V>(self, x, raw, rows),
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `Level::Avx2` is only ever set by `Level::detect` after
+            // `is_x86_feature_detected!` found AVX2 and FMA, the sole requirement of calling
+            // this `#[target_feature]` function, which is safe code.
+            #[allow(unsafe_code)]
+            Level::Avx2 => unsafe { batch_avx2::<NETS, OUTS, WS, CAP, V>(self, x, raw, rows) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above, `Level::Avx512` only after detecting AVX-512F and FMA.
+            #[allow(unsafe_code)]
+            Level::Avx512 => unsafe { batch_avx512::<NETS, OUTS, WS, CAP, V>(self, x, raw, rows) },
+        }
+    }
+}
+
+/// [`eval_fast_batch`] compiled for one x86-64 level, with its column block.
+macro_rules! batch_level {
+    ($name:ident, $feature:literal, $block:literal) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = $feature)]
+        fn $name<
+            const NETS: usize,
+            const OUTS: usize,
+            const WS: usize,
+            const CAP: usize,
+            const V: usize,
+        >(
+            fast: &Fast,
+            x: &[[f64; NI]; V],
+            raw: &mut [[f64; OUTPUTS]; V],
+            rows: &mut [Rows; V],
+        ) {
+            eval_fast_batch::<NETS, OUTS, WS, CAP, $block, true, V>(fast, x, raw, rows);
+        }
+    };
+}
+batch_level!(batch_avx2, "avx2,fma", 8);
+batch_level!(batch_avx512, "avx512f,fma", 16);
+
 /// [`eval_fast`] compiled for one x86-64 level, with its column block.
 macro_rules! level {
     ($name:ident, $feature:literal, $block:literal) => {
@@ -557,6 +668,148 @@ fn eval_fast<
     );
     for (r, a) in rows.iter_mut().zip(&acc) {
         r[..NI].copy_from_slice(a);
+    }
+}
+
+/// One column block of one weight stream `s` for `V` inputs that share it:
+/// `acc[v] += sum_k x[v][k] w[k][s]`, k in order (the order of [`gemv_block`], so each
+/// sum has the same bits). The weight row is loaded once for all `V` inputs.
+#[inline(always)]
+fn gemv_shared<const V: usize, const K: usize, const S: usize, const B: usize, const FMA: bool>(
+    w: &[[[f64; B]; S]],
+    s: usize,
+    x: [&[f64; K]; V],
+    acc: &mut [[f64; B]; V],
+) {
+    for (wk, k) in w.iter().zip(0..K) {
+        let wr = &wk[s];
+        for (a, xv) in acc.iter_mut().zip(&x) {
+            let xk = xv[k];
+            for (a, &wv) in a.iter_mut().zip(wr) {
+                *a = if FMA {
+                    xk.mul_add(wv, *a)
+                } else {
+                    *a + xk * wv
+                };
+            }
+        }
+    }
+}
+
+/// [`eval_fast`] with the Jacobian for `V` inputs through the same networks. The loops run
+/// weight stream by weight stream, each weight block feeding all `V` inputs (`V x B`
+/// accumulators), where `eval_fast` runs the streams of one input in lockstep. Every output
+/// and gradient entry is the same sum in the same order as there, so the results are
+/// identical (test `batch_equals_one_at_a_time`).
+#[inline(always)]
+fn eval_fast_batch<
+    const NETS: usize,
+    const OUTS: usize,
+    const WS: usize,
+    const CAP: usize,
+    const B: usize,
+    const FMA: bool,
+    const V: usize,
+>(
+    fast: &Fast,
+    x: &[[f64; NI]; V],
+    raw: &mut [[f64; OUTPUTS]; V],
+    rows: &mut [Rows; V],
+) {
+    let depth = fast.depth;
+    // As in `eval_fast`, with the input first: d[l][v][s], cur[v][q], nxt[v][q].
+    let mut d = [[[[0.0; CAP]; NETS]; V]; MAX_FAST_HIDDEN];
+    let mut cur = [[[0.0; CAP]; OUTPUTS]; V];
+    let mut nxt = [[[0.0; CAP]; OUTPUTS]; V];
+    for (l, dl) in d.iter_mut().enumerate().take(depth) {
+        let k_n = if l == 0 { NI } else { CAP };
+        let w = blocks::<NETS, B>(fast.arena.get(&fast.fwd[l]));
+        let bias = blocks::<NETS, B>(fast.arena.get(&fast.bias[l]));
+        for s in 0..NETS {
+            for (cb, (wb, b)) in w.chunks_exact(k_n).zip(bias).enumerate() {
+                let mut acc = [b[s]; V];
+                if l == 0 {
+                    gemv_shared::<V, NI, NETS, B, FMA>(
+                        wb,
+                        s,
+                        std::array::from_fn(|v| &x[v]),
+                        &mut acc,
+                    );
+                } else {
+                    gemv_shared::<V, CAP, NETS, B, FMA>(
+                        wb,
+                        s,
+                        std::array::from_fn(|v| &cur[v][s]),
+                        &mut acc,
+                    );
+                }
+                for (n, a) in nxt.iter_mut().zip(&acc) {
+                    n[s][cb * B..cb * B + B].copy_from_slice(a);
+                }
+            }
+        }
+        for (nv, dv) in nxt.iter_mut().zip(dl) {
+            for (y, ds) in nv.iter_mut().zip(dv) {
+                activate::<FMA>(fast.act, y, ds);
+            }
+        }
+        std::mem::swap(&mut cur, &mut nxt);
+    }
+    let out_b = *blocks::<NETS, OUTS>(fast.arena.get(&fast.out_b))
+        .first()
+        .expect("output bias");
+    let out_w = blocks::<NETS, OUTS>(fast.arena.get(&fast.out_w));
+    for (c, r) in cur.iter().zip(raw.iter_mut()) {
+        let mut y: [[f64; OUTS]; NETS] = out_b;
+        let input: &[[f64; CAP]; NETS] = c[..NETS].try_into().expect("NETS <= 4");
+        gemv_block::<NETS, NETS, NETS, CAP, OUTS, FMA>(out_w, input, &mut y);
+        for (r, y) in r.iter_mut().zip(y.as_flattened()) {
+            *r = *y;
+        }
+    }
+    // Backward: stream q is output q (network q / OUTS, seed q % OUTS).
+    let seeds = fast.arena.get(&fast.seed).as_chunks::<CAP>().0;
+    for (cv, dv) in cur.iter_mut().zip(&d[depth - 1]) {
+        for (q, (c, seed)) in cv.iter_mut().zip(seeds).enumerate() {
+            for ((c, &w), &dd) in c.iter_mut().zip(seed).zip(&dv[q / OUTS]) {
+                *c = w * dd;
+            }
+        }
+    }
+    for l in (1..depth).rev() {
+        let w = blocks::<WS, B>(fast.arena.get(&fast.bwd[l - 1]));
+        for q in 0..OUTPUTS {
+            let ws = if WS == 1 { 0 } else { q };
+            for (cb, wb) in w.chunks_exact(CAP).enumerate() {
+                let mut acc = [[0.0; B]; V];
+                gemv_shared::<V, CAP, WS, B, FMA>(
+                    wb,
+                    ws,
+                    std::array::from_fn(|v| &cur[v][q]),
+                    &mut acc,
+                );
+                for (n, a) in nxt.iter_mut().zip(&acc) {
+                    n[q][cb * B..cb * B + B].copy_from_slice(a);
+                }
+            }
+        }
+        for (nv, dv) in nxt.iter_mut().zip(&d[l - 1]) {
+            for (q, g) in nv.iter_mut().enumerate() {
+                for (n, &dd) in g.iter_mut().zip(&dv[q / OUTS]) {
+                    *n *= dd;
+                }
+            }
+        }
+        std::mem::swap(&mut cur, &mut nxt);
+    }
+    let w0 = blocks::<WS, NI>(fast.arena.get(&fast.bwd0));
+    for q in 0..OUTPUTS {
+        let ws = if WS == 1 { 0 } else { q };
+        let mut acc = [[0.0; NI]; V];
+        gemv_shared::<V, CAP, WS, NI, FMA>(w0, ws, std::array::from_fn(|v| &cur[v][q]), &mut acc);
+        for (r, a) in rows.iter_mut().zip(&acc) {
+            r[q][..NI].copy_from_slice(a);
+        }
     }
 }
 
@@ -723,6 +976,93 @@ mod tests {
             }
         }
         assert!(worst < 1e-12, "{worst}");
+    }
+
+    /// The levels this CPU runs.
+    fn levels() -> Vec<Level> {
+        let best = Level::detect();
+        let mut all = vec![Level::Sse2];
+        #[cfg(target_arch = "x86_64")]
+        {
+            if best != Level::Sse2 && std::arch::is_x86_feature_detected!("avx2") {
+                all.push(Level::Avx2);
+            }
+            if best == Level::Avx512 {
+                all.push(Level::Avx512);
+            }
+        }
+        all
+    }
+
+    /// A batch gives exactly the one-at-a-time values and gradients, at every level this
+    /// CPU has, for every batch size 1-11 (groups of 4, 2 and 1), both architectures, every
+    /// activation, and widths on both sides of the batched kernel's limit (64).
+    #[test]
+    fn batch_equals_one_at_a_time() {
+        let mut rng = ChaCha8Rng::seed_from_u64(17);
+        let mut batched_networks = 0;
+        for case in 0..56 {
+            let arch = Architecture::ALL[case % 2];
+            let act = Activation::ALL[case / 2 % 7];
+            let net = random_network(&mut rng, arch, act);
+            for level in levels() {
+                let Some(fast) = Fast::build_at(&net.nets, arch, act, level) else {
+                    continue;
+                };
+                batched_networks += usize::from(fast.cap <= 64);
+                for n in 1..=11 {
+                    let xs: Vec<[f64; NI]> = (0..n)
+                        .map(|_| std::array::from_fn(|_| 3.0 * (rng.random::<f64>() - 0.5)))
+                        .collect();
+                    let mut raw = vec![[f64::NAN; OUTPUTS]; n];
+                    let mut rows = vec![[[f64::NAN; MAX_INPUTS]; OUTPUTS]; n];
+                    fast.eval_batch(&xs, &mut raw, &mut rows);
+                    for i in 0..n {
+                        let (mut r1, mut g1) = ([0.0; OUTPUTS], [[0.0; MAX_INPUTS]; OUTPUTS]);
+                        fast.eval(&xs[i], &mut r1, Some(&mut g1));
+                        assert_eq!(raw[i], r1, "{arch} {act} {level:?} batch {n} input {i}");
+                        for k in 0..OUTPUTS {
+                            assert_eq!(rows[i][k][..NI], g1[k][..NI], "{arch} {act} {level:?}");
+                        }
+                    }
+                }
+            }
+        }
+        assert!(batched_networks > 20, "{batched_networks}");
+    }
+
+    /// The network-level batch (normalisation, raw-unit Jacobian, the fallback for shapes
+    /// without a fast layout) against `predict_with_jacobian`, bit for bit.
+    #[test]
+    fn network_batch_equals_predict_with_jacobian() {
+        let mut rng = ChaCha8Rng::seed_from_u64(23);
+        let mut fallback = 0;
+        for case in 0..28 {
+            let arch = Architecture::ALL[case % 2];
+            let act = Activation::ALL[case / 2 % 7];
+            let net = random_network(&mut rng, arch, act);
+            fallback += usize::from(net.fast.is_none());
+            let inputs: Vec<[f64; 8]> = (0..19)
+                .map(|_| {
+                    std::array::from_fn(|i| {
+                        (rng.random::<f64>() - 0.5) * if i < 4 { 2.0 } else { 800.0 }
+                    })
+                })
+                .collect();
+            let mut out = vec![[0.0; OUTPUTS]; inputs.len()];
+            let mut jac = vec![[0.0; OUTPUTS * 8]; inputs.len()];
+            net.predict_with_jacobian_batch(&inputs, &mut out, &mut jac);
+            for (i, x) in inputs.iter().enumerate() {
+                let mut j1 = [0.0; OUTPUTS * 8];
+                assert_eq!(
+                    out[i],
+                    net.predict_with_jacobian(x, &mut j1),
+                    "{arch} {act}"
+                );
+                assert_eq!(jac[i], j1, "{arch} {act}");
+            }
+        }
+        assert!(fallback > 0, "the fallback path was exercised");
     }
 
     /// Every weight section starts on a cache line, also in a clone (the split loads the

@@ -40,6 +40,10 @@
 //!   and the network's accelerations, plus four acceleration-bias states that learn the
 //!   network's offset from the DVL; its Jacobian is the network's exact input Jacobian
 //!   (reverse mode: one backward pass per output), evaluated without allocating.
+//!   Cloning a model shares its networks, and vehicles that share them are batched
+//!   ([`shoal_estimator::BatchProcessModel`]): one call evaluates every member for a group
+//!   of vehicles, loading each weight block once for up to four of them, with the same
+//!   values bit for bit as one vehicle at a time.
 //!
 //! ## Why hand-written on plain slices, not a Rust ML framework
 //!

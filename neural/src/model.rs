@@ -1,11 +1,12 @@
 //! [`NeuralModel`]: a trained network as the EKF's process model, `ProcessModel<14>`.
 
 use std::path::Path;
+use std::sync::Arc;
 
 use nalgebra::{SMatrix, SVector};
 use shoal_estimator::{
-    GyroBias, IX_DOWN, IX_EAST, IX_GYRO_BIAS_Z, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW, Inputs,
-    ModelError, ProcessModel, pose_kinematics,
+    BatchProcessModel, GyroBias, IX_DOWN, IX_EAST, IX_GYRO_BIAS_Z, IX_NORTH, IX_R, IX_U, IX_V,
+    IX_W, IX_YAW, Inputs, ModelError, ProcessModel, pose_kinematics,
 };
 use shoal_protocol::ImuConfig;
 
@@ -77,7 +78,9 @@ impl Default for NeuralConfig {
 #[derive(Debug, Clone)]
 pub struct NeuralModel {
     /// One network, or the members of an ensemble (their outputs and Jacobians averaged).
-    members: Vec<Network>,
+    /// Shared: the service clones the model into every vehicle's filter, which then share
+    /// one copy of the weights (and their cache lines), and can be batched together.
+    members: Arc<[Network]>,
     config: NeuralConfig,
     gyro_bias: GyroBias,
     q: SMatrix<f64, 14, 14>,
@@ -133,7 +136,7 @@ impl NeuralModel {
         let gyro_bias = GyroBias::new(&ImuConfig::default())
             .map_err(|e| NeuralError::Unsupported(e.to_string()))?;
         let mut model = Self {
-            members,
+            members: members.into(),
             config: config.clone(),
             gyro_bias,
             q: SMatrix::zeros(),
@@ -193,12 +196,19 @@ impl NeuralModel {
         &self.members
     }
 
+    /// Sums over the members to their mean.
+    fn mean(&self, acc: &mut [f64; OUTPUTS], jac: &mut [f64; OUTPUTS * 8]) {
+        let scale = 1.0 / self.members.len() as f64;
+        acc.iter_mut().for_each(|v| *v *= scale);
+        jac.iter_mut().for_each(|v| *v *= scale);
+    }
+
     /// The accelerations `[u_dot, v_dot, w_dot, r_dot]` the model uses, before its bias
     /// states: the network's, or the mean of the ensemble's, at raw inputs `(u, v, w, r,
     /// X, Y, Z, N)`.
     pub fn predict(&self, input: &[f64]) -> [f64; OUTPUTS] {
         let mut acc = [0.0; OUTPUTS];
-        for network in &self.members {
+        for network in self.members.iter() {
             acc.iter_mut()
                 .zip(network.predict(input))
                 .for_each(|(s, v)| *s += v);
@@ -220,45 +230,22 @@ impl ProcessModel<14> for NeuralModel {
         x: &SVector<f64, 14>,
         inputs: &Inputs,
     ) -> (SVector<f64, 14>, SMatrix<f64, 14, 14>) {
-        let mut f = SVector::<f64, 14>::zeros();
-        let mut j = SMatrix::<f64, 14, 14>::zeros();
-        // The estimator models' pose kinematics, through the trim pitch.
-        pose_kinematics(x, &mut f, &mut j, Some(IX_PITCH_NEURAL));
-
-        let t = &inputs.tau_body;
-        let tau = if inputs.thrust_valid {
-            [t[0], t[1], t[2], t[5]]
-        } else {
-            [0.0; 4]
-        };
-        let input = [
-            x[IX_U], x[IX_V], x[IX_W], x[IX_R], tau[0], tau[1], tau[2], tau[3],
-        ];
+        let input = network_input(x, inputs);
         let mut jac = [0.0; OUTPUTS * 8];
-        let acc = if let [network] = self.members.as_slice() {
+        let acc = if let [network] = &*self.members {
             network.predict_with_jacobian(&input, &mut jac)
         } else {
             let mut acc = [0.0; OUTPUTS];
             let mut member_jac = [0.0; OUTPUTS * 8];
-            for network in &self.members {
+            for network in self.members.iter() {
                 let a = network.predict_with_jacobian(&input, &mut member_jac);
                 acc.iter_mut().zip(a).for_each(|(s, v)| *s += v);
                 jac.iter_mut().zip(member_jac).for_each(|(s, v)| *s += v);
             }
-            let scale = 1.0 / self.members.len() as f64;
-            acc.iter_mut().for_each(|v| *v *= scale);
-            jac.iter_mut().for_each(|v| *v *= scale);
+            self.mean(&mut acc, &mut jac);
             acc
         };
-        const VEL: [usize; 4] = [IX_U, IX_V, IX_W, IX_R];
-        for k in 0..OUTPUTS {
-            f[VEL[k]] = acc[k] + x[IX_ACC_BIAS_NEURAL + k];
-            for (i, &col) in VEL.iter().enumerate() {
-                j[(VEL[k], col)] = jac[k * 8 + i];
-            }
-            j[(VEL[k], IX_ACC_BIAS_NEURAL + k)] = 1.0;
-        }
-        (f, j)
+        assemble(x, &acc, &jac)
     }
 
     fn process_noise(&self) -> SMatrix<f64, 14, 14> {
@@ -285,6 +272,108 @@ impl ProcessModel<14> for NeuralModel {
 
     fn uses_imu(&self) -> bool {
         false
+    }
+}
+
+/// The networks' raw input `(u, v, w, r, X, Y, Z, N)` at state `x` (zero thrust before
+/// the first thruster report).
+fn network_input(x: &SVector<f64, 14>, inputs: &Inputs) -> [f64; 8] {
+    let t = &inputs.tau_body;
+    let tau = if inputs.thrust_valid {
+        [t[0], t[1], t[2], t[5]]
+    } else {
+        [0.0; 4]
+    };
+    [
+        x[IX_U], x[IX_V], x[IX_W], x[IX_R], tau[0], tau[1], tau[2], tau[3],
+    ]
+}
+
+/// The state derivative and its Jacobian from the accelerations `acc` and their Jacobian
+/// `jac` (row-major 4 x 8, with respect to the network input).
+fn assemble(
+    x: &SVector<f64, 14>,
+    acc: &[f64; OUTPUTS],
+    jac: &[f64; OUTPUTS * 8],
+) -> (SVector<f64, 14>, SMatrix<f64, 14, 14>) {
+    let mut f = SVector::<f64, 14>::zeros();
+    let mut j = SMatrix::<f64, 14, 14>::zeros();
+    // The estimator models' pose kinematics, through the trim pitch.
+    pose_kinematics(x, &mut f, &mut j, Some(IX_PITCH_NEURAL));
+    const VEL: [usize; 4] = [IX_U, IX_V, IX_W, IX_R];
+    for k in 0..OUTPUTS {
+        f[VEL[k]] = acc[k] + x[IX_ACC_BIAS_NEURAL + k];
+        for (i, &col) in VEL.iter().enumerate() {
+            j[(VEL[k], col)] = jac[k * 8 + i];
+        }
+        j[(VEL[k], IX_ACC_BIAS_NEURAL + k)] = 1.0;
+    }
+    (f, j)
+}
+
+/// Batches of the filter's prediction across vehicles (the service's workers): every
+/// vehicle's filter holds the same networks (cloning a model shares them), so one call
+/// evaluates each member for the whole batch, each weight block loaded once per group of
+/// inputs instead of once per vehicle (`infer::Fast::eval_batch`).
+impl BatchProcessModel<14> for NeuralModel {
+    fn same_derivative(&self, other: &Self) -> bool {
+        Arc::ptr_eq(&self.members, &other.members)
+    }
+
+    fn derivative_batch(
+        &self,
+        x: &[SVector<f64, 14>],
+        inputs: &[Inputs],
+        out: &mut [(SVector<f64, 14>, SMatrix<f64, 14, 14>)],
+    ) {
+        assert!(x.len() == inputs.len() && x.len() == out.len());
+        // Fixed-size chunks on the stack: no allocation.
+        const CHUNK: usize = 16;
+        let mut input = [[0.0; 8]; CHUNK];
+        let mut acc = [[0.0; OUTPUTS]; CHUNK];
+        let mut jac = [[0.0; OUTPUTS * 8]; CHUNK];
+        let mut member_acc = [[0.0; OUTPUTS]; CHUNK];
+        let mut member_jac = [[0.0; OUTPUTS * 8]; CHUNK];
+        for ((x, inputs), out) in x
+            .chunks(CHUNK)
+            .zip(inputs.chunks(CHUNK))
+            .zip(out.chunks_mut(CHUNK))
+        {
+            let n = x.len();
+            for ((v, x), inputs) in input.iter_mut().zip(x).zip(inputs) {
+                *v = network_input(x, inputs);
+            }
+            // The same sums, in the same order, as `derivative`.
+            if let [network] = &*self.members {
+                network.predict_with_jacobian_batch(&input[..n], &mut acc[..n], &mut jac[..n]);
+            } else {
+                acc[..n].iter_mut().for_each(|a| *a = [0.0; OUTPUTS]);
+                jac[..n].iter_mut().for_each(|j| *j = [0.0; OUTPUTS * 8]);
+                for network in self.members.iter() {
+                    network.predict_with_jacobian_batch(
+                        &input[..n],
+                        &mut member_acc[..n],
+                        &mut member_jac[..n],
+                    );
+                    for i in 0..n {
+                        acc[i]
+                            .iter_mut()
+                            .zip(member_acc[i])
+                            .for_each(|(s, v)| *s += v);
+                        jac[i]
+                            .iter_mut()
+                            .zip(member_jac[i])
+                            .for_each(|(s, v)| *s += v);
+                    }
+                }
+                for i in 0..n {
+                    self.mean(&mut acc[i], &mut jac[i]);
+                }
+            }
+            for i in 0..n {
+                out[i] = assemble(&x[i], &acc[i], &jac[i]);
+            }
+        }
     }
 }
 
@@ -405,6 +494,55 @@ mod tests {
             assert!((p[k] - f[IX_U + k] + x[IX_ACC_BIAS_NEURAL + k]).abs() < 1e-12);
         }
         assert!(NeuralModel::ensemble(Vec::new(), &config).is_err());
+    }
+
+    /// The batched derivative is the one-at-a-time derivative, bit for bit, for a single
+    /// network and an ensemble (default size), over batch sizes that split into groups of
+    /// 4, 2 and 1 and chunks of 16; clones share a derivative, separately built models not.
+    #[test]
+    fn derivative_batch_equals_derivative() {
+        let mut norm = Normalisation::identity(8);
+        norm.input_std[4..].iter_mut().for_each(|s| *s = 500.0);
+        let nets: Vec<Network> = (1..=3)
+            .map(|seed| Network::new(NetworkSpec::default(), norm.clone(), seed).unwrap())
+            .collect();
+        let config = NeuralConfig::default();
+        let single = NeuralModel::new(nets[0].clone(), &config).unwrap();
+        let ensemble = NeuralModel::ensemble(nets, &config).unwrap();
+        let mut seed = 0.37_f64;
+        let mut next = || {
+            seed = (seed * 3.7 + 0.11).fract();
+            seed - 0.5
+        };
+        for model in [&single, &ensemble] {
+            assert!(model.same_derivative(&model.clone()));
+            assert!(!single.same_derivative(&ensemble));
+            for n in [1, 3, 7, 21] {
+                let x: Vec<SVector<f64, 14>> =
+                    (0..n).map(|_| SVector::from_fn(|_, _| next())).collect();
+                let inputs: Vec<Inputs> = (0..n)
+                    .map(|i| Inputs {
+                        tau_body: Vector6::from_fn(|_, _| 600.0 * next()),
+                        thrust_valid: i % 5 != 0,
+                        ..Inputs::default()
+                    })
+                    .collect();
+                let mut out = vec![(SVector::zeros(), SMatrix::zeros()); n];
+                model.derivative_batch(&x, &inputs, &mut out);
+                for i in 0..n {
+                    assert_eq!(
+                        out[i],
+                        model.derivative(&x[i], &inputs[i]),
+                        "batch {n}, {i}"
+                    );
+                }
+            }
+        }
+        let other = NeuralModel::new(single.network().clone(), &config).unwrap();
+        assert!(
+            !single.same_derivative(&other),
+            "equal weights, but not shared"
+        );
     }
 
     #[test]

@@ -523,10 +523,7 @@ impl Network {
     fn eval(&self, input: &[f64], out: &mut [f64; OUTPUTS], jac: Option<&mut [f64]>) {
         let n_in = self.spec.inputs;
         assert_eq!(input.len(), n_in, "network expects {n_in} inputs");
-        let mut x = [0.0; MAX_INPUTS];
-        for i in 0..n_in {
-            x[i] = (input[i] - self.norm.input_mean[i]) / self.norm.input_std[i];
-        }
+        let x = self.normalised(input);
         let (_, outs) = self.spec.architecture.layout();
         let act = self.spec.activation;
         let mut raw = [0.0; OUTPUTS];
@@ -551,16 +548,70 @@ impl Network {
                     &mut raw,
                     Some(&mut rows),
                 );
-                for (dof, row) in rows.iter().enumerate() {
-                    let scale = self.norm.output_std[dof];
-                    for i in 0..n_in {
-                        j[dof * n_in + i] = row[i] * scale / self.norm.input_std[i];
-                    }
-                }
+                self.jacobian_from(&rows, j);
             }
         }
-        for dof in 0..OUTPUTS {
-            out[dof] = raw[dof] * self.norm.output_std[dof] + self.norm.output_mean[dof];
+        *out = self.outputs_from(&raw);
+    }
+
+    fn normalised(&self, input: &[f64]) -> [f64; MAX_INPUTS] {
+        let mut x = [0.0; MAX_INPUTS];
+        for (i, v) in input.iter().enumerate() {
+            x[i] = (v - self.norm.input_mean[i]) / self.norm.input_std[i];
+        }
+        x
+    }
+
+    /// Raw-unit Jacobian (row-major `OUTPUTS x inputs`) from the normalised gradients.
+    fn jacobian_from(&self, rows: &infer::Rows, j: &mut [f64]) {
+        let n_in = self.spec.inputs;
+        for (dof, row) in rows.iter().enumerate() {
+            let scale = self.norm.output_std[dof];
+            for i in 0..n_in {
+                j[dof * n_in + i] = row[i] * scale / self.norm.input_std[i];
+            }
+        }
+    }
+
+    fn outputs_from(&self, raw: &[f64; OUTPUTS]) -> [f64; OUTPUTS] {
+        std::array::from_fn(|dof| raw[dof] * self.norm.output_std[dof] + self.norm.output_mean[dof])
+    }
+
+    /// [`Network::predict_with_jacobian`] for several inputs of a network with 8 inputs
+    /// (the thrust models the filter runs), bit for bit the same values: `out[i]` and
+    /// `jacobian[i]` for `inputs[i]`. The fast path evaluates them in groups that load each
+    /// weight block once for all of them (`infer::Fast::eval_batch`); no allocation.
+    pub(crate) fn predict_with_jacobian_batch(
+        &self,
+        inputs: &[[f64; 8]],
+        out: &mut [[f64; OUTPUTS]],
+        jacobian: &mut [[f64; OUTPUTS * 8]],
+    ) {
+        assert!(inputs.len() == out.len() && inputs.len() == jacobian.len());
+        let Some(fast) = self.fast.as_ref().filter(|_| self.spec.inputs == infer::NI) else {
+            for ((x, o), j) in inputs.iter().zip(out.iter_mut()).zip(jacobian.iter_mut()) {
+                *o = self.predict_with_jacobian(x, j);
+            }
+            return;
+        };
+        const CHUNK: usize = 16;
+        let mut xs = [[0.0; infer::NI]; CHUNK];
+        let mut raw = [[0.0; OUTPUTS]; CHUNK];
+        let mut rows = [[[0.0; MAX_INPUTS]; OUTPUTS]; CHUNK];
+        for ((inputs, out), jacobian) in inputs
+            .chunks(CHUNK)
+            .zip(out.chunks_mut(CHUNK))
+            .zip(jacobian.chunks_mut(CHUNK))
+        {
+            let n = inputs.len();
+            for (x, input) in xs.iter_mut().zip(inputs) {
+                x.copy_from_slice(&self.normalised(input)[..infer::NI]);
+            }
+            fast.eval_batch(&xs[..n], &mut raw[..n], &mut rows[..n]);
+            for i in 0..n {
+                out[i] = self.outputs_from(&raw[i]);
+                self.jacobian_from(&rows[i], &mut jacobian[i]);
+            }
         }
     }
 }

@@ -2,6 +2,7 @@
 //! demo drive the same [`VehiclePipeline`] message by message, so that a replay of a log
 //! reproduces the live estimates.
 
+use std::any::Any;
 use std::fmt;
 use std::str::FromStr;
 use std::sync::Arc;
@@ -9,10 +10,11 @@ use std::sync::Arc;
 use nalgebra::SVector;
 use serde::{Deserialize, Serialize};
 use shoal_estimator::{
-    ConfigError, Counters, DynamicConfig, DynamicCurrentModel, DynamicModel, Ekf, EkfConfig,
-    IX_CURRENT_E, IX_CURRENT_N, IX_DOWN, IX_EAST, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW,
-    IdentConfig, IdentError, Identifier, InnovationEvent, KinematicBiasModel, KinematicConfig,
-    KinematicModel, MeasurementKind, ModelError, ProcessModel, UpdateOutcome, generalized_thrust,
+    BatchScratch, ConfigError, Counters, DynamicConfig, DynamicCurrentModel, DynamicModel, Ekf,
+    EkfConfig, IX_CURRENT_E, IX_CURRENT_N, IX_DOWN, IX_EAST, IX_NORTH, IX_R, IX_U, IX_V, IX_W,
+    IX_YAW, IdentConfig, IdentError, Identifier, InnovationEvent, KinematicBiasModel,
+    KinematicConfig, KinematicModel, MeasurementKind, ModelError, ProcessModel, UpdateOutcome,
+    generalized_thrust,
 };
 use shoal_neural::NeuralModel;
 use shoal_protocol::{
@@ -196,7 +198,10 @@ impl Hydro for DynamicCurrentModel {
 /// One model's filter behind an object-safe interface, so that models with different
 /// state sizes sit side by side.
 trait VehicleFilter: Send {
+    /// For the downcast to the neural filter (batched prediction).
+    fn as_any_mut(&mut self) -> &mut dyn Any;
     fn apply(&mut self, msg: &Telemetry) -> UpdateOutcome;
+    fn ignores(&self, msg: &Telemetry) -> bool;
     fn is_initialised(&self) -> bool;
     fn stamp_ns(&self) -> u64;
     fn counters(&self) -> &Counters;
@@ -209,7 +214,10 @@ trait VehicleFilter: Send {
     fn set_hydrodynamics(&mut self, hydro: &HydroCoefficients) -> Result<bool, ModelError>;
 }
 
-impl<M: ProcessModel<N> + Hydro, const N: usize> VehicleFilter for Ekf<M, N> {
+impl<M: ProcessModel<N> + Hydro + 'static, const N: usize> VehicleFilter for Ekf<M, N> {
+    fn as_any_mut(&mut self) -> &mut dyn Any {
+        self
+    }
     fn record_innovations(&mut self, on: bool) {
         self.set_record_innovations(on);
     }
@@ -225,6 +233,9 @@ impl<M: ProcessModel<N> + Hydro, const N: usize> VehicleFilter for Ekf<M, N> {
     }
     fn apply(&mut self, msg: &Telemetry) -> UpdateOutcome {
         self.apply_telemetry(msg)
+    }
+    fn ignores(&self, msg: &Telemetry) -> bool {
+        Ekf::ignores(self, msg)
     }
     fn is_initialised(&self) -> bool {
         Ekf::is_initialised(self)
@@ -444,6 +455,26 @@ impl VehiclePipeline {
         &self.slots[index].id
     }
 
+    /// The neural filter, if this pipeline runs one.
+    fn neural_filter(&mut self) -> Option<&mut NeuralFilter> {
+        let slot = self
+            .slots
+            .iter_mut()
+            .find(|s| s.kind == ModelKind::Neural)?;
+        slot.filter.as_any_mut().downcast_mut::<NeuralFilter>()
+    }
+
+    /// What [`VehiclePipeline::handle`] will make the neural filter do with `msg`.
+    pub(crate) fn neural_step(&mut self, msg: &Telemetry) -> NeuralStep {
+        match self.neural_filter() {
+            None => NeuralStep::Other,
+            Some(f) if f.ignores(msg) => NeuralStep::Ignores,
+            Some(f) => f
+                .prediction_stamp(msg)
+                .map_or(NeuralStep::Other, NeuralStep::PredictsTo),
+        }
+    }
+
     /// Feeds one telemetry message to every model and appends the estimates that became due
     /// (one per model and publication period of the measurement clock).
     pub fn handle(&mut self, msg: &Telemetry, out: &mut Vec<PipelineOutput>) {
@@ -461,7 +492,11 @@ impl VehiclePipeline {
                     slot.innovation_seq = slot.innovation_seq.wrapping_add(1);
                 }
             }
-            if !slot.filter.is_initialised() {
+            // A message the filter ignores leaves its clock, so no estimate can have come
+            // due (each is published at the message that advanced the clock past its
+            // time); said explicitly because a batched prediction may have advanced the
+            // clock ahead of this message (`predict_neural_batch`).
+            if !slot.filter.is_initialised() || slot.filter.ignores(msg) {
                 continue;
             }
             let filter_ns = slot.filter.stamp_ns();
@@ -569,6 +604,90 @@ impl VehiclePipeline {
     }
 }
 
+/// The neural model's filter.
+type NeuralFilter = Ekf<NeuralModel, { NeuralModel::N }>;
+
+/// Work buffers of [`predict_neural_batch`], kept between calls (one per worker).
+#[derive(Debug, Default)]
+pub struct NeuralBatch {
+    scratch: BatchScratch<{ NeuralModel::N }>,
+}
+
+/// What the next message does to a vehicle's neural filter.
+pub(crate) enum NeuralStep {
+    /// Nothing (an IMU sample it does not read, a DVL ping without bottom lock).
+    Ignores,
+    /// It integrates to this stamp first.
+    PredictsTo(u64),
+    /// Something else (an update or input without prediction, a late message, the first
+    /// fix), or the pipeline has no neural model.
+    Other,
+}
+
+/// Picks, in a run of messages about to be handled in order, the one of each vehicle whose
+/// neural prediction can go in a batch: the vehicle's first message that its neural filter
+/// does not ignore, if that message makes it predict. (The ignored messages before it do
+/// not touch the filter, and [`VehiclePipeline::handle`] publishes nothing for a filter at a
+/// message it ignores, so advancing the filter past them early changes no output.) `msgs`
+/// gives each message's vehicle key and the message (`None`: not handled); `step` is
+/// [`VehiclePipeline::neural_step`] on the vehicle's pipeline (`None`: not running).
+/// Returns (key, index into `msgs`) per batched vehicle, for [`predict_neural_batch`].
+pub(crate) fn neural_batch_candidates<'m, K: PartialEq + Clone>(
+    msgs: impl IntoIterator<Item = (K, Option<&'m Telemetry>)>,
+    mut step: impl FnMut(&K, &Telemetry) -> Option<NeuralStep>,
+) -> Vec<(K, usize)> {
+    let mut decided: Vec<K> = Vec::new();
+    let mut picked = Vec::new();
+    for (i, (key, msg)) in msgs.into_iter().enumerate() {
+        let Some(msg) = msg else {
+            continue;
+        };
+        if decided.contains(&key) {
+            continue;
+        }
+        match step(&key, msg) {
+            Some(NeuralStep::Ignores) => {}
+            Some(NeuralStep::PredictsTo(_)) => {
+                picked.push((key.clone(), i));
+                decided.push(key);
+            }
+            Some(NeuralStep::Other) | None => decided.push(key),
+        }
+    }
+    picked
+}
+
+/// Advances the neural filters of several vehicles, each about to [`handle`] the message
+/// paired with it (chosen by [`neural_batch_candidates`]; the messages before it in the
+/// vehicle's run leave the filter alone), to that message's stamp in one batched
+/// prediction: their filters share the network, so each weight block is loaded once per
+/// group of vehicles instead of once per vehicle (`Ekf::predict_batch`). The `handle`
+/// calls that follow then find their neural filter already there, and every state,
+/// estimate and counter is bit for bit what `handle` alone gives (test
+/// `neural_batches_change_nothing`). Returns the number of filters advanced.
+///
+/// [`handle`]: VehiclePipeline::handle
+pub fn predict_neural_batch(
+    batch: &mut [(&mut VehiclePipeline, &Telemetry)],
+    buffers: &mut NeuralBatch,
+) -> usize {
+    let mut due: Vec<(&mut NeuralFilter, u64)> = batch
+        .iter_mut()
+        .filter_map(|(pipeline, msg)| {
+            let stamp_ns = match pipeline.neural_step(msg) {
+                NeuralStep::PredictsTo(stamp_ns) => stamp_ns,
+                NeuralStep::Ignores | NeuralStep::Other => return None,
+            };
+            Some((pipeline.neural_filter()?, stamp_ns))
+        })
+        .collect();
+    if due.len() < 2 {
+        // Nothing to share: `handle` predicts it the usual way.
+        return 0;
+    }
+    Ekf::predict_batch(&mut due, &mut buffers.scratch)
+}
+
 fn innovation_message(model: &str, seq: u32, ev: &InnovationEvent) -> Innovation {
     let kind = match ev.kind {
         MeasurementKind::Dvl => InnovationKind::Dvl,
@@ -662,5 +781,143 @@ mod tests {
             "PipelineOutput is {output} bytes"
         );
         assert!(4 * output < std::mem::size_of::<Estimate>());
+    }
+
+    /// A batched neural prediction ahead of `handle` changes nothing: two fleets of five
+    /// vehicles (kinematic and a two-member neural ensemble) get the same messages in the
+    /// same order, one with `predict_neural_batch` over each batch's first message per
+    /// vehicle; their outputs and estimates are the same, bit for bit.
+    #[test]
+    fn neural_batches_change_nothing() {
+        use shoal_neural::{Network, NetworkSpec, NeuralConfig, Normalisation};
+        use shoal_protocol::{Depth, Dvl, Heading, Imu, PositionFix, ThrusterState};
+        let mut norm = Normalisation::identity(8);
+        norm.input_std[4..].iter_mut().for_each(|s| *s = 500.0);
+        let members = (1..=2)
+            .map(|seed| Network::new(NetworkSpec::default(), norm.clone(), seed).unwrap())
+            .collect();
+        let config = PipelineConfig {
+            models: vec![ModelKind::Kinematic, ModelKind::Neural],
+            neural: Some(NeuralModel::ensemble(members, &NeuralConfig::default()).unwrap()),
+            ..PipelineConfig::default()
+        };
+        let desc = Arc::new(VehicleDescription::builtin_or_file("rexrov").unwrap());
+        let thrusters = desc.thrusters.len();
+        const VEHICLES: usize = 5;
+        let fleet = || -> Vec<VehiclePipeline> {
+            (0..VEHICLES)
+                .map(|i| {
+                    let id = Id::new(format!("auv{i}")).unwrap();
+                    VehiclePipeline::new(id, desc.clone(), &config).unwrap()
+                })
+                .collect()
+        };
+        let (mut plain, mut batched) = (fleet(), fleet());
+        let mut buffers = NeuralBatch::default();
+        let v3 = |x, y, z| Vector3 { x, y, z };
+        let message = |i: usize, k: u64| -> Telemetry {
+            // Vehicle i's k-th message, in pairs of equal stamps 40 ms apart (as a sim tick
+            // emits several), offset per vehicle.
+            let t = 1_000_000_000 + k / 2 * 40_000_000 + i as u64 * 3_000_000;
+            let header = MsgHeader::new(t, k as u32);
+            let phase = (k as f64 * 0.05 + i as f64).sin();
+            match (k + i as u64) % 8 {
+                _ if k % 250 == 0 => Telemetry::Fix(PositionFix {
+                    header,
+                    source: 0,
+                    position_ned_m: Point {
+                        x: 0.1 * k as f64,
+                        y: i as f64,
+                        z: 20.0,
+                    },
+                    covariance_ned_m2: [0.5, 0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0, 0.5],
+                }),
+                0 | 3 => Telemetry::Thrusters(ThrusterState {
+                    header,
+                    rotor_command: vec![300.0 * phase; thrusters],
+                    thrust_n: vec![],
+                }),
+                1 => Telemetry::Dvl(Dvl {
+                    header,
+                    velocity_body_mps: v3(0.5 + 0.1 * phase, 0.05, 0.0),
+                    // Now and then without bottom lock: ignored by the filters.
+                    bottom_lock: k % 5 != 0,
+                    velocity_sigma_mps: 0.02,
+                }),
+                // Samples the neural filter does not read.
+                5 | 6 => Telemetry::Imu(Imu {
+                    header,
+                    specific_force_body_mps2: v3(0.01 * phase, 0.0, -9.81),
+                    angular_rate_body_radps: v3(0.0, 0.0, 0.01 * phase),
+                    has_orientation: false,
+                    ned_from_body: Quaternion::default(),
+                }),
+                2 => Telemetry::Depth(Depth {
+                    header,
+                    pressure_pa: 0.0,
+                    depth_m: 20.0,
+                    depth_sigma_m: 0.05,
+                }),
+                _ => Telemetry::Heading(Heading {
+                    header,
+                    yaw_rad: 0.1 * phase,
+                    yaw_sigma_rad: 0.02,
+                }),
+            }
+        };
+        let mut next = [0_u64; VEHICLES];
+        let (mut advanced, mut looked_past) = (0, 0);
+        for round in 0..400_usize {
+            // One message per vehicle, vehicle 1 twice in some rounds and vehicle 4 only
+            // every other round. Some rounds start a vehicle's run with messages its neural
+            // filter ignores (IMU, DVL without lock): the pick looks past them.
+            let mut batch = Vec::new();
+            for i in 0..VEHICLES {
+                let repeat = if i == 1 && round % 3 == 0 { 3 } else { 1 };
+                if i == 4 && round % 2 == 1 {
+                    continue;
+                }
+                for _ in 0..repeat {
+                    batch.push((i, message(i, next[i])));
+                    next[i] += 1;
+                }
+            }
+            // As the workers pick them.
+            let picked =
+                neural_batch_candidates(batch.iter().map(|(i, m)| (*i, Some(m))), |i, m| {
+                    Some(batched[*i].neural_step(m))
+                });
+            looked_past += picked
+                .iter()
+                .filter(|(v, at)| batch.iter().position(|(i, _)| i == v) != Some(*at))
+                .count();
+            let mut pairs: Vec<(&mut VehiclePipeline, &Telemetry)> = batched
+                .iter_mut()
+                .enumerate()
+                .filter_map(|(i, p)| {
+                    let at = picked.iter().find(|(j, _)| *j == i)?.1;
+                    Some((p, &batch[at].1))
+                })
+                .collect();
+            advanced += predict_neural_batch(&mut pairs, &mut buffers);
+            for (i, m) in &batch {
+                let (mut a, mut b) = (Vec::new(), Vec::new());
+                plain[*i].handle(m, &mut a);
+                batched[*i].handle(m, &mut b);
+                assert_eq!(format!("{a:?}"), format!("{b:?}"), "round {round}");
+            }
+        }
+        for (a, b) in plain.iter().zip(&batched) {
+            assert_eq!(a.current_estimates(), b.current_estimates());
+            assert_eq!(a.counters(), b.counters());
+        }
+        // The batches did the neural predictions: close to one per vehicle per round.
+        assert!(advanced > 500, "{advanced} filters advanced in batches");
+        assert!(
+            looked_past > 20,
+            "{looked_past} picks past an ignored message"
+        );
+        let accepted: Vec<u64> = batched.iter().map(|p| p.counters().accepted).collect();
+        assert!(accepted.iter().all(|&a| a > 150), "{accepted:?}");
     }
 }

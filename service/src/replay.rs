@@ -40,7 +40,10 @@ use shoal_protocol::{
 use tracing::warn;
 
 use crate::config::{ConfigError, DescriptionCache, ServiceConfig};
-use crate::pipeline::{PipelineConfig, PipelineOutput, VehiclePipeline};
+use crate::pipeline::{
+    ModelKind, NeuralBatch, PipelineConfig, PipelineOutput, VehiclePipeline,
+    neural_batch_candidates, predict_neural_batch,
+};
 use crate::service::{ServiceError, pipeline_config};
 use crate::stats::{LatencyHistogram, estimate_latency_ns};
 
@@ -288,6 +291,10 @@ pub fn replay(
                     busy: Duration::ZERO,
                     scratch: Vec::with_capacity(1024),
                     outputs: Vec::new(),
+                    neural_batch: pipeline
+                        .models
+                        .contains(&ModelKind::Neural)
+                        .then(NeuralBatch::default),
                 };
                 let handle = std::thread::Builder::new()
                     .name(format!("shoal-replay-{index}"))
@@ -649,7 +656,7 @@ struct Vehicle {
 
 struct Worker<'a> {
     config: &'a ServiceConfig,
-    /// The worker's own copy (a neural network keeps scratch space: not shared).
+    /// The worker's own copy (its neural model's networks are shared, read-only).
     pipeline: PipelineConfig,
     descriptions: DescriptionCache,
     vehicles: HashMap<(Id, Id), Slot>,
@@ -659,7 +666,13 @@ struct Worker<'a> {
     busy: Duration,
     scratch: Vec<u8>,
     outputs: Vec<PipelineOutput>,
+    /// With a neural model: the buffers of batched prediction across vehicles.
+    neural_batch: Option<NeuralBatch>,
 }
+
+/// Messages of a block whose neural predictions go in one batch, as in the live worker
+/// (`service::NEURAL_BATCH_MAX`).
+const NEURAL_BATCH: usize = 32;
 
 /// What a worker reports when it is done.
 struct WorkerReport {
@@ -690,8 +703,23 @@ impl Worker<'_> {
                 items: Vec::with_capacity(jobs.len() * 2),
                 payloads: Vec::with_capacity(jobs.len() * 256),
             };
-            for job in jobs {
-                vehicles += u64::from(self.handle(job, &mut block));
+            if self.neural_batch.is_some() {
+                let mut jobs = jobs.into_iter();
+                let mut chunk = Vec::with_capacity(NEURAL_BATCH);
+                loop {
+                    chunk.extend(jobs.by_ref().take(NEURAL_BATCH));
+                    if chunk.is_empty() {
+                        break;
+                    }
+                    self.predict_ahead(&chunk);
+                    for job in chunk.drain(..) {
+                        vehicles += u64::from(self.handle(job, &mut block));
+                    }
+                }
+            } else {
+                for job in jobs {
+                    vehicles += u64::from(self.handle(job, &mut block));
+                }
             }
             self.busy += t.elapsed();
             if tx.send(block).is_err() {
@@ -759,6 +787,51 @@ impl Worker<'_> {
             span: tracing::info_span!("vehicle", id = %vehicle),
             pipeline,
         }))
+    }
+
+    /// One batched neural prediction for the vehicles `jobs` reach, ahead of their
+    /// `handle` (`neural_batch_candidates`, `predict_neural_batch`: the same results as
+    /// without it). A vehicle that `handle` will restart after its idle timeout is left
+    /// out.
+    fn predict_ahead(&mut self, jobs: &[Job]) {
+        let (vehicles, idle_ns) = (&mut self.vehicles, self.idle_ns);
+        let picked = neural_batch_candidates(
+            jobs.iter()
+                .map(|j| ((j.fleet.clone(), j.vehicle.clone()), Some(&j.telemetry))),
+            |key, msg| match vehicles.get_mut(key) {
+                Some(Slot::Running(v)) => {
+                    let at = jobs
+                        .iter()
+                        .find(|j| (&j.fleet, &j.vehicle) == (&key.0, &key.1));
+                    let log_time_ns = at.map_or(0, |j| j.log_time_ns);
+                    (log_time_ns.saturating_sub(v.last_log_ns) < idle_ns)
+                        .then(|| v.pipeline.neural_step(msg))
+                }
+                _ => None,
+            },
+        );
+        if picked.len() < 2 {
+            return;
+        }
+        let mut taken = Vec::with_capacity(picked.len());
+        for (key, i) in picked {
+            if let Some((key, Slot::Running(v))) = self.vehicles.remove_entry(&key) {
+                taken.push((key, v, &jobs[i].telemetry));
+            }
+        }
+        let mut due: Vec<(&mut VehiclePipeline, &Telemetry)> = taken
+            .iter_mut()
+            .map(|(_, v, msg)| (&mut v.pipeline, *msg))
+            .collect();
+        let buffers = self
+            .neural_batch
+            .as_mut()
+            .expect("batching only with a neural model");
+        predict_neural_batch(&mut due, buffers);
+        drop(due);
+        for (key, v, _) in taken {
+            self.vehicles.insert(key, Slot::Running(v));
+        }
     }
 
     /// Handles one telemetry message; true when it created the vehicle.

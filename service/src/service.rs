@@ -39,7 +39,10 @@ use zenoh::sample::Sample;
 use crate::config::{ConfigError, DescriptionCache, OverflowPolicy, ServiceConfig};
 use crate::logger::{LogBatcher, LogItem, LogReport, LogSender, Logger, LoggerError};
 use crate::ownership::OwnershipPolicy;
-use crate::pipeline::{ModelKind, PipelineConfig, PipelineOutput, VehiclePipeline};
+use crate::pipeline::{
+    ModelKind, NeuralBatch, PipelineConfig, PipelineOutput, VehiclePipeline,
+    neural_batch_candidates, predict_neural_batch,
+};
 use crate::routes::{self, DeclaredInputs, Input};
 use crate::stats::{
     IngestCounters, LatencyHistogram, StatsSnapshot, WorkerCounters, estimate_latency_ns,
@@ -234,6 +237,10 @@ impl EstimatorService {
                 vehicles: HashMap::new(),
                 descriptions: DescriptionCache::default(),
                 evicted_late_dropped: 0,
+                neural_batch: pipeline_config
+                    .models
+                    .contains(&ModelKind::Neural)
+                    .then(NeuralBatch::default),
             };
             let handle = std::thread::Builder::new()
                 .name(format!("shoal-worker-{index}"))
@@ -695,25 +702,47 @@ struct Worker {
     vehicles: HashMap<String, Slot>,
     descriptions: DescriptionCache,
     evicted_late_dropped: u64,
+    /// With a neural model: the buffers of batched prediction across vehicles.
+    neural_batch: Option<NeuralBatch>,
 }
+
+/// One telemetry message off a worker's queue.
+struct Arrival {
+    vehicle: Box<str>,
+    kind: TelemetryKind,
+    payload: Vec<u8>,
+    receive_ns: u64,
+}
+
+/// Most messages a worker takes off its queue for one batched neural prediction. Batches
+/// form only from what is already queued (a worker never waits to fill one), so the cap
+/// only bounds the extra latency of the batch's last message: 32 neural predictions,
+/// about 60 us of the default ensemble's evaluations on this project's 2-core machine.
+const NEURAL_BATCH_MAX: usize = 32;
 
 impl Worker {
     fn run(mut self, rx: Receiver<WorkItem>) {
         let period = Duration::from_secs_f64(self.config.stats_period_s);
         let mut next_housekeeping = Instant::now() + period;
         let mut outputs = Vec::new();
+        let mut batch = Vec::with_capacity(NEURAL_BATCH_MAX);
+        // An item taken off the queue while gathering a batch, handled next.
+        let mut held = None;
         loop {
-            let item = match rx.try_recv() {
-                Ok(item) => Ok(item),
-                Err(TryRecvError::Empty) => {
-                    // About to wait: hand the logger what this worker has collected.
-                    if let Some(log) = &mut self.log {
-                        log.flush();
+            let item = match held.take() {
+                Some(item) => Ok(item),
+                None => match rx.try_recv() {
+                    Ok(item) => Ok(item),
+                    Err(TryRecvError::Empty) => {
+                        // About to wait: hand the logger what this worker has collected.
+                        if let Some(log) = &mut self.log {
+                            log.flush();
+                        }
+                        let timeout = next_housekeeping.saturating_duration_since(Instant::now());
+                        rx.recv_timeout(timeout)
                     }
-                    let timeout = next_housekeeping.saturating_duration_since(Instant::now());
-                    rx.recv_timeout(timeout)
-                }
-                Err(TryRecvError::Disconnected) => Err(RecvTimeoutError::Disconnected),
+                    Err(TryRecvError::Disconnected) => Err(RecvTimeoutError::Disconnected),
+                },
             };
             match item {
                 Ok(WorkItem::Telemetry {
@@ -723,7 +752,42 @@ impl Worker {
                     receive_ns,
                 }) => {
                     self.counters.queue_depth.fetch_sub(1, Ordering::Relaxed);
-                    self.handle(&vehicle, kind, payload, receive_ns, &mut outputs);
+                    let first = Arrival {
+                        vehicle,
+                        kind,
+                        payload,
+                        receive_ns,
+                    };
+                    if self.neural_batch.is_none() {
+                        self.handle(first, &mut outputs);
+                    } else {
+                        // Whatever else is queued, up to the cap, goes in the same batch.
+                        batch.push(first);
+                        while batch.len() < NEURAL_BATCH_MAX {
+                            match rx.try_recv() {
+                                Ok(WorkItem::Telemetry {
+                                    vehicle,
+                                    kind,
+                                    payload,
+                                    receive_ns,
+                                }) => {
+                                    self.counters.queue_depth.fetch_sub(1, Ordering::Relaxed);
+                                    batch.push(Arrival {
+                                        vehicle,
+                                        kind,
+                                        payload,
+                                        receive_ns,
+                                    });
+                                }
+                                Ok(other) => {
+                                    held = Some(other);
+                                    break;
+                                }
+                                Err(_) => break,
+                            }
+                        }
+                        self.handle_batch(&mut batch, &mut outputs);
+                    }
                 }
                 Ok(WorkItem::Query(query)) => self.answer(&query),
                 Ok(WorkItem::Stop) | Err(RecvTimeoutError::Disconnected) => break,
@@ -738,20 +802,16 @@ impl Worker {
         debug!(worker = self.index, "worker stopped");
     }
 
-    fn handle(
-        &mut self,
-        vehicle: &str,
-        kind: TelemetryKind,
-        payload: Vec<u8>,
-        receive_ns: u64,
-        outputs: &mut Vec<PipelineOutput>,
-    ) {
-        let msg = match Telemetry::decode(kind, &payload) {
+    /// Decodes one message (counting a rejection; `None`) and creates its vehicle on first
+    /// sight.
+    fn admit(&mut self, arrival: &Arrival) -> Option<Telemetry> {
+        let vehicle = &*arrival.vehicle;
+        let msg = match Telemetry::decode(arrival.kind, &arrival.payload) {
             Ok(m) => m,
             Err(e) => {
                 self.counters.reject(e.reason());
-                debug!(vehicle, %kind, "rejected: {e}");
-                return;
+                debug!(vehicle, kind = %arrival.kind, "rejected: {e}");
+                return None;
             }
         };
         self.counters.decoded.fetch_add(1, Ordering::Relaxed);
@@ -759,7 +819,78 @@ impl Worker {
             let slot = self.create(vehicle);
             self.vehicles.insert(vehicle.to_owned(), slot);
         }
-        let Some(Slot::Running(state)) = self.vehicles.get_mut(vehicle) else {
+        Some(msg)
+    }
+
+    fn handle(&mut self, arrival: Arrival, outputs: &mut Vec<PipelineOutput>) {
+        if let Some(msg) = self.admit(&arrival) {
+            self.run_pipeline(arrival, &msg, outputs);
+        }
+    }
+
+    /// Handles a batch of messages in their order, after one batched prediction of the
+    /// neural filters of the vehicles they reach (`neural_batch_candidates`,
+    /// `predict_neural_batch`): the same results as handling them one by one, with the
+    /// network's weights loaded once per group of vehicles.
+    fn handle_batch(&mut self, batch: &mut Vec<Arrival>, outputs: &mut Vec<PipelineOutput>) {
+        let msgs: Vec<Option<Telemetry>> = batch.iter().map(|a| self.admit(a)).collect();
+        let vehicles = &mut self.vehicles;
+        let picked = neural_batch_candidates(
+            batch
+                .iter()
+                .zip(&msgs)
+                .map(|(a, m)| (&*a.vehicle, m.as_ref())),
+            |vehicle, msg| match vehicles.get_mut(*vehicle) {
+                Some(Slot::Running(state)) => Some(state.pipeline.neural_step(msg)),
+                _ => None,
+            },
+        );
+        if picked.len() > 1 {
+            // The picked vehicles' states are taken out of the map for the batch (disjoint
+            // borrows) and put back.
+            let mut taken = Vec::with_capacity(picked.len());
+            for (vehicle, i) in picked {
+                if let Some((key, Slot::Running(state))) = self.vehicles.remove_entry(vehicle) {
+                    taken.push((key, state, i));
+                }
+            }
+            let mut due: Vec<(&mut VehiclePipeline, &Telemetry)> = taken
+                .iter_mut()
+                .filter_map(|(_, state, i)| Some((&mut state.pipeline, msgs[*i].as_ref()?)))
+                .collect();
+            let buffers = self
+                .neural_batch
+                .as_mut()
+                .expect("batching only with a neural model");
+            predict_neural_batch(&mut due, buffers);
+            drop(due);
+            for (key, state, _) in taken {
+                self.vehicles.insert(key, Slot::Running(state));
+            }
+        }
+        for (arrival, msg) in batch.drain(..).zip(msgs) {
+            if let Some(msg) = msg {
+                self.run_pipeline(arrival, &msg, outputs);
+            }
+        }
+    }
+
+    /// Runs an admitted message through its vehicle's pipeline (counting it as unusable
+    /// when the pipeline could not be built): logs it, and publishes and logs what the
+    /// pipeline outputs.
+    fn run_pipeline(
+        &mut self,
+        arrival: Arrival,
+        msg: &Telemetry,
+        outputs: &mut Vec<PipelineOutput>,
+    ) {
+        let Arrival {
+            vehicle,
+            kind,
+            payload,
+            receive_ns,
+        } = arrival;
+        let Some(Slot::Running(state)) = self.vehicles.get_mut(&*vehicle) else {
             self.counters
                 .unusable_vehicle_messages
                 .fetch_add(1, Ordering::Relaxed);
@@ -778,7 +909,7 @@ impl Worker {
             });
         }
         outputs.clear();
-        state.pipeline.handle(&msg, outputs);
+        state.pipeline.handle(msg, outputs);
         for out in outputs.drain(..) {
             match out {
                 PipelineOutput::Estimate {

@@ -173,3 +173,27 @@ pub fn shoal(args: &[&str]) -> Proc {
             .expect("start shoal"),
     )
 }
+
+/// Every estimate of a run log by (vehicle, model, stamp, seq).
+pub fn estimates(
+    log: &shoal_protocol::RunLog,
+) -> std::collections::BTreeMap<(String, String, u64, u32), shoal_protocol::Estimate> {
+    let mut out = std::collections::BTreeMap::new();
+    for r in &log.records {
+        if let shoal_protocol::LogEntry::Estimate {
+            vehicle,
+            model,
+            estimate,
+        } = &r.entry
+        {
+            let key = (
+                vehicle.to_string(),
+                model.to_string(),
+                estimate.header.stamp.as_ns(),
+                estimate.header.seq,
+            );
+            assert!(out.insert(key, estimate.clone()).is_none(), "duplicate");
+        }
+    }
+    out
+}

@@ -3,6 +3,7 @@
 //! measurements applied at their own stamp from a bounded history, and a divergence guard
 //! that resets the filter instead of letting it output NaN.
 
+mod batch;
 mod config;
 mod fast;
 mod history;
@@ -15,6 +16,7 @@ mod tests;
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3, Vector6};
 use shoal_protocol::Telemetry;
 
+pub use batch::{BatchProcessModel, BatchScratch};
 pub use config::{
     CHI2_999_1, CHI2_999_2, CHI2_999_3, ConfigError, DivergenceBounds, EkfConfig, GateConfig,
     InitialSigmas,

@@ -943,3 +943,182 @@ fn innovations_are_recorded_once_per_update_with_their_verdict() {
     ekf.update_depth(S / 2, 5.0, 0.1);
     assert_eq!(ekf.drain_innovations().count(), 0);
 }
+
+/// `Driven`, poisoned (NaN) above 1e9 of thrust X, batchable: filters with the same
+/// `group` share a derivative; `calls` counts the batch calls and the states they held.
+struct Lockstep {
+    model: Driven,
+    group: u8,
+    calls: std::sync::Arc<std::sync::atomic::AtomicUsize>,
+    states: std::sync::Arc<std::sync::atomic::AtomicUsize>,
+}
+impl ProcessModel<8> for Lockstep {
+    fn name(&self) -> &str {
+        "lockstep"
+    }
+    fn derivative(&self, x: &V8, inputs: &Inputs) -> (V8, M8) {
+        let (mut f, j) = self.model.derivative(x, inputs);
+        if inputs.tau_body[0] > 1e9 {
+            f[IX_NORTH] = f64::NAN;
+        }
+        (f, j)
+    }
+    fn process_noise(&self) -> M8 {
+        self.model.process_noise()
+    }
+    fn uses_imu(&self) -> bool {
+        false
+    }
+}
+impl BatchProcessModel<8> for Lockstep {
+    fn same_derivative(&self, other: &Self) -> bool {
+        self.group == other.group
+    }
+    fn derivative_batch(&self, x: &[V8], inputs: &[Inputs], out: &mut [(V8, M8)]) {
+        use std::sync::atomic::Ordering::Relaxed;
+        self.calls.fetch_add(1, Relaxed);
+        self.states.fetch_add(x.len(), Relaxed);
+        for ((x, inputs), out) in x.iter().zip(inputs).zip(out) {
+            *out = self.derivative(x, inputs);
+        }
+    }
+}
+
+/// Batched prediction changes nothing: two fleets of filters fed the same telemetry, one
+/// message per filter per round, one fleet predicted in batches before each round
+/// (`prediction_stamp`, `predict_batch`), give the same states, covariances, clocks and
+/// counters bit for bit, through different sub-step counts, two derivative groups, a filter
+/// that starts uninitialised, ignored and invalid messages, late fixes and a divergence.
+#[test]
+fn batched_prediction_equals_one_filter_at_a_time() {
+    use shoal_protocol::{Depth, Heading, Imu, Point, PositionFix};
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicUsize, Ordering::Relaxed};
+    const FILTERS: usize = 6;
+    let calls = Arc::new(AtomicUsize::new(0));
+    let states = Arc::new(AtomicUsize::new(0));
+    let fleet = || {
+        (0..FILTERS)
+            .map(|i| {
+                let model = Lockstep {
+                    model: Driven(cv_model()),
+                    group: u8::from(i == 4),
+                    calls: calls.clone(),
+                    states: states.clone(),
+                };
+                let mut ekf = Ekf::new(model, EkfConfig::default()).unwrap();
+                ekf.set_thrust_fn(Box::new(|cmd: &[f64]| {
+                    Vector6::new(cmd[0], 0.0, 0.0, 0.0, 0.0, cmd[1])
+                }));
+                // Filter 5 waits for its first fix.
+                if i != 5 {
+                    ekf.initialise(x0(), V8::from_element(0.5), S + i as u64 * 7 * MS);
+                }
+                ekf
+            })
+            .collect::<Vec<_>>()
+    };
+    let (mut plain, mut batched) = (fleet(), fleet());
+    let mut scratch = BatchScratch::default();
+    let mut rng = Lcg(9);
+    let mut clock = [S; FILTERS];
+    let mut predicted = 0;
+    for round in 0..300 {
+        let msgs: Vec<Telemetry> = (0..FILTERS)
+            .map(|i| {
+                // 1-250 ms apart: from one sub-step to several.
+                clock[i] += (1.0 + 125.0 * (rng.next() + 1.0)) as u64 * MS;
+                let t = clock[i];
+                let header = MsgHeader::new(t, round);
+                let v3 = |x, y, z| shoal_protocol::Vector3 { x, y, z };
+                match (round as usize + i) % 7 {
+                    0 => Telemetry::Dvl(Dvl {
+                        header,
+                        velocity_body_mps: v3(0.8 + 0.01 * rng.next(), 0.1, 0.0),
+                        bottom_lock: rng.next() > -0.6,
+                        velocity_sigma_mps: 0.02,
+                    }),
+                    1 => Telemetry::Depth(Depth {
+                        header,
+                        pressure_pa: 0.0,
+                        depth_m: 20.0 + 0.05 * rng.next(),
+                        depth_sigma_m: 0.05,
+                    }),
+                    2 => Telemetry::Heading(Heading {
+                        header,
+                        yaw_rad: 0.3 + 0.01 * rng.next(),
+                        yaw_sigma_rad: 0.02,
+                    }),
+                    3 => Telemetry::Thrusters(ThrusterState {
+                        header,
+                        // Filter 3's thrust poisons its model for a while: a divergence.
+                        rotor_command: if i == 3 && round == 101 {
+                            vec![2e9, 0.0]
+                        } else if round == 52 {
+                            vec![f64::NAN, 0.0]
+                        } else {
+                            vec![40.0 * rng.next(), 2.0 * rng.next()]
+                        },
+                        thrust_n: vec![],
+                    }),
+                    4 => Telemetry::Imu(Imu {
+                        header,
+                        specific_force_body_mps2: v3(0.0, 0.0, -9.81),
+                        angular_rate_body_radps: v3(0.0, 0.0, 0.01),
+                        has_orientation: false,
+                        ned_from_body: Default::default(),
+                    }),
+                    5 => Telemetry::Fix(PositionFix {
+                        header,
+                        source: 0,
+                        position_ned_m: Point {
+                            x: 10.0 + rng.next(),
+                            y: -5.0 + rng.next(),
+                            z: 20.0,
+                        },
+                        covariance_ned_m2: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.5],
+                    }),
+                    _ => {
+                        // A late fix, 0.5 s old (re-run through the history).
+                        let late = MsgHeader::new(t - 500 * MS, round);
+                        Telemetry::Fix(PositionFix {
+                            header: late,
+                            source: 0,
+                            position_ned_m: Point {
+                                x: 10.0,
+                                y: -5.0,
+                                z: 20.0,
+                            },
+                            covariance_ned_m2: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.5],
+                        })
+                    }
+                }
+            })
+            .collect();
+        let mut due: Vec<(&mut Ekf<Lockstep, 8>, u64)> = batched
+            .iter_mut()
+            .zip(&msgs)
+            .filter_map(|(f, m)| f.prediction_stamp(m).map(|s| (f, s)))
+            .collect();
+        predicted += Ekf::predict_batch(&mut due, &mut scratch);
+        for ((a, b), m) in plain.iter_mut().zip(batched.iter_mut()).zip(&msgs) {
+            let (oa, ob) = (a.apply_telemetry(m), b.apply_telemetry(m));
+            assert_eq!(oa, ob, "round {round}: {m:?}");
+            assert_eq!(a.state(), b.state(), "round {round}");
+            assert_eq!(a.covariance(), b.covariance(), "round {round}");
+            assert_eq!(a.stamp_ns(), b.stamp_ns(), "round {round}");
+            assert_eq!(a.counters(), b.counters(), "round {round}");
+        }
+    }
+    // The comparison covered what it claims: batches of several filters, a reset, the
+    // late path and the filter initialised by a fix.
+    let (calls, states) = (calls.load(Relaxed), states.load(Relaxed));
+    assert!(predicted > 500, "{predicted} predictions batched");
+    assert!(
+        2 * states > 3 * calls,
+        "{states} states in {calls} batch calls"
+    );
+    assert!(batched[3].counters().resets >= 1);
+    assert!(batched.iter().all(|f| f.counters().late_applied > 0));
+    assert!(batched[5].counters().initialisations >= 1);
+}
