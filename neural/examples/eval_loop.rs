@@ -11,11 +11,16 @@
 //! argument `time`, the iterations run in batches of 100 and the fastest and the median
 //! batch are printed in ns per call: on a shared machine the fastest batch is the one
 //! that ran without being preempted.
+//!
+//! `eval_loop per-dof|joint compare [members]` times the derivative of 16 vehicles one at a
+//! time against one `derivative_batch` of the 16, alternating the two in bursts of 100 so
+//! that both see the same machine, and prints the fastest and median burst of each in ns
+//! per vehicle (`members`: an ensemble of that many networks, default 1).
 
 use std::hint::black_box;
 
 use nalgebra::{SVector, Vector6};
-use shoal_estimator::{Inputs, ProcessModel};
+use shoal_estimator::{BatchProcessModel, Inputs, ProcessModel};
 use shoal_neural::{Architecture, Network, NetworkSpec, NeuralConfig, NeuralModel, Normalisation};
 
 fn main() {
@@ -27,6 +32,11 @@ fn main() {
         .unwrap();
     let what = args.get(2).map_or("jacobian", String::as_str).to_string();
     let n: usize = args.get(3).map_or(1000, |s| s.parse().unwrap());
+    let n = if what == "compare" && args.get(3).is_none() {
+        1
+    } else {
+        n
+    };
     let spec = NetworkSpec {
         architecture: arch,
         activation: std::env::var("ACT").map_or(Default::default(), |a| a.parse().unwrap()),
@@ -34,6 +44,17 @@ fn main() {
     };
     let mut norm = Normalisation::identity(8);
     norm.input_std[4..].iter_mut().for_each(|s| *s = 500.0);
+    if what == "compare" {
+        let members = n.max(1) as u64;
+        let nets = (1..=members)
+            .map(|seed| Network::new(spec.clone(), norm.clone(), seed).unwrap())
+            .collect();
+        compare(
+            &NeuralModel::ensemble(nets, &NeuralConfig::default()).unwrap(),
+            arch,
+        );
+        return;
+    }
     let net = Network::new(spec, norm, 1).unwrap();
     let model = NeuralModel::new(net.clone(), &NeuralConfig::default()).unwrap();
     let mut jac = [0.0; 32];
@@ -91,4 +112,67 @@ fn main() {
     } else {
         println!("{acc}");
     }
+}
+
+/// One-at-a-time against batched derivatives of 16 vehicles, alternating bursts.
+fn compare(model: &NeuralModel, arch: Architecture) {
+    const VEHICLES: usize = 16;
+    let xs: Vec<SVector<f64, 14>> = (0..VEHICLES)
+        .map(|i| {
+            let t = i as f64;
+            SVector::from_column_slice(&[
+                3.0,
+                -2.0,
+                20.0,
+                0.7,
+                0.8 + 0.02 * t,
+                0.1 - 0.01 * t,
+                0.05,
+                0.02,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                -0.017,
+            ])
+        })
+        .collect();
+    let inputs: Vec<Inputs> = (0..VEHICLES)
+        .map(|i| Inputs {
+            tau_body: Vector6::new(600.0 - 20.0 * i as f64, 100.0, -50.0, 0.0, 0.0, 80.0),
+            thrust_valid: true,
+            ..Inputs::default()
+        })
+        .collect();
+    let mut out = vec![(SVector::zeros(), nalgebra::SMatrix::zeros()); VEHICLES];
+    let (mut single, mut batched) = (Vec::new(), Vec::new());
+    let mut acc = 0.0;
+    for _ in 0..2000 {
+        let start = std::time::Instant::now();
+        for _ in 0..100 {
+            for (x, u) in xs.iter().zip(&inputs) {
+                acc += black_box(model.derivative(black_box(x), u)).0[4];
+            }
+        }
+        single.push(start.elapsed().as_nanos() as f64 / (100 * VEHICLES) as f64);
+        let start = std::time::Instant::now();
+        for _ in 0..100 {
+            model.derivative_batch(black_box(&xs), &inputs, &mut out);
+            acc += black_box(&out)[0].0[4];
+        }
+        batched.push(start.elapsed().as_nanos() as f64 / (100 * VEHICLES) as f64);
+    }
+    let stats = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        (v[0], v[v.len() / 2])
+    };
+    let ((s0, s50), (b0, b50)) = (stats(&mut single), stats(&mut batched));
+    println!(
+        "{arch}, {} member(s), ns per vehicle: one at a time fastest {s0:.0} median {s50:.0}; \
+         batch of {VEHICLES} fastest {b0:.0} median {b50:.0}; ratio {:.2} / {:.2} ({acc:.1})",
+        model.members().len(),
+        b0 / s0,
+        b50 / s50
+    );
 }
