@@ -715,9 +715,10 @@ struct Arrival {
 }
 
 /// Most messages a worker takes off its queue for one batched neural prediction. Batches
-/// form only from what is already queued (a worker never waits to fill one), so the cap
-/// only bounds the extra latency of the batch's last message: 32 neural predictions,
-/// about 60 us of the default ensemble's evaluations on this project's 2-core machine.
+/// form only from what is already queued (a worker never waits to fill one). The cap bounds
+/// what the batch's first messages wait for the others' predictions: at most 32, about
+/// 0.3 ms of the default ensemble's batched evaluations on this project's 2-core machine
+/// (the last message waits about as long as it would without the batch).
 const NEURAL_BATCH_MAX: usize = 32;
 
 impl Worker {
