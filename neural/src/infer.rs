@@ -562,15 +562,16 @@ fn gemv_block<
     for (wk, k) in w.iter().zip(0..K) {
         for (s, a) in acc.iter_mut().enumerate() {
             let xk = x[if X == 1 { 0 } else { s }][k];
-            let wr = &wk[if W == 1 { 0 } else { s }];
-            for (a, &wv) in a.iter_mut().zip(wr) {
-                *a = if FMA {
-                    xk.mul_add(wv, *a)
-                } else {
-                    *a + xk * wv
-                };
-            }
+            axpy::<B, FMA>(a, xk, &wk[if W == 1 { 0 } else { s }]);
         }
+    }
+}
+
+/// `a += x w`, fused where `FMA`: the inner step of every layer product.
+#[inline(always)]
+fn axpy<const B: usize, const FMA: bool>(a: &mut [f64; B], x: f64, w: &[f64; B]) {
+    for (a, &wv) in a.iter_mut().zip(w) {
+        *a = if FMA { x.mul_add(wv, *a) } else { *a + x * wv };
     }
 }
 
@@ -682,16 +683,8 @@ fn gemv_shared<const V: usize, const K: usize, const S: usize, const B: usize, c
     acc: &mut [[f64; B]; V],
 ) {
     for (wk, k) in w.iter().zip(0..K) {
-        let wr = &wk[s];
         for (a, xv) in acc.iter_mut().zip(&x) {
-            let xk = xv[k];
-            for (a, &wv) in a.iter_mut().zip(wr) {
-                *a = if FMA {
-                    xk.mul_add(wv, *a)
-                } else {
-                    *a + xk * wv
-                };
-            }
+            axpy::<B, FMA>(a, xv[k], &wk[s]);
         }
     }
 }

@@ -124,13 +124,7 @@ pub fn wall_clock_ns() -> u64 {
 }
 
 enum WorkItem {
-    Telemetry {
-        /// The vehicle id, parsed from the key once, in the subscriber callback.
-        vehicle: Box<str>,
-        kind: TelemetryKind,
-        payload: Vec<u8>,
-        receive_ns: u64,
-    },
+    Telemetry(Arrival),
     Query(Query),
     Stop,
 }
@@ -574,12 +568,12 @@ fn on_telemetry(sample: &Sample, ctx: &IngestContext<'_>) {
         return;
     }
     let shard = &shards[shard_of(vehicle, shards.len())];
-    let item = WorkItem::Telemetry {
+    let item = WorkItem::Telemetry(Arrival {
         vehicle: vehicle.into(),
         kind,
         payload: sample.payload().to_bytes().into_owned(),
         receive_ns: wall_clock_ns(),
-    };
+    });
     shard.counters.queue_depth.fetch_add(1, Ordering::Relaxed);
     match shard.tx.try_send(item) {
         Ok(()) => {}
@@ -706,8 +700,9 @@ struct Worker {
     neural_batch: Option<NeuralBatch>,
 }
 
-/// One telemetry message off a worker's queue.
+/// One telemetry message on a worker's queue.
 struct Arrival {
+    /// The vehicle id, parsed from the key once, in the subscriber callback.
     vehicle: Box<str>,
     kind: TelemetryKind,
     payload: Vec<u8>,
@@ -746,19 +741,8 @@ impl Worker {
                 },
             };
             match item {
-                Ok(WorkItem::Telemetry {
-                    vehicle,
-                    kind,
-                    payload,
-                    receive_ns,
-                }) => {
+                Ok(WorkItem::Telemetry(first)) => {
                     self.counters.queue_depth.fetch_sub(1, Ordering::Relaxed);
-                    let first = Arrival {
-                        vehicle,
-                        kind,
-                        payload,
-                        receive_ns,
-                    };
                     if self.neural_batch.is_none() {
                         self.handle(first, &mut outputs);
                     } else {
@@ -766,19 +750,9 @@ impl Worker {
                         batch.push(first);
                         while batch.len() < NEURAL_BATCH_MAX {
                             match rx.try_recv() {
-                                Ok(WorkItem::Telemetry {
-                                    vehicle,
-                                    kind,
-                                    payload,
-                                    receive_ns,
-                                }) => {
+                                Ok(WorkItem::Telemetry(next)) => {
                                     self.counters.queue_depth.fetch_sub(1, Ordering::Relaxed);
-                                    batch.push(Arrival {
-                                        vehicle,
-                                        kind,
-                                        payload,
-                                        receive_ns,
-                                    });
+                                    batch.push(next);
                                 }
                                 Ok(other) => {
                                     held = Some(other);
