@@ -822,7 +822,7 @@ mod tests {
             let header = MsgHeader::new(t, k as u32);
             let phase = (k as f64 * 0.05 + i as f64).sin();
             match (k + i as u64) % 8 {
-                _ if k % 250 == 0 => Telemetry::Fix(PositionFix {
+                _ if k.is_multiple_of(250) => Telemetry::Fix(PositionFix {
                     header,
                     source: 0,
                     position_ned_m: Point {
@@ -841,7 +841,7 @@ mod tests {
                     header,
                     velocity_body_mps: v3(0.5 + 0.1 * phase, 0.05, 0.0),
                     // Now and then without bottom lock: ignored by the filters.
-                    bottom_lock: k % 5 != 0,
+                    bottom_lock: !k.is_multiple_of(5),
                     velocity_sigma_mps: 0.02,
                 }),
                 // Samples the neural filter does not read.
@@ -868,18 +868,18 @@ mod tests {
         let mut next = [0_u64; VEHICLES];
         let (mut advanced, mut looked_past) = (0, 0);
         for round in 0..400_usize {
-            // One message per vehicle, vehicle 1 twice in some rounds and vehicle 4 only
+            // One message per vehicle, vehicle 1 three in some rounds and vehicle 4 only
             // every other round. Some rounds start a vehicle's run with messages its neural
             // filter ignores (IMU, DVL without lock): the pick looks past them.
             let mut batch = Vec::new();
-            for i in 0..VEHICLES {
+            for (i, k) in next.iter_mut().enumerate() {
                 let repeat = if i == 1 && round % 3 == 0 { 3 } else { 1 };
                 if i == 4 && round % 2 == 1 {
                     continue;
                 }
                 for _ in 0..repeat {
-                    batch.push((i, message(i, next[i])));
-                    next[i] += 1;
+                    batch.push((i, message(i, *k)));
+                    *k += 1;
                 }
             }
             // As the workers pick them.
