@@ -14,7 +14,7 @@ use shoal_estimator::{
     DynamicConfig, DynamicModel, Ekf, EkfConfig, IX_EAST, IX_NORTH, IX_R, IX_U, IX_V, IX_W, Inputs,
     KinematicBiasModel, KinematicConfig, KinematicModel, ProcessModel, generalized_thrust,
 };
-use shoal_neural::{FeatureConfig, Network, NeuralConfig, NeuralModel, SeriesBuilder};
+use shoal_neural::{FeatureConfig, Network, NeuralConfig, NeuralModel, Precision, SeriesBuilder};
 use shoal_protocol::{RunLog, Telemetry, VehicleDescription};
 
 fn shoal(args: &[&str]) -> String {
@@ -301,7 +301,8 @@ fn train_cli_is_reproducible_and_the_model_drives_a_filter() {
 /// kinematic filters and one neural filter per model named in `SHOAL_NEURAL_MODELS`
 /// (comma-separated safetensors paths; `a+b+c` is an ensemble of the members of those
 /// files) on BE1-BE3 `dvl-outage`, seed 7, 300 s, as in
-/// docs/accuracy.md. Prints the outage and whole-run RMSE.
+/// docs/accuracy.md, each neural model in both inference precisions (`name` in f32, the
+/// default, and `name@f64`). Prints the outage and whole-run RMSE.
 #[test]
 #[ignore = "needs trained models: SHOAL_NEURAL_MODELS=a.safetensors,b.safetensors"]
 fn neural_ekf_against_dynamic_and_kinematic_on_dvl_outage() {
@@ -355,10 +356,13 @@ fn neural_ekf_against_dynamic_and_kinematic_on_dvl_outage() {
                 ),
             ),
         ];
+        // Each model in the filter's default precision (f32), and again in f64.
         for m in &models {
             let mut model = load(m);
             model.set_imu(&desc.sensors.imu).unwrap();
+            let exact = model.with_precision(Precision::F64);
             filters.push((m.clone(), with_thrust(model, &desc)));
+            filters.push((format!("{m}@f64"), with_thrust(exact, &desc)));
         }
         let results = run(course.clone(), SensorPreset::DvlOutage, 7, 300, filters);
         acceleration_errors(course.clone(), &desc, &models);

@@ -13,7 +13,7 @@ mod support;
 use serde_json::{Value, json};
 use shoal_neural::{
     Activation, Architecture, Network, NetworkSpec, Normalisation, OptimizerConfig, OptimizerKind,
-    Trainer,
+    Precision, Trainer,
 };
 
 const STEPS: usize = 100;
@@ -305,8 +305,13 @@ fn models_trained_in_pytorch_load_and_agree() {
     assert!(err.contains("ensemble of 3"), "{err}");
     let members = Network::load_ensemble(&path).unwrap();
     assert_eq!(members.len(), 3);
+    // The filter's loader evaluates in single precision by default: within f32 rounding
+    // of PyTorch's f64 outputs, and in f64 to the last digits.
     let model = shoal_neural::NeuralModel::load(&path).unwrap();
-    assert_outputs_match(&torch, &inputs, |x| model.predict(x), 1e-12, "ensemble");
+    assert_eq!(model.members()[0].precision(), Precision::F32);
+    assert_outputs_match(&torch, &inputs, |x| model.predict(x), 1e-5, "ensemble, f32");
+    let exact = model.with_precision(Precision::F64);
+    assert_outputs_match(&torch, &inputs, |x| exact.predict(x), 1e-12, "ensemble");
     // Our writer gives the same tensors back (names, shapes and values).
     let ours = dir.join("ours-ensemble.safetensors");
     Network::save_ensemble(&members, &ours).unwrap();

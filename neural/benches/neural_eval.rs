@@ -3,7 +3,8 @@
 //! architectures, and the full `ProcessModel::derivative` (pose rows + network) that the
 //! filter calls per sub-step, for one network and for the default ensemble of five; and the
 //! same derivative batched across 16 vehicles (`BatchProcessModel::derivative_batch`, as the
-//! service's workers call it), reported per vehicle as a throughput.
+//! service's workers call it), reported per vehicle as a throughput. Each in both inference
+//! precisions: `f32`, the filter's default, and `f64`.
 
 // `criterion_group!` defines an undocumented public function.
 #![allow(missing_docs)]
@@ -13,34 +14,45 @@ use std::hint::black_box;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use nalgebra::{SVector, Vector6};
 use shoal_estimator::{BatchProcessModel, Inputs, ProcessModel};
-use shoal_neural::{Architecture, Network, NetworkSpec, NeuralConfig, NeuralModel, Normalisation};
+use shoal_neural::{
+    Architecture, Network, NetworkSpec, NeuralConfig, NeuralModel, Normalisation, Precision,
+};
 
-fn network(arch: Architecture) -> Network {
-    network_seeded(arch, 1)
+fn network(arch: Architecture, precision: Precision) -> Network {
+    network_seeded(arch, 1, precision)
 }
 
-fn network_seeded(arch: Architecture, seed: u64) -> Network {
+fn network_seeded(arch: Architecture, seed: u64, precision: Precision) -> Network {
     let spec = NetworkSpec {
         architecture: arch,
         ..NetworkSpec::default()
     };
     let mut norm = Normalisation::identity(8);
     norm.input_std[4..].iter_mut().for_each(|s| *s = 500.0);
-    Network::new(spec, norm, seed).expect("valid spec")
+    Network::new(spec, norm, seed)
+        .expect("valid spec")
+        .with_precision(precision)
 }
 
 fn bench(c: &mut Criterion) {
     let input = [0.8, 0.1, 0.05, 0.02, 600.0, 100.0, -50.0, 80.0];
-    for arch in Architecture::ALL {
-        let net = network(arch);
+    for (arch, p) in Architecture::ALL
+        .into_iter()
+        .flat_map(|a| [(a, Precision::F32), (a, Precision::F64)])
+    {
+        let config = NeuralConfig {
+            precision: p,
+            ..NeuralConfig::default()
+        };
+        let net = network(arch, p);
         let mut jac = [0.0; 32];
-        c.bench_function(&format!("{arch} 2x32 predict"), |b| {
+        c.bench_function(&format!("{arch} 2x32 {p} predict"), |b| {
             b.iter(|| black_box(net.predict(black_box(&input))))
         });
-        c.bench_function(&format!("{arch} 2x32 predict+jacobian"), |b| {
+        c.bench_function(&format!("{arch} 2x32 {p} predict+jacobian"), |b| {
             b.iter(|| black_box(net.predict_with_jacobian(black_box(&input), &mut jac)))
         });
-        let model = NeuralModel::new(net.clone(), &NeuralConfig::default()).expect("thrust model");
+        let model = NeuralModel::new(net.clone(), &config).expect("thrust model");
         let x = SVector::<f64, 14>::from_column_slice(&[
             3.0, -2.0, 20.0, 0.7, 0.8, -0.1, 0.05, 0.02, 0.0, 0.0, 0.0, 0.0, 0.0, -0.017,
         ]);
@@ -49,15 +61,14 @@ fn bench(c: &mut Criterion) {
             thrust_valid: true,
             ..Inputs::default()
         };
-        c.bench_function(&format!("{arch} 2x32 ProcessModel::derivative"), |b| {
+        c.bench_function(&format!("{arch} 2x32 {p} ProcessModel::derivative"), |b| {
             b.iter(|| black_box(model.derivative(black_box(&x), &inputs)))
         });
         // `shoal train`'s default model: five members, one evaluation each per call.
-        let members = (1..=5).map(|seed| network_seeded(arch, seed)).collect();
-        let ensemble =
-            NeuralModel::ensemble(members, &NeuralConfig::default()).expect("thrust models");
+        let members = (1..=5).map(|seed| network_seeded(arch, seed, p)).collect();
+        let ensemble = NeuralModel::ensemble(members, &config).expect("thrust models");
         c.bench_function(
-            &format!("{arch} 2x32 ensemble of 5 ProcessModel::derivative"),
+            &format!("{arch} 2x32 {p} ensemble of 5 ProcessModel::derivative"),
             |b| b.iter(|| black_box(ensemble.derivative(black_box(&x), &inputs))),
         );
         // 16 vehicles' states (slightly different speeds) through one batch call.
@@ -72,7 +83,7 @@ fn bench(c: &mut Criterion) {
             .collect();
         let batch_inputs = vec![inputs; VEHICLES];
         let mut out = vec![(SVector::zeros(), nalgebra::SMatrix::zeros()); VEHICLES];
-        let mut group = c.benchmark_group(format!("{arch} 2x32 batch of {VEHICLES}"));
+        let mut group = c.benchmark_group(format!("{arch} 2x32 {p} batch of {VEHICLES}"));
         group.throughput(Throughput::Elements(VEHICLES as u64));
         for (name, m) in [
             ("derivative_batch", &model),

@@ -42,6 +42,12 @@ fn main() {
         activation: std::env::var("ACT").map_or(Default::default(), |a| a.parse().unwrap()),
         ..NetworkSpec::default()
     };
+    // The arithmetic of every evaluation below (`PRECISION=f64|f32`, default the filter's).
+    let config = NeuralConfig {
+        precision: std::env::var("PRECISION")
+            .map_or(NeuralConfig::default().precision, |p| p.parse().unwrap()),
+        ..NeuralConfig::default()
+    };
     let mut norm = Normalisation::identity(8);
     norm.input_std[4..].iter_mut().for_each(|s| *s = 500.0);
     if what == "compare" {
@@ -49,14 +55,13 @@ fn main() {
         let nets = (1..=members)
             .map(|seed| Network::new(spec.clone(), norm.clone(), seed).unwrap())
             .collect();
-        compare(
-            &NeuralModel::ensemble(nets, &NeuralConfig::default()).unwrap(),
-            arch,
-        );
+        compare(&NeuralModel::ensemble(nets, &config).unwrap(), arch);
         return;
     }
-    let net = Network::new(spec, norm, 1).unwrap();
-    let model = NeuralModel::new(net.clone(), &NeuralConfig::default()).unwrap();
+    let net = Network::new(spec, norm, 1)
+        .unwrap()
+        .with_precision(config.precision);
+    let model = NeuralModel::new(net.clone(), &config).unwrap();
     let mut jac = [0.0; 32];
     let timed = args.get(4).is_some_and(|a| a == "time");
     let mut acc = 0.0;
@@ -104,7 +109,8 @@ fn main() {
         let mut b = batches[1..].to_vec();
         b.sort_by(f64::total_cmp);
         println!(
-            "{arch} {what}: fastest batch {:.0} ns/call, median {:.0} ns/call ({} batches)",
+            "{arch} {what} {}: fastest batch {:.0} ns/call, median {:.0} ns/call ({} batches)",
+            config.precision,
             b[0],
             b[b.len() / 2],
             b.len()
@@ -169,8 +175,9 @@ fn compare(model: &NeuralModel, arch: Architecture) {
     };
     let ((s0, s50), (b0, b50)) = (stats(&mut single), stats(&mut batched));
     println!(
-        "{arch}, {} member(s), ns per vehicle: one at a time fastest {s0:.0} median {s50:.0}; \
+        "{arch} {}, {} member(s), ns per vehicle: one at a time fastest {s0:.0} median {s50:.0}; \
          batch of {VEHICLES} fastest {b0:.0} median {b50:.0}; ratio {:.2} / {:.2} ({acc:.1})",
+        model.members()[0].precision(),
         model.members().len(),
         b0 / s0,
         b50 / s50

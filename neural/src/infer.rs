@@ -33,14 +33,22 @@
 //!   multiply-adds (and the exp polynomial's), the baseline does not, so the last bits
 //!   differ between the baseline and the AVX levels (both within 1e-12 relative of the
 //!   reference, test); the summation order is the same at every level.
+//! - **Two precisions** ([`Precision`]): the same kernels are generic over the scalar
+//!   ([`Real`]: `f64`, or `f32` with twice the lanes per register and half the weight
+//!   bytes). An f32 layout rounds the f64 parameters once when it is built; inputs are
+//!   rounded on the way in and the results widened on the way out, so callers see f64
+//!   either way. The per-DOF default model's f32 weights (about 42 KB, both copies) nearly
+//!   fit a 32 KB L1 where the f64 ones (84 KB) stream from L2: predict + Jacobian 1.47 us
+//!   against 3.01 us (criterion medians, AMD EPYC, AVX2; docs/neural.md "Speed").
 //! - Networks the fast path does not cover (more than [`MAX_FAST_HIDDEN`] hidden layers,
 //!   more than 8 inputs, i.e. rotor-command models with more than four thrusters) take
 //!   [`eval_reference`], which allocates.
 
-use std::ops::Range;
+use std::fmt::Debug;
+use std::ops::{Add, Mul, MulAssign, Range, Sub};
 
 use crate::activation::{Activation, LEAKY_SLOPE, SELU_ALPHA, SELU_SCALE};
-use crate::network::{Architecture, MAX_INPUTS, MAX_WIDTH, Mlp, OUTPUTS, Scratch};
+use crate::network::{Architecture, MAX_INPUTS, MAX_WIDTH, Mlp, OUTPUTS, Precision, Scratch};
 
 /// Largest hidden-layer count of the fast path.
 pub(crate) const MAX_FAST_HIDDEN: usize = 4;
@@ -97,47 +105,311 @@ pub(crate) fn exp_nonpositive<const FMA: bool>(x: f64) -> f64 {
     p * scale
 }
 
-/// `y <- sigma(y)`, `d <- sigma'(y)` for one layer; the same values as
-/// [`Activation::eval`] (SELU and ELU through [`exp_nonpositive`], the rest exactly).
+/// [`exp_nonpositive`] in single precision: the same reduction with f32 constants (Cephes'
+/// split of ln 2, whose high part has 15 trailing zero bits), a degree-7 Taylor polynomial
+/// (truncation below 8e-9 relative, a tenth of an f32 ulp) and `2^k` in the 8 exponent bits.
+/// Within 1 ulp of `e^x` (test: 0.86 ulp worst); inputs below -87 give `e^-87`
+/// (1.6e-38, the smallest normal being 1.2e-38).
 #[inline(always)]
-fn activate<const FMA: bool>(act: Activation, y: &mut [f64], d: &mut [f64]) {
+pub(crate) fn exp_nonpositive_f32<const FMA: bool>(x: f32) -> f32 {
+    // 1.5 * 2^23.
+    const SHIFT: f32 = 12_582_912.0;
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    let x = if x < -87.0 { -87.0 } else { x };
+    let t = x * LOG2E + SHIFT;
+    let k = t - SHIFT;
+    let r = if FMA {
+        (-k).mul_add(LN2_LO, (-k).mul_add(LN2_HI, x))
+    } else {
+        (x - k * LN2_HI) - k * LN2_LO
+    };
+    const C: [f32; 8] = [
+        1.0,
+        1.0,
+        1.0 / 2.0,
+        1.0 / 6.0,
+        1.0 / 24.0,
+        1.0 / 120.0,
+        1.0 / 720.0,
+        1.0 / 5_040.0,
+    ];
+    let mut p = C[7];
+    for c in C[..7].iter().rev() {
+        p = if FMA { p.mul_add(r, *c) } else { p * r + c };
+    }
+    // k + 127 (1..=127 here) into the exponent field, as above.
+    let scale = f32::from_bits(t.to_bits().wrapping_add(127) << 23);
+    p * scale
+}
+
+mod sealed {
+    pub trait Sealed {}
+    impl Sealed for f32 {}
+    impl Sealed for f64 {}
+}
+
+/// The scalar of a fast layout: `f64`, or `f32` for [`Precision::F32`]. Sealed: the arena's
+/// cast from cache lines to scalars relies on the two impls below.
+pub(crate) trait Real:
+    sealed::Sealed
+    + Copy
+    + Default
+    + Debug
+    + PartialEq
+    + PartialOrd
+    + Add<Output = Self>
+    + Sub<Output = Self>
+    + Mul<Output = Self>
+    + MulAssign
+    + Send
+    + Sync
+    + 'static
+{
+    const ZERO: Self;
+    /// One 64-byte cache line of these: `repr(C, align(64))` around `[Self; PER_LINE]`.
+    type Line: Copy + Debug + PartialEq + Send + Sync;
+    const PER_LINE: usize;
+    fn line(v: &[Self]) -> Self::Line;
+    fn of(v: f64) -> Self;
+    fn wide(self) -> f64;
+    /// `self * a + b` in one rounding.
+    fn fused(self, a: Self, b: Self) -> Self;
+    fn exp_nonpositive<const FMA: bool>(self) -> Self;
+    /// [`eval_fast`] at `fast`'s level.
+    fn eval_at<const NETS: usize, const OUTS: usize, const WS: usize, const CAP: usize>(
+        fast: &Layout<Self>,
+        x: &[Self; NI],
+        raw: &mut [Self; OUTPUTS],
+        rows: Option<&mut [[Self; NI]; OUTPUTS]>,
+    );
+    /// [`eval_fast_batch`] at `fast`'s level.
+    fn batch_at<
+        const NETS: usize,
+        const OUTS: usize,
+        const WS: usize,
+        const CAP: usize,
+        const V: usize,
+    >(
+        fast: &Layout<Self>,
+        x: &[[Self; NI]; V],
+        raw: &mut [[Self; OUTPUTS]; V],
+        rows: &mut [[[Self; NI]; OUTPUTS]; V],
+    );
+}
+
+/// A cache line of `f64`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[repr(C, align(64))]
+pub(crate) struct Line64([f64; 8]);
+
+/// A cache line of `f32`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[repr(C, align(64))]
+pub(crate) struct Line32([f32; 16]);
+
+/// [`Real`] for one scalar: its line, exp, and the kernels compiled per x86-64 level with
+/// the column block of that level (two vector registers per stream: 16, 32 or 64 bytes).
+macro_rules! real {
+    ($t:ty, $line:ident, $exp:ident, $sse2:literal,
+     $avx2:ident, $avx2_batch:ident, $avx2_block:literal,
+     $avx512:ident, $avx512_batch:ident, $avx512_block:literal) => {
+        batch_level!($avx2_batch, "avx2,fma", $t, $avx2_block);
+        batch_level!($avx512_batch, "avx512f,fma", $t, $avx512_block);
+        level!($avx2, "avx2,fma", $t, $avx2_block);
+        level!($avx512, "avx512f,fma", $t, $avx512_block);
+
+        impl Real for $t {
+            const ZERO: Self = 0.0;
+            type Line = $line;
+            const PER_LINE: usize = 64 / std::mem::size_of::<$t>();
+            fn line(v: &[Self]) -> $line {
+                let mut line = [0.0; 64 / std::mem::size_of::<$t>()];
+                line[..v.len()].copy_from_slice(v);
+                $line(line)
+            }
+            #[inline(always)]
+            fn of(v: f64) -> Self {
+                v as $t
+            }
+            #[inline(always)]
+            fn wide(self) -> f64 {
+                self.into()
+            }
+            #[inline(always)]
+            fn fused(self, a: Self, b: Self) -> Self {
+                self.mul_add(a, b)
+            }
+            #[inline(always)]
+            fn exp_nonpositive<const FMA: bool>(self) -> Self {
+                $exp::<FMA>(self)
+            }
+            fn eval_at<const NETS: usize, const OUTS: usize, const WS: usize, const CAP: usize>(
+                fast: &Layout<Self>,
+                x: &[Self; NI],
+                raw: &mut [Self; OUTPUTS],
+                rows: Option<&mut [[Self; NI]; OUTPUTS]>,
+            ) {
+                match fast.level {
+                    Level::Sse2 => {
+                        eval_fast::<$t, NETS, OUTS, WS, CAP, $sse2, false>(fast, x, raw, rows)
+                    }
+                    #[cfg(target_arch = "x86_64")]
+                    // SAFETY: `Level::Avx2` is only ever set by `Level::detect` after
+                    // `is_x86_feature_detected!` found AVX2 and FMA, the sole requirement
+                    // of calling this `#[target_feature]` function, which is safe code.
+                    #[allow(unsafe_code)]
+                    Level::Avx2 => unsafe { $avx2::<NETS, OUTS, WS, CAP>(fast, x, raw, rows) },
+                    #[cfg(target_arch = "x86_64")]
+                    // SAFETY: as above, `Level::Avx512` only after detecting AVX-512F and FMA.
+                    #[allow(unsafe_code)]
+                    Level::Avx512 => unsafe { $avx512::<NETS, OUTS, WS, CAP>(fast, x, raw, rows) },
+                }
+            }
+            fn batch_at<
+                const NETS: usize,
+                const OUTS: usize,
+                const WS: usize,
+                const CAP: usize,
+                const V: usize,
+            >(
+                fast: &Layout<Self>,
+                x: &[[Self; NI]; V],
+                raw: &mut [[Self; OUTPUTS]; V],
+                rows: &mut [[[Self; NI]; OUTPUTS]; V],
+            ) {
+                match fast.level {
+                    Level::Sse2 => eval_fast_batch::<$t, NETS, OUTS, WS, CAP, $sse2, false, V>(
+                        fast, x, raw, rows,
+                    ),
+                    #[cfg(target_arch = "x86_64")]
+                    // SAFETY: as in `eval_at`.
+                    #[allow(unsafe_code)]
+                    Level::Avx2 => unsafe {
+                        $avx2_batch::<NETS, OUTS, WS, CAP, V>(fast, x, raw, rows)
+                    },
+                    #[cfg(target_arch = "x86_64")]
+                    // SAFETY: as in `eval_at`.
+                    #[allow(unsafe_code)]
+                    Level::Avx512 => unsafe {
+                        $avx512_batch::<NETS, OUTS, WS, CAP, V>(fast, x, raw, rows)
+                    },
+                }
+            }
+        }
+    };
+}
+
+/// [`eval_fast_batch`] compiled for one x86-64 level and scalar, with its column block.
+macro_rules! batch_level {
+    ($name:ident, $feature:literal, $t:ty, $block:literal) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = $feature)]
+        fn $name<
+            const NETS: usize,
+            const OUTS: usize,
+            const WS: usize,
+            const CAP: usize,
+            const V: usize,
+        >(
+            fast: &Layout<$t>,
+            x: &[[$t; NI]; V],
+            raw: &mut [[$t; OUTPUTS]; V],
+            rows: &mut [[[$t; NI]; OUTPUTS]; V],
+        ) {
+            eval_fast_batch::<$t, NETS, OUTS, WS, CAP, $block, true, V>(fast, x, raw, rows);
+        }
+    };
+}
+
+/// [`eval_fast`] compiled for one x86-64 level and scalar, with its column block.
+macro_rules! level {
+    ($name:ident, $feature:literal, $t:ty, $block:literal) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = $feature)]
+        fn $name<const NETS: usize, const OUTS: usize, const WS: usize, const CAP: usize>(
+            fast: &Layout<$t>,
+            x: &[$t; NI],
+            raw: &mut [$t; OUTPUTS],
+            rows: Option<&mut [[$t; NI]; OUTPUTS]>,
+        ) {
+            eval_fast::<$t, NETS, OUTS, WS, CAP, $block, true>(fast, x, raw, rows);
+        }
+    };
+}
+
+real!(
+    f64,
+    Line64,
+    exp_nonpositive,
+    4,
+    eval_avx2,
+    batch_avx2,
+    8,
+    eval_avx512,
+    batch_avx512,
+    16
+);
+real!(
+    f32,
+    Line32,
+    exp_nonpositive_f32,
+    8,
+    eval_avx2_f32,
+    batch_avx2_f32,
+    16,
+    eval_avx512_f32,
+    batch_avx512_f32,
+    32
+);
+
+/// `y <- sigma(y)`, `d <- sigma'(y)` for one layer; the same values as
+/// [`Activation::eval`] (SELU and ELU through [`Real::exp_nonpositive`], the rest exactly,
+/// in f64).
+#[inline(always)]
+fn activate<T: Real, const FMA: bool>(act: Activation, y: &mut [T], d: &mut [T]) {
+    let (one, zero) = (T::of(1.0), T::ZERO);
     match act {
         Activation::Selu => {
-            const SA: f64 = SELU_SCALE * SELU_ALPHA;
+            let sa = T::of(SELU_SCALE * SELU_ALPHA);
+            let scale = T::of(SELU_SCALE);
             for (v, dv) in y.iter_mut().zip(d.iter_mut()) {
                 let x = *v;
-                let pos = x > 0.0;
-                let e = SA * exp_nonpositive::<FMA>(if pos { 0.0 } else { x });
-                *v = if pos { SELU_SCALE * x } else { e - SA };
-                *dv = if pos { SELU_SCALE } else { e };
+                let pos = x > zero;
+                let e = sa * (if pos { zero } else { x }).exp_nonpositive::<FMA>();
+                *v = if pos { scale * x } else { e - sa };
+                *dv = if pos { scale } else { e };
             }
         }
         Activation::Elu => {
             for (v, dv) in y.iter_mut().zip(d.iter_mut()) {
                 let x = *v;
-                let pos = x > 0.0;
-                let e = exp_nonpositive::<FMA>(if pos { 0.0 } else { x });
-                *v = if pos { x } else { e - 1.0 };
-                *dv = if pos { 1.0 } else { e };
+                let pos = x > zero;
+                let e = (if pos { zero } else { x }).exp_nonpositive::<FMA>();
+                *v = if pos { x } else { e - one };
+                *dv = if pos { one } else { e };
             }
         }
         Activation::Relu => {
             for (v, dv) in y.iter_mut().zip(d.iter_mut()) {
-                let pos = *v > 0.0;
-                *v = if pos { *v } else { 0.0 };
-                *dv = if pos { 1.0 } else { 0.0 };
+                let pos = *v > zero;
+                *v = if pos { *v } else { zero };
+                *dv = if pos { one } else { zero };
             }
         }
         Activation::LeakyRelu => {
+            let slope = T::of(LEAKY_SLOPE);
             for (v, dv) in y.iter_mut().zip(d.iter_mut()) {
-                let pos = *v > 0.0;
-                *v = if pos { *v } else { LEAKY_SLOPE * *v };
-                *dv = if pos { 1.0 } else { LEAKY_SLOPE };
+                let pos = *v > zero;
+                *v = if pos { *v } else { slope * *v };
+                *dv = if pos { one } else { slope };
             }
         }
         Activation::Sigmoid | Activation::Tanh | Activation::Swish => {
             for (v, dv) in y.iter_mut().zip(d.iter_mut()) {
-                (*v, *dv) = act.eval(*v);
+                let (a, da) = act.eval(v.wide());
+                (*v, *dv) = (T::of(a), T::of(da));
             }
         }
     }
@@ -170,28 +442,30 @@ impl Level {
         Self::Sse2
     }
 
-    /// Column block of the hidden layers (two vector registers per stream).
-    fn block(self) -> usize {
-        match self {
-            Self::Sse2 => 4,
+    /// Column block of the hidden layers in `T`s: two vector registers per stream.
+    fn block<T>(self) -> usize {
+        let bytes = match self {
+            Self::Sse2 => 32,
             #[cfg(target_arch = "x86_64")]
-            Self::Avx2 => 8,
+            Self::Avx2 => 64,
             #[cfg(target_arch = "x86_64")]
-            Self::Avx512 => 16,
-        }
+            Self::Avx512 => 128,
+        };
+        bytes / std::mem::size_of::<T>()
     }
 }
 
-/// The networks' weights laid out for [`eval_fast`]; see the module documentation.
+/// The networks' weights laid out for [`eval_fast`] in scalar `T`; see the module
+/// documentation.
 #[derive(Debug, Clone, PartialEq)]
-pub(crate) struct Fast {
+pub(crate) struct Layout<T: Real> {
     level: Level,
     arch: Architecture,
     act: Activation,
     cap: usize,
     depth: usize,
     /// Every weight block below, each section starting on a cache line.
-    arena: Arena,
+    arena: Arena<T>,
     /// Per hidden layer: `[cb][k][net][B]` (k < 8 for layer 0, else `cap`).
     fwd: Vec<Range<usize>>,
     /// Per hidden layer: `[cb][net][B]`.
@@ -209,52 +483,48 @@ pub(crate) struct Fast {
     bwd0: Range<usize>,
 }
 
-/// One 64-byte cache line of weights.
-#[derive(Debug, Clone, Copy, PartialEq)]
-#[repr(C, align(64))]
-struct Line([f64; 8]);
-
-/// Weight storage aligned to cache lines. A `Vec<f64>` is only 8- or 16-byte aligned, so
+/// Weight storage aligned to cache lines. A `Vec<T>` is only 4-, 8- or 16-byte aligned, so
 /// most 64-byte AVX-512 loads of a block would straddle two lines (a split load costs
 /// about twice a plain one); with every section on a line boundary none does.
-#[derive(Debug, Clone, PartialEq, Default)]
-struct Arena {
-    lines: Vec<Line>,
+#[derive(Debug, Clone, PartialEq)]
+struct Arena<T: Real> {
+    lines: Vec<T::Line>,
 }
 
-impl Arena {
+impl<T: Real> Default for Arena<T> {
+    fn default() -> Self {
+        Self { lines: Vec::new() }
+    }
+}
+
+impl<T: Real> Arena<T> {
     /// Appends `v` on a fresh line (the tail padded with zeros) and returns its range.
-    fn push(&mut self, v: &[f64]) -> Range<usize> {
-        let start = self.lines.len() * 8;
-        for chunk in v.chunks(8) {
-            let mut line = [0.0; 8];
-            line[..chunk.len()].copy_from_slice(chunk);
-            self.lines.push(Line(line));
-        }
+    fn push(&mut self, v: &[T]) -> Range<usize> {
+        let start = self.lines.len() * T::PER_LINE;
+        self.lines.extend(v.chunks(T::PER_LINE).map(T::line));
         start..start + v.len()
     }
 
-    fn get(&self, r: &Range<usize>) -> &[f64] {
+    fn get(&self, r: &Range<usize>) -> &[T] {
         &self.as_slice()[r.clone()]
     }
 
-    fn as_slice(&self) -> &[f64] {
-        // SAFETY: `Line` is `repr(C)` around `[f64; 8]` with size 64 and alignment 64, so
-        // it has no padding and `lines.len()` lines are exactly `8 * lines.len()`
-        // initialised, properly aligned `f64`s, borrowed for the lifetime of `&self`.
+    fn as_slice(&self) -> &[T] {
+        // SAFETY: `T` is `f64` or `f32` (`Real` is sealed) and `T::Line` is `Line64` or
+        // `Line32`: `repr(C)` around `[T; PER_LINE]` with size 64 and alignment 64, so it
+        // has no padding and `lines.len()` lines are exactly `PER_LINE * lines.len()`
+        // initialised, properly aligned `T`s, borrowed for the lifetime of `&self`.
         #[allow(unsafe_code)]
         unsafe {
-            std::slice::from_raw_parts(self.lines.as_ptr().cast::<f64>(), self.lines.len() * 8)
+            std::slice::from_raw_parts(
+                self.lines.as_ptr().cast::<T>(),
+                self.lines.len() * T::PER_LINE,
+            )
         }
     }
 }
 
-impl Fast {
-    /// The layout of `nets`, or `None` when the fast path does not cover them.
-    pub(crate) fn build(nets: &[Mlp], arch: Architecture, act: Activation) -> Option<Self> {
-        Self::build_at(nets, arch, act, Level::detect())
-    }
-
+impl<T: Real> Layout<T> {
     fn build_at(nets: &[Mlp], arch: Architecture, act: Activation, level: Level) -> Option<Self> {
         let (count, outs) = arch.layout();
         let sizes = &nets[0].sizes;
@@ -267,22 +537,22 @@ impl Fast {
         let cap = [32, 64, 128, MAX_WIDTH]
             .into_iter()
             .find(|&c| widest <= c)?;
-        let b = level.block();
+        let b = level.block::<T>();
         let ws = if count == 1 { 1 } else { OUTPUTS };
         // W of layer l of network s at (out o, in i), zero outside the real sizes.
         let w = |s: usize, l: usize, o: usize, i: usize| {
             let (i_n, o_n) = (sizes[l], sizes[l + 1]);
             if o < o_n && i < i_n {
-                nets[s].params[nets[s].offsets[l].0 + o * i_n + i]
+                T::of(nets[s].params[nets[s].offsets[l].0 + o * i_n + i])
             } else {
-                0.0
+                T::ZERO
             }
         };
         let bias_of = |s: usize, l: usize, o: usize| {
             if o < sizes[l + 1] {
-                nets[s].params[nets[s].offsets[l].1 + o]
+                T::of(nets[s].params[nets[s].offsets[l].1 + o])
             } else {
-                0.0
+                T::ZERO
             }
         };
         let mut arena = Arena::default();
@@ -312,12 +582,12 @@ impl Fast {
             }
         }
         let out_w = arena.push(&out_w);
-        let out_b: Vec<f64> = (0..count)
+        let out_b: Vec<T> = (0..count)
             .flat_map(|s| (0..outs).map(move |o| (s, o)))
             .map(|(s, o)| bias_of(s, depth, o))
             .collect();
         let out_b = arena.push(&out_b);
-        let seed: Vec<f64> = (0..OUTPUTS)
+        let seed: Vec<T> = (0..OUTPUTS)
             .flat_map(|q| (0..cap).map(move |i| (q, i)))
             .map(|(q, i)| w(q / outs, depth, q % outs, i))
             .collect();
@@ -359,54 +629,51 @@ impl Fast {
     }
 
     /// Normalised outputs into `raw` and, with `rows`, their gradients with respect to the
-    /// normalised input `x` (`x.len()` the network's inputs).
-    pub(crate) fn eval(&self, x: &[f64], raw: &mut [f64; OUTPUTS], rows: Option<&mut Rows>) {
-        let mut xin = [0.0; NI];
-        xin[..x.len()].copy_from_slice(x);
-        match self.arch {
-            Architecture::PerDof => self.cap_tier::<4, 1, 4>(&xin, raw, rows),
-            Architecture::Joint => self.cap_tier::<1, 4, 1>(&xin, raw, rows),
+    /// normalised input `x` (`x.len()` the network's inputs), computed in `T`.
+    fn eval(&self, x: &[f64], raw: &mut [f64; OUTPUTS], rows: Option<&mut Rows>) {
+        let mut xin = [T::ZERO; NI];
+        for (t, v) in xin.iter_mut().zip(x) {
+            *t = T::of(*v);
         }
-    }
-
-    fn cap_tier<const NETS: usize, const OUTS: usize, const WS: usize>(
-        &self,
-        x: &[f64; NI],
-        raw: &mut [f64; OUTPUTS],
-        rows: Option<&mut Rows>,
-    ) {
-        match self.cap {
-            32 => self.level_of::<NETS, OUTS, WS, 32>(x, raw, rows),
-            64 => self.level_of::<NETS, OUTS, WS, 64>(x, raw, rows),
-            128 => self.level_of::<NETS, OUTS, WS, 128>(x, raw, rows),
-            _ => self.level_of::<NETS, OUTS, WS, MAX_WIDTH>(x, raw, rows),
+        let mut y = [T::ZERO; OUTPUTS];
+        let mut g = rows.as_ref().map(|_| [[T::ZERO; NI]; OUTPUTS]);
+        match (self.arch, self.cap) {
+            (Architecture::PerDof, 32) => T::eval_at::<4, 1, 4, 32>(self, &xin, &mut y, g.as_mut()),
+            (Architecture::PerDof, 64) => T::eval_at::<4, 1, 4, 64>(self, &xin, &mut y, g.as_mut()),
+            (Architecture::PerDof, 128) => {
+                T::eval_at::<4, 1, 4, 128>(self, &xin, &mut y, g.as_mut());
+            }
+            (Architecture::PerDof, _) => {
+                T::eval_at::<4, 1, 4, MAX_WIDTH>(self, &xin, &mut y, g.as_mut());
+            }
+            (Architecture::Joint, 32) => T::eval_at::<1, 4, 1, 32>(self, &xin, &mut y, g.as_mut()),
+            (Architecture::Joint, 64) => T::eval_at::<1, 4, 1, 64>(self, &xin, &mut y, g.as_mut()),
+            (Architecture::Joint, 128) => {
+                T::eval_at::<1, 4, 1, 128>(self, &xin, &mut y, g.as_mut());
+            }
+            (Architecture::Joint, _) => {
+                T::eval_at::<1, 4, 1, MAX_WIDTH>(self, &xin, &mut y, g.as_mut());
+            }
         }
-    }
-
-    fn level_of<const NETS: usize, const OUTS: usize, const WS: usize, const CAP: usize>(
-        &self,
-        x: &[f64; NI],
-        raw: &mut [f64; OUTPUTS],
-        rows: Option<&mut Rows>,
-    ) {
-        match self.level {
-            Level::Sse2 => eval_fast::<NETS, OUTS, WS, CAP, 4, false>(self, x, raw, rows),
-            #[cfg(target_arch = "x86_64")]
-            // SAFETY: `Level::Avx2` is only ever set by `Level::detect` after
-            // `is_x86_feature_detected!` found AVX2 and FMA, the sole requirement of calling
-            // this `#[target_feature]` function, which is safe code.
-            #[allow(unsafe_code)]
-            Level::Avx2 => unsafe { eval_avx2::<NETS, OUTS, WS, CAP>(self, x, raw, rows) },
-            #[cfg(target_arch = "x86_64")]
-            // SAFETY: as above, `Level::Avx512` only after detecting AVX-512F and FMA.
-            #[allow(unsafe_code)]
-            Level::Avx512 => unsafe { eval_avx512::<NETS, OUTS, WS, CAP>(self, x, raw, rows) },
+        widen(&y, raw);
+        if let (Some(rows), Some(g)) = (rows, g) {
+            for (r, g) in rows.iter_mut().zip(&g) {
+                widen(g, &mut r[..NI]);
+            }
         }
     }
 }
 
-impl Fast {
-    /// [`Fast::eval`] with the Jacobian for several inputs at once (vehicles sharing the
+/// `to <- from`, widened to f64.
+#[inline(always)]
+fn widen<T: Real>(from: &[T], to: &mut [f64]) {
+    for (t, f) in to.iter_mut().zip(from) {
+        *t = f.wide();
+    }
+}
+
+impl<T: Real> Layout<T> {
+    /// [`Layout::eval`] with the Jacobian for several inputs at once (vehicles sharing the
     /// network): the same values, bit for bit, as one `eval` per input. Inputs go four at a
     /// time (then two, then one) through [`eval_fast_batch`], which loads each weight block
     /// once for all of them instead of once per input. Widths above 64 go one at a time
@@ -455,88 +722,74 @@ impl Fast {
         raw: &mut [[f64; OUTPUTS]; V],
         rows: &mut [Rows; V],
     ) {
+        let xin: [[T; NI]; V] = std::array::from_fn(|v| x[v].map(T::of));
+        let mut y = [[T::ZERO; OUTPUTS]; V];
+        let mut g = [[[T::ZERO; NI]; OUTPUTS]; V];
         match (self.arch, self.cap) {
-            (Architecture::PerDof, 32) => self.batch_level::<4, 1, 4, 32, V>(x, raw, rows),
-            (Architecture::PerDof, _) => self.batch_level::<4, 1, 4, 64, V>(x, raw, rows),
-            (Architecture::Joint, 32) => self.batch_level::<1, 4, 1, 32, V>(x, raw, rows),
-            (Architecture::Joint, _) => self.batch_level::<1, 4, 1, 64, V>(x, raw, rows),
+            (Architecture::PerDof, 32) => T::batch_at::<4, 1, 4, 32, V>(self, &xin, &mut y, &mut g),
+            (Architecture::PerDof, _) => T::batch_at::<4, 1, 4, 64, V>(self, &xin, &mut y, &mut g),
+            (Architecture::Joint, 32) => T::batch_at::<1, 4, 1, 32, V>(self, &xin, &mut y, &mut g),
+            (Architecture::Joint, _) => T::batch_at::<1, 4, 1, 64, V>(self, &xin, &mut y, &mut g),
+        }
+        for v in 0..V {
+            widen(&y[v], &mut raw[v]);
+            for (r, g) in rows[v].iter_mut().zip(&g[v]) {
+                widen(g, &mut r[..NI]);
+            }
+        }
+    }
+}
+
+/// The fast layout of a network at its [`Precision`].
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) enum Fast {
+    F64(Layout<f64>),
+    F32(Layout<f32>),
+}
+
+impl Fast {
+    /// The layout of `nets` in `precision`, or `None` when the fast path does not cover
+    /// them.
+    pub(crate) fn build(
+        nets: &[Mlp],
+        arch: Architecture,
+        act: Activation,
+        precision: Precision,
+    ) -> Option<Self> {
+        let level = Level::detect();
+        match precision {
+            Precision::F64 => Layout::build_at(nets, arch, act, level).map(Self::F64),
+            Precision::F32 => Layout::build_at(nets, arch, act, level).map(Self::F32),
         }
     }
 
-    fn batch_level<
-        const NETS: usize,
-        const OUTS: usize,
-        const WS: usize,
-        const CAP: usize,
-        const V: usize,
-    >(
+    /// Normalised outputs into `raw` and, with `rows`, their gradients with respect to the
+    /// normalised input `x` (`x.len()` the network's inputs).
+    pub(crate) fn eval(&self, x: &[f64], raw: &mut [f64; OUTPUTS], rows: Option<&mut Rows>) {
+        match self {
+            Self::F64(l) => l.eval(x, raw, rows),
+            Self::F32(l) => l.eval(x, raw, rows),
+        }
+    }
+
+    /// [`Fast::eval`] with the Jacobian for several inputs at once; see
+    /// [`Layout::eval_batch`].
+    pub(crate) fn eval_batch(
         &self,
-        x: &[[f64; NI]; V],
-        raw: &mut [[f64; OUTPUTS]; V],
-        rows: &mut [Rows; V],
+        x: &[[f64; NI]],
+        raw: &mut [[f64; OUTPUTS]],
+        rows: &mut [Rows],
     ) {
-        debug_assert!(self.cap == CAP);
-        match self.level {
-            Level::Sse2 => eval_fast_batch::<NETS, OUTS, WS, CAP, 4, false, V>(self, x, raw, rows),
-            #[cfg(target_arch = "x86_64")]
-            // SAFETY: `Level::Avx2` is only ever set by `Level::detect` after
-            // `is_x86_feature_detected!` found AVX2 and FMA, the sole requirement of calling
-            // this `#[target_feature]` function, which is safe code.
-            #[allow(unsafe_code)]
-            Level::Avx2 => unsafe { batch_avx2::<NETS, OUTS, WS, CAP, V>(self, x, raw, rows) },
-            #[cfg(target_arch = "x86_64")]
-            // SAFETY: as above, `Level::Avx512` only after detecting AVX-512F and FMA.
-            #[allow(unsafe_code)]
-            Level::Avx512 => unsafe { batch_avx512::<NETS, OUTS, WS, CAP, V>(self, x, raw, rows) },
+        match self {
+            Self::F64(l) => l.eval_batch(x, raw, rows),
+            Self::F32(l) => l.eval_batch(x, raw, rows),
         }
     }
 }
-
-/// [`eval_fast_batch`] compiled for one x86-64 level, with its column block.
-macro_rules! batch_level {
-    ($name:ident, $feature:literal, $block:literal) => {
-        #[cfg(target_arch = "x86_64")]
-        #[target_feature(enable = $feature)]
-        fn $name<
-            const NETS: usize,
-            const OUTS: usize,
-            const WS: usize,
-            const CAP: usize,
-            const V: usize,
-        >(
-            fast: &Fast,
-            x: &[[f64; NI]; V],
-            raw: &mut [[f64; OUTPUTS]; V],
-            rows: &mut [Rows; V],
-        ) {
-            eval_fast_batch::<NETS, OUTS, WS, CAP, $block, true, V>(fast, x, raw, rows);
-        }
-    };
-}
-batch_level!(batch_avx2, "avx2,fma", 8);
-batch_level!(batch_avx512, "avx512f,fma", 16);
-
-/// [`eval_fast`] compiled for one x86-64 level, with its column block.
-macro_rules! level {
-    ($name:ident, $feature:literal, $block:literal) => {
-        #[cfg(target_arch = "x86_64")]
-        #[target_feature(enable = $feature)]
-        fn $name<const NETS: usize, const OUTS: usize, const WS: usize, const CAP: usize>(
-            fast: &Fast,
-            x: &[f64; NI],
-            raw: &mut [f64; OUTPUTS],
-            rows: Option<&mut Rows>,
-        ) {
-            eval_fast::<NETS, OUTS, WS, CAP, $block, true>(fast, x, raw, rows);
-        }
-    };
-}
-level!(eval_avx2, "avx2,fma", 8);
-level!(eval_avx512, "avx512f,fma", 16);
 
 /// `v` as `[..][S][B]`.
 #[inline(always)]
-fn blocks<const S: usize, const B: usize>(v: &[f64]) -> &[[[f64; B]; S]] {
+fn blocks<T, const S: usize, const B: usize>(v: &[T]) -> &[[[T; B]; S]] {
     let (rows, rest) = v.as_chunks::<B>();
     debug_assert!(rest.is_empty());
     let (groups, rest) = rows.as_chunks::<S>();
@@ -548,6 +801,7 @@ fn blocks<const S: usize, const B: usize>(v: &[f64]) -> &[[[f64; B]; S]] {
 /// `X` is 1 when every stream reads the same input, `W` is 1 when they share the weights.
 #[inline(always)]
 fn gemv_block<
+    T: Real,
     const N: usize,
     const X: usize,
     const W: usize,
@@ -555,23 +809,23 @@ fn gemv_block<
     const B: usize,
     const FMA: bool,
 >(
-    w: &[[[f64; B]; W]],
-    x: &[[f64; K]; X],
-    acc: &mut [[f64; B]; N],
+    w: &[[[T; B]; W]],
+    x: &[[T; K]; X],
+    acc: &mut [[T; B]; N],
 ) {
     for (wk, k) in w.iter().zip(0..K) {
         for (s, a) in acc.iter_mut().enumerate() {
             let xk = x[if X == 1 { 0 } else { s }][k];
-            axpy::<B, FMA>(a, xk, &wk[if W == 1 { 0 } else { s }]);
+            axpy::<T, B, FMA>(a, xk, &wk[if W == 1 { 0 } else { s }]);
         }
     }
 }
 
 /// `a += x w`, fused where `FMA`: the inner step of every layer product.
 #[inline(always)]
-fn axpy<const B: usize, const FMA: bool>(a: &mut [f64; B], x: f64, w: &[f64; B]) {
+fn axpy<T: Real, const B: usize, const FMA: bool>(a: &mut [T; B], x: T, w: &[T; B]) {
     for (a, &wv) in a.iter_mut().zip(w) {
-        *a = if FMA { x.mul_add(wv, *a) } else { *a + x * wv };
+        *a = if FMA { x.fused(wv, *a) } else { *a + x * wv };
     }
 }
 
@@ -580,6 +834,7 @@ fn axpy<const B: usize, const FMA: bool>(a: &mut [f64; B], x: f64, w: &[f64; B])
 /// outputs each, `WS` backward weight streams, padded width `CAP`, column block `B`.
 #[inline(always)]
 fn eval_fast<
+    T: Real,
     const NETS: usize,
     const OUTS: usize,
     const WS: usize,
@@ -587,48 +842,48 @@ fn eval_fast<
     const B: usize,
     const FMA: bool,
 >(
-    fast: &Fast,
-    x: &[f64; NI],
-    raw: &mut [f64; OUTPUTS],
-    rows: Option<&mut Rows>,
+    fast: &Layout<T>,
+    x: &[T; NI],
+    raw: &mut [T; OUTPUTS],
+    rows: Option<&mut [[T; NI]; OUTPUTS]>,
 ) {
     let depth = fast.depth;
     // d[l][s]: activation derivative of hidden layer l of network s. `cur`, `nxt`: per
     // stream, a hidden layer's output in the forward pass, then the back-propagated
     // gradient (one stream per output) in the backward pass.
-    let mut d = [[[0.0; CAP]; NETS]; MAX_FAST_HIDDEN];
-    let mut cur = [[0.0; CAP]; OUTPUTS];
-    let mut nxt = [[0.0; CAP]; OUTPUTS];
-    let store = |acc: &[[f64; B]; NETS], cb: usize, to: &mut [[f64; CAP]; OUTPUTS]| {
+    let mut d = [[[T::ZERO; CAP]; NETS]; MAX_FAST_HIDDEN];
+    let mut cur = [[T::ZERO; CAP]; OUTPUTS];
+    let mut nxt = [[T::ZERO; CAP]; OUTPUTS];
+    let store = |acc: &[[T; B]; NETS], cb: usize, to: &mut [[T; CAP]; OUTPUTS]| {
         for (t, a) in to.iter_mut().zip(acc) {
             t[cb * B..cb * B + B].copy_from_slice(a);
         }
     };
     for (l, dl) in d.iter_mut().enumerate().take(depth) {
         let k_n = if l == 0 { NI } else { CAP };
-        let w = blocks::<NETS, B>(fast.arena.get(&fast.fwd[l]));
-        let bias = blocks::<NETS, B>(fast.arena.get(&fast.bias[l]));
+        let w = blocks::<_, NETS, B>(fast.arena.get(&fast.fwd[l]));
+        let bias = blocks::<_, NETS, B>(fast.arena.get(&fast.bias[l]));
         for (cb, (wb, b)) in w.chunks_exact(k_n).zip(bias).enumerate() {
             let mut acc = *b;
             if l == 0 {
-                gemv_block::<NETS, 1, NETS, NI, B, FMA>(wb, &[*x], &mut acc);
+                gemv_block::<T, NETS, 1, NETS, NI, B, FMA>(wb, &[*x], &mut acc);
             } else {
-                let input: &[[f64; CAP]; NETS] = cur[..NETS].try_into().expect("NETS <= 4");
-                gemv_block::<NETS, NETS, NETS, CAP, B, FMA>(wb, input, &mut acc);
+                let input: &[[T; CAP]; NETS] = cur[..NETS].try_into().expect("NETS <= 4");
+                gemv_block::<T, NETS, NETS, NETS, CAP, B, FMA>(wb, input, &mut acc);
             }
             store(&acc, cb, &mut nxt);
         }
         for (y, dv) in nxt.iter_mut().zip(dl) {
-            activate::<FMA>(fast.act, y, dv);
+            activate::<T, FMA>(fast.act, y, dv);
         }
         std::mem::swap(&mut cur, &mut nxt);
     }
-    let mut y: [[f64; OUTS]; NETS] = *blocks::<NETS, OUTS>(fast.arena.get(&fast.out_b))
+    let mut y: [[T; OUTS]; NETS] = *blocks::<_, NETS, OUTS>(fast.arena.get(&fast.out_b))
         .first()
         .expect("output bias");
-    let input: &[[f64; CAP]; NETS] = cur[..NETS].try_into().expect("NETS <= 4");
-    gemv_block::<NETS, NETS, NETS, CAP, OUTS, FMA>(
-        blocks::<NETS, OUTS>(fast.arena.get(&fast.out_w)),
+    let input: &[[T; CAP]; NETS] = cur[..NETS].try_into().expect("NETS <= 4");
+    gemv_block::<T, NETS, NETS, NETS, CAP, OUTS, FMA>(
+        blocks::<_, NETS, OUTS>(fast.arena.get(&fast.out_w)),
         input,
         &mut y,
     );
@@ -646,10 +901,10 @@ fn eval_fast<
         }
     }
     for l in (1..depth).rev() {
-        let w = blocks::<WS, B>(fast.arena.get(&fast.bwd[l - 1]));
+        let w = blocks::<_, WS, B>(fast.arena.get(&fast.bwd[l - 1]));
         for (cb, wb) in w.chunks_exact(CAP).enumerate() {
-            let mut acc = [[0.0; B]; OUTPUTS];
-            gemv_block::<OUTPUTS, OUTPUTS, WS, CAP, B, FMA>(wb, &cur, &mut acc);
+            let mut acc = [[T::ZERO; B]; OUTPUTS];
+            gemv_block::<T, OUTPUTS, OUTPUTS, WS, CAP, B, FMA>(wb, &cur, &mut acc);
             for (t, a) in nxt.iter_mut().zip(&acc) {
                 t[cb * B..cb * B + B].copy_from_slice(a);
             }
@@ -661,9 +916,9 @@ fn eval_fast<
         }
         std::mem::swap(&mut cur, &mut nxt);
     }
-    let mut acc = [[0.0; NI]; OUTPUTS];
-    gemv_block::<OUTPUTS, OUTPUTS, WS, CAP, NI, FMA>(
-        blocks::<WS, NI>(fast.arena.get(&fast.bwd0)),
+    let mut acc = [[T::ZERO; NI]; OUTPUTS];
+    gemv_block::<T, OUTPUTS, OUTPUTS, WS, CAP, NI, FMA>(
+        blocks::<_, WS, NI>(fast.arena.get(&fast.bwd0)),
         &cur,
         &mut acc,
     );
@@ -676,15 +931,22 @@ fn eval_fast<
 /// `acc[v] += sum_k x[v][k] w[k][s]`, k in order (the order of [`gemv_block`], so each
 /// sum has the same bits). The weight row is loaded once for all `V` inputs.
 #[inline(always)]
-fn gemv_shared<const V: usize, const K: usize, const S: usize, const B: usize, const FMA: bool>(
-    w: &[[[f64; B]; S]],
+fn gemv_shared<
+    T: Real,
+    const V: usize,
+    const K: usize,
+    const S: usize,
+    const B: usize,
+    const FMA: bool,
+>(
+    w: &[[[T; B]; S]],
     s: usize,
-    x: [&[f64; K]; V],
-    acc: &mut [[f64; B]; V],
+    x: [&[T; K]; V],
+    acc: &mut [[T; B]; V],
 ) {
     for (wk, k) in w.iter().zip(0..K) {
         for (a, xv) in acc.iter_mut().zip(&x) {
-            axpy::<B, FMA>(a, xv[k], &wk[s]);
+            axpy::<T, B, FMA>(a, xv[k], &wk[s]);
         }
     }
 }
@@ -696,6 +958,7 @@ fn gemv_shared<const V: usize, const K: usize, const S: usize, const B: usize, c
 /// identical (test `batch_equals_one_at_a_time`).
 #[inline(always)]
 fn eval_fast_batch<
+    T: Real,
     const NETS: usize,
     const OUTS: usize,
     const WS: usize,
@@ -704,32 +967,32 @@ fn eval_fast_batch<
     const FMA: bool,
     const V: usize,
 >(
-    fast: &Fast,
-    x: &[[f64; NI]; V],
-    raw: &mut [[f64; OUTPUTS]; V],
-    rows: &mut [Rows; V],
+    fast: &Layout<T>,
+    x: &[[T; NI]; V],
+    raw: &mut [[T; OUTPUTS]; V],
+    rows: &mut [[[T; NI]; OUTPUTS]; V],
 ) {
     let depth = fast.depth;
     // As in `eval_fast`, with the input first: d[l][v][s], cur[v][q], nxt[v][q].
-    let mut d = [[[[0.0; CAP]; NETS]; V]; MAX_FAST_HIDDEN];
-    let mut cur = [[[0.0; CAP]; OUTPUTS]; V];
-    let mut nxt = [[[0.0; CAP]; OUTPUTS]; V];
+    let mut d = [[[[T::ZERO; CAP]; NETS]; V]; MAX_FAST_HIDDEN];
+    let mut cur = [[[T::ZERO; CAP]; OUTPUTS]; V];
+    let mut nxt = [[[T::ZERO; CAP]; OUTPUTS]; V];
     for (l, dl) in d.iter_mut().enumerate().take(depth) {
         let k_n = if l == 0 { NI } else { CAP };
-        let w = blocks::<NETS, B>(fast.arena.get(&fast.fwd[l]));
-        let bias = blocks::<NETS, B>(fast.arena.get(&fast.bias[l]));
+        let w = blocks::<_, NETS, B>(fast.arena.get(&fast.fwd[l]));
+        let bias = blocks::<_, NETS, B>(fast.arena.get(&fast.bias[l]));
         for s in 0..NETS {
             for (cb, (wb, b)) in w.chunks_exact(k_n).zip(bias).enumerate() {
                 let mut acc = [b[s]; V];
                 if l == 0 {
-                    gemv_shared::<V, NI, NETS, B, FMA>(
+                    gemv_shared::<T, V, NI, NETS, B, FMA>(
                         wb,
                         s,
                         std::array::from_fn(|v| &x[v]),
                         &mut acc,
                     );
                 } else {
-                    gemv_shared::<V, CAP, NETS, B, FMA>(
+                    gemv_shared::<T, V, CAP, NETS, B, FMA>(
                         wb,
                         s,
                         std::array::from_fn(|v| &cur[v][s]),
@@ -743,19 +1006,19 @@ fn eval_fast_batch<
         }
         for (nv, dv) in nxt.iter_mut().zip(dl) {
             for (y, ds) in nv.iter_mut().zip(dv) {
-                activate::<FMA>(fast.act, y, ds);
+                activate::<T, FMA>(fast.act, y, ds);
             }
         }
         std::mem::swap(&mut cur, &mut nxt);
     }
-    let out_b = *blocks::<NETS, OUTS>(fast.arena.get(&fast.out_b))
+    let out_b = *blocks::<_, NETS, OUTS>(fast.arena.get(&fast.out_b))
         .first()
         .expect("output bias");
-    let out_w = blocks::<NETS, OUTS>(fast.arena.get(&fast.out_w));
+    let out_w = blocks::<_, NETS, OUTS>(fast.arena.get(&fast.out_w));
     for (c, r) in cur.iter().zip(raw.iter_mut()) {
-        let mut y: [[f64; OUTS]; NETS] = out_b;
-        let input: &[[f64; CAP]; NETS] = c[..NETS].try_into().expect("NETS <= 4");
-        gemv_block::<NETS, NETS, NETS, CAP, OUTS, FMA>(out_w, input, &mut y);
+        let mut y: [[T; OUTS]; NETS] = out_b;
+        let input: &[[T; CAP]; NETS] = c[..NETS].try_into().expect("NETS <= 4");
+        gemv_block::<T, NETS, NETS, NETS, CAP, OUTS, FMA>(out_w, input, &mut y);
         for (r, y) in r.iter_mut().zip(y.as_flattened()) {
             *r = *y;
         }
@@ -770,12 +1033,12 @@ fn eval_fast_batch<
         }
     }
     for l in (1..depth).rev() {
-        let w = blocks::<WS, B>(fast.arena.get(&fast.bwd[l - 1]));
+        let w = blocks::<_, WS, B>(fast.arena.get(&fast.bwd[l - 1]));
         for q in 0..OUTPUTS {
             let ws = if WS == 1 { 0 } else { q };
             for (cb, wb) in w.chunks_exact(CAP).enumerate() {
-                let mut acc = [[0.0; B]; V];
-                gemv_shared::<V, CAP, WS, B, FMA>(
+                let mut acc = [[T::ZERO; B]; V];
+                gemv_shared::<T, V, CAP, WS, B, FMA>(
                     wb,
                     ws,
                     std::array::from_fn(|v| &cur[v][q]),
@@ -795,11 +1058,16 @@ fn eval_fast_batch<
         }
         std::mem::swap(&mut cur, &mut nxt);
     }
-    let w0 = blocks::<WS, NI>(fast.arena.get(&fast.bwd0));
+    let w0 = blocks::<_, WS, NI>(fast.arena.get(&fast.bwd0));
     for q in 0..OUTPUTS {
         let ws = if WS == 1 { 0 } else { q };
-        let mut acc = [[0.0; NI]; V];
-        gemv_shared::<V, CAP, WS, NI, FMA>(w0, ws, std::array::from_fn(|v| &cur[v][q]), &mut acc);
+        let mut acc = [[T::ZERO; NI]; V];
+        gemv_shared::<T, V, CAP, WS, NI, FMA>(
+            w0,
+            ws,
+            std::array::from_fn(|v| &cur[v][q]),
+            &mut acc,
+        );
         for (r, a) in rows.iter_mut().zip(&acc) {
             r[q][..NI].copy_from_slice(a);
         }
@@ -893,6 +1161,49 @@ mod tests {
         }
     }
 
+    #[test]
+    fn fast_exp_f32_is_within_one_ulp() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut worst: f64 = 0.0;
+        let probes = (0..200_000)
+            .map(|i| {
+                if i % 2 == 0 {
+                    -87.0 * rng.random::<f32>()
+                } else {
+                    -2.0 * rng.random::<f32>()
+                }
+            })
+            .chain([
+                0.0,
+                -0.0,
+                -1e-30,
+                -1e-8,
+                -0.5 * std::f32::consts::LN_2,
+                -87.0,
+            ]);
+        for x in probes {
+            // The correctly rounded value (f64's exp is far more accurate than f32 needs).
+            let exact = f64::from(x).exp();
+            let ulp = f64::from((exact as f32).abs() * f32::EPSILON);
+            for fast in [
+                exp_nonpositive_f32::<false>(x),
+                exp_nonpositive_f32::<true>(x),
+            ] {
+                worst = worst.max((f64::from(fast) - exact).abs() / ulp);
+            }
+        }
+        assert!(worst <= 1.0, "worst error {worst} ulp");
+        for e in [exp_nonpositive_f32::<false>, exp_nonpositive_f32::<true>] {
+            assert_eq!(e(0.0), 1.0);
+            assert!(e(f32::NAN).is_nan());
+            for x in [-87.5, -104.0, -1e6, f32::NEG_INFINITY] {
+                let v = e(x);
+                assert!((0.0..2e-38).contains(&v), "{x}: {v}");
+            }
+        }
+        eprintln!("f32 exp: worst {worst} ulp");
+    }
+
     fn random_network(rng: &mut ChaCha8Rng, arch: Architecture, act: Activation) -> Network {
         let depth = rng.random_range(1..=MAX_FAST_HIDDEN + 1);
         let hidden = (0..depth).map(|_| rng.random_range(1..=70)).collect();
@@ -958,7 +1269,7 @@ mod tests {
                 }
                 // The baseline level (no FMA) sums exactly as the reference: without exp,
                 // the same bits.
-                let Some(sse2) = Fast::build_at(&net.nets, arch, act, Level::Sse2) else {
+                let Some(sse2) = Layout::<f64>::build_at(&net.nets, arch, act, Level::Sse2) else {
                     continue;
                 };
                 let (mut base, mut jb) = ([0.0; OUTPUTS], [[0.0; MAX_INPUTS]; OUTPUTS]);
@@ -988,8 +1299,9 @@ mod tests {
     }
 
     /// A batch gives exactly the one-at-a-time values and gradients, at every level this
-    /// CPU has, for every batch size 1-11 (groups of 4, 2 and 1), both architectures, every
-    /// activation, and widths on both sides of the batched kernel's limit (64).
+    /// CPU has and in both precisions, for every batch size 1-11 (groups of 4, 2 and 1),
+    /// both architectures, every activation, and widths on both sides of the batched
+    /// kernel's limit (64).
     #[test]
     fn batch_equals_one_at_a_time() {
         let mut rng = ChaCha8Rng::seed_from_u64(17);
@@ -999,29 +1311,100 @@ mod tests {
             let act = Activation::ALL[case / 2 % 7];
             let net = random_network(&mut rng, arch, act);
             for level in levels() {
-                let Some(fast) = Fast::build_at(&net.nets, arch, act, level) else {
+                batched_networks += check_batch::<f64>(&net, level, &mut rng);
+                batched_networks += check_batch::<f32>(&net, level, &mut rng);
+            }
+        }
+        assert!(batched_networks > 40, "{batched_networks}");
+    }
+
+    /// [`batch_equals_one_at_a_time`] for one network, level and scalar; 1 when the network
+    /// went through the batched kernel.
+    fn check_batch<T: Real>(net: &Network, level: Level, rng: &mut ChaCha8Rng) -> usize {
+        let (arch, act) = (net.spec.architecture, net.spec.activation);
+        let Some(fast) = Layout::<T>::build_at(&net.nets, arch, act, level) else {
+            return 0;
+        };
+        for n in 1..=11 {
+            let xs: Vec<[f64; NI]> = (0..n)
+                .map(|_| std::array::from_fn(|_| 3.0 * (rng.random::<f64>() - 0.5)))
+                .collect();
+            let mut raw = vec![[f64::NAN; OUTPUTS]; n];
+            let mut rows = vec![[[f64::NAN; MAX_INPUTS]; OUTPUTS]; n];
+            fast.eval_batch(&xs, &mut raw, &mut rows);
+            for i in 0..n {
+                let (mut r1, mut g1) = ([0.0; OUTPUTS], [[0.0; MAX_INPUTS]; OUTPUTS]);
+                fast.eval(&xs[i], &mut r1, Some(&mut g1));
+                let name = std::any::type_name::<T>();
+                assert_eq!(
+                    raw[i], r1,
+                    "{arch} {act} {level:?} {name} batch {n} input {i}"
+                );
+                for k in 0..OUTPUTS {
+                    assert_eq!(
+                        rows[i][k][..NI],
+                        g1[k][..NI],
+                        "{arch} {act} {level:?} {name}"
+                    );
+                }
+            }
+        }
+        usize::from(fast.cap <= 64)
+    }
+
+    /// Single precision against double: the default size and random shapes, every
+    /// activation, both architectures, every level. The outputs and gradients (in
+    /// normalised units, where a trained network's outputs are of order 1) agree to a few
+    /// f32 roundings per layer.
+    #[test]
+    fn single_precision_is_close_to_double() {
+        let mut rng = ChaCha8Rng::seed_from_u64(29);
+        let mut worst: f64 = 0.0;
+        for case in 0..56 {
+            let arch = Architecture::ALL[case % 2];
+            let act = Activation::ALL[case / 2 % 7];
+            let net = if case < 14 {
+                let spec = NetworkSpec {
+                    architecture: arch,
+                    activation: act,
+                    ..NetworkSpec::default()
+                };
+                Network::new(spec, Normalisation::identity(8), case as u64).unwrap()
+            } else {
+                random_network(&mut rng, arch, act)
+            };
+            for level in levels() {
+                let (Some(single), Some(double)) = (
+                    Layout::<f32>::build_at(&net.nets, arch, act, level),
+                    Layout::<f64>::build_at(&net.nets, arch, act, level),
+                ) else {
                     continue;
                 };
-                batched_networks += usize::from(fast.cap <= 64);
-                for n in 1..=11 {
-                    let xs: Vec<[f64; NI]> = (0..n)
-                        .map(|_| std::array::from_fn(|_| 3.0 * (rng.random::<f64>() - 0.5)))
-                        .collect();
-                    let mut raw = vec![[f64::NAN; OUTPUTS]; n];
-                    let mut rows = vec![[[f64::NAN; MAX_INPUTS]; OUTPUTS]; n];
-                    fast.eval_batch(&xs, &mut raw, &mut rows);
-                    for i in 0..n {
-                        let (mut r1, mut g1) = ([0.0; OUTPUTS], [[0.0; MAX_INPUTS]; OUTPUTS]);
-                        fast.eval(&xs[i], &mut r1, Some(&mut g1));
-                        assert_eq!(raw[i], r1, "{arch} {act} {level:?} batch {n} input {i}");
-                        for k in 0..OUTPUTS {
-                            assert_eq!(rows[i][k][..NI], g1[k][..NI], "{arch} {act} {level:?}");
-                        }
+                for _ in 0..10 {
+                    let x: Vec<f64> = (0..8).map(|_| 3.0 * (rng.random::<f64>() - 0.5)).collect();
+                    let (mut ys, mut yd) = ([0.0; OUTPUTS], [0.0; OUTPUTS]);
+                    let (mut gs, mut gd) =
+                        ([[0.0; MAX_INPUTS]; OUTPUTS], [[0.0; MAX_INPUTS]; OUTPUTS]);
+                    single.eval(&x, &mut ys, Some(&mut gs));
+                    double.eval(&x, &mut yd, Some(&mut gd));
+                    for k in 0..OUTPUTS {
+                        let e = (ys[k] - yd[k]).abs() / (1.0 + yd[k].abs());
+                        let scale = gd[k].iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+                        let eg = (0..8)
+                            .map(|i| (gs[k][i] - gd[k][i]).abs() / (1.0 + scale))
+                            .fold(0.0, f64::max);
+                        worst = worst.max(e).max(eg);
+                        assert!(
+                            e < 2e-6 && eg < 2e-6,
+                            "{arch} {act} {level:?} {k}: {e} {eg}"
+                        );
                     }
                 }
             }
         }
-        assert!(batched_networks > 20, "{batched_networks}");
+        // Not exact either: the f32 path really runs in single precision.
+        assert!(worst > 1e-9, "{worst}");
+        eprintln!("worst single/double difference {worst:e}");
     }
 
     /// The network-level batch (normalisation, raw-unit Jacobian, the fallback for shapes
@@ -1062,9 +1445,14 @@ mod tests {
     /// arena exists to avoid), and reads back exactly what was pushed.
     #[test]
     fn arena_sections_are_cache_line_aligned() {
-        let mut arena = Arena::default();
-        let data: Vec<Vec<f64>> = (1..40)
-            .map(|n| (0..n).map(|i| i as f64 * 0.5).collect())
+        arena_sections_aligned::<f64>();
+        arena_sections_aligned::<f32>();
+    }
+
+    fn arena_sections_aligned<T: Real>() {
+        let mut arena = Arena::<T>::default();
+        let data: Vec<Vec<T>> = (1..40)
+            .map(|n| (0..n).map(|i| T::of(i as f64 * 0.5)).collect())
             .collect();
         let ranges: Vec<_> = data.iter().map(|v| arena.push(v)).collect();
         let copy = arena.clone();

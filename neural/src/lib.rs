@@ -44,6 +44,11 @@
 //!   ([`shoal_estimator::BatchProcessModel`]): one call evaluates every member for a group
 //!   of vehicles, loading each weight block once for up to four of them, with the same
 //!   values bit for bit as one vehicle at a time.
+//! - **Inference precision** ([`Precision`]): training and stored weights are f64;
+//!   inference runs in f64 (a [`Network`]'s default, within 1e-12 of the training passes)
+//!   or in f32 (the filter's default through [`NeuralConfig::precision`]: about half the
+//!   time, outputs within about 1e-6 of f64 in normalised units, filter figures unchanged
+//!   to 0.1 mm).
 //!
 //! ## Why hand-written on plain slices, not a Rust ML framework
 //!
@@ -89,7 +94,7 @@ pub use io::FORMAT;
 pub use model::{IX_ACC_BIAS_NEURAL, IX_PITCH_NEURAL, NeuralConfig, NeuralModel};
 pub use network::{
     Architecture, DOF_NAMES, InputKind, MAX_INPUTS, MAX_WIDTH, Network, NetworkSpec, Normalisation,
-    OUTPUTS,
+    OUTPUTS, Precision,
 };
 pub use optimizer::{OptimizerConfig, OptimizerKind};
 pub use train::{Dataset, EpochReport, TrainConfig, TrainOutcome, Trainer, mse_per_dof, train};

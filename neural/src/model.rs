@@ -11,7 +11,7 @@ use shoal_estimator::{
 use shoal_protocol::ImuConfig;
 
 use crate::error::NeuralError;
-use crate::network::{InputKind, Network, OUTPUTS};
+use crate::network::{InputKind, Network, OUTPUTS, Precision};
 
 /// Index of the first of [`NeuralModel`]'s four acceleration-bias states (u, v, w in m/s^2,
 /// then r in rad/s^2): the network's error, added to its accelerations.
@@ -43,6 +43,11 @@ pub struct NeuralConfig {
     /// Initial sigma of the acceleration biases, m/s^2 and rad/s^2. Default
     /// `[0.02, 0.02, 0.02, 0.004]`, the order of the networks' test error (docs/neural.md).
     pub initial_accel_bias_sigma: [f64; OUTPUTS],
+    /// The arithmetic of the networks' evaluations at each step. Default
+    /// [`Precision::F32`]: about twice as fast as f64 for the default size, and within
+    /// about 1e-6 of it in normalised units (see [`Precision`] and docs/neural.md "Speed";
+    /// the filter's figures do not change at the precision they are reported).
+    pub precision: Precision,
 }
 
 impl Default for NeuralConfig {
@@ -55,6 +60,7 @@ impl Default for NeuralConfig {
             initial_pitch_sigma_rad: 0.035,
             accel_bias_psd: [1e-7, 1e-7, 1e-7, 4e-9],
             initial_accel_bias_sigma: [0.02, 0.02, 0.02, 0.004],
+            precision: Precision::F32,
         }
     }
 }
@@ -135,6 +141,10 @@ impl NeuralModel {
         }
         let gyro_bias = GyroBias::new(&ImuConfig::default())
             .map_err(|e| NeuralError::Unsupported(e.to_string()))?;
+        let members: Vec<Network> = members
+            .into_iter()
+            .map(|n| n.with_precision(config.precision))
+            .collect();
         let mut model = Self {
             members: members.into(),
             config: config.clone(),
@@ -184,6 +194,22 @@ impl NeuralModel {
         config: &NeuralConfig,
     ) -> Result<Self, NeuralError> {
         Self::ensemble(Network::load_ensemble(path)?, config)
+    }
+
+    /// The same model evaluating its networks in `precision` (the weights are shared
+    /// with `self` only when the precision is unchanged).
+    #[must_use]
+    pub fn with_precision(&self, precision: Precision) -> Self {
+        let mut model = self.clone();
+        if precision != self.config.precision {
+            model.config.precision = precision;
+            model.members = self
+                .members
+                .iter()
+                .map(|n| n.clone().with_precision(precision))
+                .collect();
+        }
+        model
     }
 
     /// The first (for a single network, the only) member.
@@ -383,14 +409,24 @@ mod tests {
     use crate::network::{Architecture, NetworkSpec, Normalisation};
     use nalgebra::Vector6;
 
-    /// The model's Jacobian at `x` against central differences of its derivative.
+    /// The model's Jacobian at `x` against central differences of its derivative. The
+    /// differences are taken in f64 (an f32 output's rounding, 1e-7, over `h` = 1e-6 would
+    /// swamp them); the model's own precision is then held to the f64 Jacobian.
     fn assert_jacobian_matches_central_differences(
-        model: &NeuralModel,
+        given: &NeuralModel,
         x: &SVector<f64, 14>,
         inputs: &Inputs,
         label: &str,
     ) {
+        let model = &given.with_precision(Precision::F64);
         let (_, j) = model.derivative(x, inputs);
+        let (_, jg) = given.derivative(x, inputs);
+        for (a, b) in jg.iter().zip(j.iter()) {
+            assert!(
+                (a - b).abs() < 1e-5 * (1.0 + b.abs()),
+                "{label}: {a} vs {b}"
+            );
+        }
         for col in 0..14 {
             let h = 1e-6;
             let (mut xp, mut xm) = (*x, *x);
@@ -489,7 +525,8 @@ mod tests {
         let input = [0.8, -0.1, 0.05, 0.02, 300.0, -50.0, 20.0, 40.0];
         let p = ensemble.predict(&input);
         for k in 0..OUTPUTS {
-            let mean = nets.iter().map(|n| n.predict(&input)[k]).sum::<f64>() / 3.0;
+            let members = ensemble.members().iter();
+            let mean = members.map(|n| n.predict(&input)[k]).sum::<f64>() / 3.0;
             assert!((p[k] - mean).abs() < 1e-12);
             assert!((p[k] - f[IX_U + k] + x[IX_ACC_BIAS_NEURAL + k]).abs() < 1e-12);
         }

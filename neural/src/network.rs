@@ -22,6 +22,51 @@ pub const MAX_WIDTH: usize = 512;
 /// Names of the four outputs, for reports.
 pub const DOF_NAMES: [&str; OUTPUTS] = ["u_dot", "v_dot", "w_dot", "r_dot"];
 
+/// The arithmetic of inference ([`Network::predict`], [`Network::predict_with_jacobian`] and
+/// the EKF's calls through `NeuralModel`). Training, and the parameters in memory and on
+/// disk, are always f64.
+///
+/// - `F64` (the default of a [`Network`]): within 1e-12 relative of the straightforward
+///   passes, bit for bit where no `exp` is involved at the baseline SIMD level.
+/// - `F32`: the weights rounded to f32 once, and every sum in f32: twice the SIMD width and
+///   half the weight bytes (the per-DOF default model's weights then fit a 32 KB L1 cache).
+///   The outputs are within about 1e-6 of the f64 ones in normalised units (test), three
+///   orders of magnitude below a trained network's own error. The default of the
+///   EKF's `NeuralConfig`.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    /// Double precision.
+    #[default]
+    F64,
+    /// Single precision.
+    F32,
+}
+
+impl std::str::FromStr for Precision {
+    type Err = NeuralError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "f64" => Ok(Self::F64),
+            "f32" => Ok(Self::F32),
+            _ => Err(NeuralError::Unsupported(format!(
+                "unknown precision {s:?} (expected f64 or f32)"
+            ))),
+        }
+    }
+}
+
+impl std::fmt::Display for Precision {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::F64 => "f64",
+            Self::F32 => "f32",
+        })
+    }
+}
+
 /// How the four accelerations are predicted.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
 pub enum Architecture {
@@ -438,8 +483,10 @@ pub struct Network {
     pub(crate) spec: NetworkSpec,
     pub(crate) norm: Normalisation,
     pub(crate) nets: Vec<Mlp>,
-    /// The inference layout of `nets` (`None` for shapes the fast path does not cover);
-    /// rebuilt by [`Network::refresh`] whenever `nets` change.
+    /// The arithmetic of inference.
+    pub(crate) precision: Precision,
+    /// The inference layout of `nets` in `precision` (`None` for shapes the fast path does
+    /// not cover); rebuilt by [`Network::refresh`] whenever `nets` change.
     pub(crate) fast: Option<infer::Fast>,
 }
 
@@ -462,6 +509,7 @@ impl Network {
             spec,
             norm,
             nets,
+            precision: Precision::default(),
             fast: None,
         };
         n.refresh();
@@ -470,7 +518,28 @@ impl Network {
 
     /// Rebuilds the inference layout after the parameters changed.
     pub(crate) fn refresh(&mut self) {
-        self.fast = infer::Fast::build(&self.nets, self.spec.architecture, self.spec.activation);
+        self.fast = infer::Fast::build(
+            &self.nets,
+            self.spec.architecture,
+            self.spec.activation,
+            self.precision,
+        );
+    }
+
+    /// The same network inferring in `precision` (see [`Precision`]); the parameters are
+    /// unchanged.
+    #[must_use]
+    pub fn with_precision(mut self, precision: Precision) -> Self {
+        if self.precision != precision {
+            self.precision = precision;
+            self.refresh();
+        }
+        self
+    }
+
+    /// The arithmetic of inference.
+    pub fn precision(&self) -> Precision {
+        self.precision
     }
 
     /// The shape.

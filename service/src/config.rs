@@ -8,6 +8,7 @@ use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 use shoal_estimator::{DynamicConfig, EkfConfig, IdentConfig, KinematicConfig};
+use shoal_neural::{NeuralConfig, Precision};
 use shoal_protocol::{Id, VehicleDescription};
 
 use crate::pipeline::ModelKind;
@@ -95,7 +96,7 @@ pub struct ServiceConfig {
 }
 
 /// The `neural` model's settings.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct NeuralSettings {
     /// Weights file written by `shoal train` (safetensors), relative to the config file:
@@ -103,6 +104,18 @@ pub struct NeuralSettings {
     /// mean is the process model. Required when `estimates.models` lists `neural`.
     /// Default: none.
     pub model: Option<PathBuf>,
+    /// Arithmetic of the network evaluations: `f32` (default; about half the time of
+    /// `f64` for the default size, within about 1e-6 of it) or `f64`.
+    pub precision: Precision,
+}
+
+impl Default for NeuralSettings {
+    fn default() -> Self {
+        Self {
+            model: None,
+            precision: NeuralConfig::default().precision,
+        }
+    }
 }
 
 impl Default for ServiceConfig {
@@ -576,6 +589,8 @@ mod tests {
                 "estimates.models",
             ),
             ("[zenoh]\nmode = \"router\"", "zenoh.mode"),
+            // serde's enum error points at the line and lists the choices.
+            ("[neural]\nprecision = \"f16\"", "expected `f64` or `f32`"),
         ] {
             let result = ServiceConfig::from_toml_str(text, "x").and_then(|c| {
                 c.zenoh.zenoh_config()?;
@@ -584,6 +599,13 @@ mod tests {
             let err = result.unwrap_err().to_string();
             assert!(err.contains(key), "{text}: {err}");
         }
+    }
+
+    #[test]
+    fn neural_precision_defaults_to_f32_and_parses() {
+        assert_eq!(ServiceConfig::default().neural.precision, Precision::F32);
+        let c = ServiceConfig::from_toml_str("[neural]\nprecision = \"f64\"", "x").unwrap();
+        assert_eq!(c.neural.precision, Precision::F64);
     }
 
     #[test]

@@ -86,14 +86,19 @@ pub fn pipeline_config(config: &ServiceConfig) -> Result<PipelineConfig, Service
         &config.neural.model,
         config.estimates.models.contains(&ModelKind::Neural),
     ) {
-        (Some(path), true) => {
-            Some(
-                shoal_neural::NeuralModel::load(path).map_err(|source| ServiceError::Neural {
-                    path: path.clone(),
-                    source,
-                })?,
+        (Some(path), true) => Some(
+            shoal_neural::NeuralModel::load_with_config(
+                path,
+                &shoal_neural::NeuralConfig {
+                    precision: config.neural.precision,
+                    ..shoal_neural::NeuralConfig::default()
+                },
             )
-        }
+            .map_err(|source| ServiceError::Neural {
+                path: path.clone(),
+                source,
+            })?,
+        ),
         _ => None,
     };
     Ok(PipelineConfig {
