@@ -11,6 +11,7 @@ use anyhow::{Context, Result, anyhow, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
 use shoal_agents::{CourseSpec, FleetConfig, FleetSim, SensorPreset, layout_fleet};
+use shoal_neural::Precision;
 use shoal_protocol::{Id, VehicleDescription};
 use shoal_service::{EstimatorService, ModelKind, OwnAll, ServiceConfig, ZenohSettings};
 use tracing::info;
@@ -53,6 +54,10 @@ pub struct DemoArgs {
     /// Weights of the `neural` model, from `shoal train`.
     #[arg(long)]
     neural_model: Option<PathBuf>,
+
+    /// Arithmetic of the `neural` model's network evaluations: f32 (default) or f64.
+    #[arg(long)]
+    neural_precision: Option<Precision>,
 
     /// Identify each vehicle's hydrodynamic coefficients online and hand them to the dynamic
     /// filter (see docs/identification.md); pair with `--estimator-vehicle rexrov-nominal`.
@@ -168,6 +173,9 @@ async fn run_async(args: &DemoArgs, dir: &Path) -> Result<()> {
     };
     config.estimates.models = args.models.clone();
     config.neural.model = args.neural_model.clone();
+    if let Some(p) = args.neural_precision {
+        config.neural.precision = p;
+    }
     config.identification.enabled = args.identify;
     config.vehicles.default = args.estimator_vehicle.clone();
     config.log.dir = dir.to_path_buf();

@@ -4,6 +4,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use anyhow::{Context, Result, anyhow};
+use shoal_neural::Precision;
 use shoal_service::{EstimatorService, ModelKind, OwnAll, ServiceConfig};
 use tracing::info;
 
@@ -53,6 +54,10 @@ pub struct EstimatorArgs {
     #[arg(long)]
     neural_model: Option<PathBuf>,
 
+    /// Arithmetic of the `neural` model's network evaluations: f32 (default) or f64 (overrides `neural.precision`).
+    #[arg(long)]
+    neural_precision: Option<Precision>,
+
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -90,6 +95,9 @@ impl EstimatorArgs {
         }
         if let Some(m) = &self.neural_model {
             config.neural.model = Some(m.clone());
+        }
+        if let Some(p) = self.neural_precision {
+            config.neural.precision = p;
         }
         self.zenoh.apply(&mut config.zenoh);
         config.validate()?;

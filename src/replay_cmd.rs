@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
+use shoal_neural::Precision;
 use shoal_protocol::{BUILTIN_VEHICLES, VehicleDescription};
 use shoal_service::{
     ModelKind, ReplayReport, ReplaySettings, ReplaySource, ServiceConfig, VehicleSettings, replay,
@@ -36,6 +37,10 @@ pub struct ReplayArgs {
     /// Weights of the `neural` model, from `shoal train` (overrides `neural.model`).
     #[arg(long)]
     neural_model: Option<PathBuf>,
+
+    /// Arithmetic of the `neural` model's network evaluations: f32 (default) or f64 (overrides `neural.precision`).
+    #[arg(long)]
+    neural_precision: Option<Precision>,
 
     /// Vehicle descriptions (overrides `[vehicles]`): an estimator configuration whose
     /// `[vehicles]` rules are used, or one description (built-in name such as
@@ -111,6 +116,9 @@ impl ReplayArgs {
         }
         if let Some(m) = &self.neural_model {
             config.neural.model = Some(m.clone());
+        }
+        if let Some(p) = self.neural_precision {
+            config.neural.precision = p;
         }
         if let Some(v) = &self.vehicle_config {
             config.vehicles = vehicle_settings(v)?;

@@ -64,6 +64,9 @@ pub enum NeuralError {
     /// The sizes, normalisation or options do not describe a usable network.
     #[error("invalid network: {0}")]
     InvalidSpec(String),
+    /// A precision name other than `f64` or `f32`.
+    #[error("unknown precision {0:?} (expected f64 or f32)")]
+    UnknownPrecision(String),
     /// The model cannot be used as the EKF process model.
     #[error("not usable as the EKF process model: {0}")]
     Unsupported(String),

@@ -108,7 +108,7 @@ pub(crate) fn exp_nonpositive<const FMA: bool>(x: f64) -> f64 {
 /// [`exp_nonpositive`] in single precision: the same reduction with f32 constants (Cephes'
 /// split of ln 2, whose high part has 15 trailing zero bits), a degree-7 Taylor polynomial
 /// (truncation below 8e-9 relative, a tenth of an f32 ulp) and `2^k` in the 8 exponent bits.
-/// Within 1 ulp of `e^x` (test: 0.86 ulp worst); inputs below -87 give `e^-87`
+/// Within 1 ulp of `e^x` (test: 0.81 ulp worst); inputs below -87 give `e^-87`
 /// (1.6e-38, the smallest normal being 1.2e-38).
 #[inline(always)]
 pub(crate) fn exp_nonpositive_f32<const FMA: bool>(x: f32) -> f32 {
@@ -1123,85 +1123,63 @@ mod tests {
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
-    #[test]
-    fn fast_exp_is_within_two_ulp_of_libm() {
+    /// The worst error in ulp (of `T`) of [`Real::exp_nonpositive`], with and without FMA,
+    /// against f64's `exp` on random probes in `[lowest, 0]` and `[-2, 0]` and at the edges;
+    /// also checks `e^0 = 1`, NaN propagation, and inputs below `lowest` giving a value in
+    /// `[0, tiny)`.
+    fn exp_worst_ulp<T: Real>(lowest: f64, epsilon: f64, tiny: f64) -> f64 {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let mut worst: f64 = 0.0;
         let probes = (0..200_000)
-            .map(|i| {
-                if i % 2 == 0 {
-                    -708.0 * rng.random::<f64>()
-                } else {
-                    -2.0 * rng.random::<f64>()
-                }
-            })
-            .chain([
-                0.0,
-                -0.0,
-                -1e-300,
-                -1e-17,
-                -0.5 * std::f64::consts::LN_2,
-                -708.0,
-            ]);
+            .map(|i| T::of(if i % 2 == 0 { lowest } else { -2.0 } * rng.random::<f64>()))
+            .chain(
+                [
+                    0.0,
+                    -0.0,
+                    -1e-30,
+                    -1e-8,
+                    -0.5 * std::f64::consts::LN_2,
+                    lowest,
+                ]
+                .map(T::of),
+            );
+        let mut worst: f64 = 0.0;
         for x in probes {
-            let exact = x.exp();
-            let ulp = exact * f64::EPSILON;
-            for fast in [exp_nonpositive::<false>(x), exp_nonpositive::<true>(x)] {
-                worst = worst.max((fast - exact).abs() / ulp);
+            let exact = x.wide().exp();
+            for fast in [x.exp_nonpositive::<false>(), x.exp_nonpositive::<true>()] {
+                worst = worst.max((fast.wide() - exact).abs() / (exact * epsilon));
             }
         }
-        assert!(worst <= 2.0, "worst error {worst} ulp");
-        for e in [exp_nonpositive::<false>, exp_nonpositive::<true>] {
+        for fma in [false, true] {
+            let e = |x: f64| {
+                let x = T::of(x);
+                if fma {
+                    x.exp_nonpositive::<true>()
+                } else {
+                    x.exp_nonpositive::<false>()
+                }
+                .wide()
+            };
             assert_eq!(e(0.0), 1.0);
             assert!(e(f64::NAN).is_nan());
-            for x in [-708.5, -745.2, -1e6, f64::NEG_INFINITY] {
+            for x in [lowest - 0.5, 1.05 * lowest, -1e6, f64::NEG_INFINITY] {
                 let v = e(x);
-                assert!((0.0..1e-307).contains(&v), "{x}: {v}");
+                assert!((0.0..tiny).contains(&v), "{x}: {v}");
             }
         }
+        worst
+    }
+
+    #[test]
+    fn fast_exp_is_within_two_ulp_of_libm() {
+        let worst = exp_worst_ulp::<f64>(-708.0, f64::EPSILON, 1e-307);
+        assert!(worst <= 2.0, "worst error {worst} ulp");
     }
 
     #[test]
     fn fast_exp_f32_is_within_one_ulp() {
-        let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let mut worst: f64 = 0.0;
-        let probes = (0..200_000)
-            .map(|i| {
-                if i % 2 == 0 {
-                    -87.0 * rng.random::<f32>()
-                } else {
-                    -2.0 * rng.random::<f32>()
-                }
-            })
-            .chain([
-                0.0,
-                -0.0,
-                -1e-30,
-                -1e-8,
-                -0.5 * std::f32::consts::LN_2,
-                -87.0,
-            ]);
-        for x in probes {
-            // The correctly rounded value (f64's exp is far more accurate than f32 needs).
-            let exact = f64::from(x).exp();
-            let ulp = f64::from((exact as f32).abs() * f32::EPSILON);
-            for fast in [
-                exp_nonpositive_f32::<false>(x),
-                exp_nonpositive_f32::<true>(x),
-            ] {
-                worst = worst.max((f64::from(fast) - exact).abs() / ulp);
-            }
-        }
+        // f64's exp is far more accurate than an f32 ulp.
+        let worst = exp_worst_ulp::<f32>(-87.0, f64::from(f32::EPSILON), 2e-38);
         assert!(worst <= 1.0, "worst error {worst} ulp");
-        for e in [exp_nonpositive_f32::<false>, exp_nonpositive_f32::<true>] {
-            assert_eq!(e(0.0), 1.0);
-            assert!(e(f32::NAN).is_nan());
-            for x in [-87.5, -104.0, -1e6, f32::NEG_INFINITY] {
-                let v = e(x);
-                assert!((0.0..2e-38).contains(&v), "{x}: {v}");
-            }
-        }
-        eprintln!("f32 exp: worst {worst} ulp");
     }
 
     fn random_network(rng: &mut ChaCha8Rng, arch: Architecture, act: Activation) -> Network {

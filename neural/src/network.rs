@@ -51,9 +51,7 @@ impl std::str::FromStr for Precision {
         match s {
             "f64" => Ok(Self::F64),
             "f32" => Ok(Self::F32),
-            _ => Err(NeuralError::Unsupported(format!(
-                "unknown precision {s:?} (expected f64 or f32)"
-            ))),
+            _ => Err(NeuralError::UnknownPrecision(s.to_owned())),
         }
     }
 }
@@ -682,5 +680,34 @@ impl Network {
                 self.jacobian_from(&rows[i], &mut jacobian[i]);
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn precision_names_round_trip_and_bad_names_are_refused() {
+        for p in [Precision::F64, Precision::F32] {
+            assert_eq!(p.to_string().parse::<Precision>().unwrap(), p);
+        }
+        let err = "f16".parse::<Precision>().unwrap_err().to_string();
+        assert_eq!(err, "unknown precision \"f16\" (expected f64 or f32)");
+        // A network keeps its parameters across precisions; only the inference changes.
+        let net = Network::new(NetworkSpec::default(), Normalisation::identity(8), 1).unwrap();
+        assert_eq!(net.precision(), Precision::F64);
+        let single = net.clone().with_precision(Precision::F32);
+        assert_eq!(single.nets, net.nets);
+        let x = [0.3, -0.2, 0.1, 0.05, 0.4, -0.3, 0.2, 0.1];
+        let (a, b) = (net.predict(&x), single.predict(&x));
+        assert_ne!(a, b, "f32 really rounds");
+        for k in 0..OUTPUTS {
+            assert!(
+                (a[k] - b[k]).abs() < 1e-5 * (1.0 + a[k].abs()),
+                "{a:?} {b:?}"
+            );
+        }
+        assert_eq!(single.with_precision(Precision::F64), net);
     }
 }

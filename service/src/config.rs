@@ -330,6 +330,22 @@ impl ServiceConfig {
         Ok(config)
     }
 
+    /// Parses the configuration a live run logged (its `shoal.config` record). Logs
+    /// written before `[neural] precision` existed (2026-12-21) ran the networks in f64, so
+    /// a logged configuration without the key means f64, not today's default.
+    pub fn from_logged_toml(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let mut config = Self::from_toml_str(text, origin)?;
+        let logged = toml::from_str::<toml::Table>(text).ok().is_some_and(|t| {
+            t.get("neural")
+                .and_then(toml::Value::as_table)
+                .is_some_and(|n| n.contains_key("precision"))
+        });
+        if !logged {
+            config.neural.precision = Precision::F64;
+        }
+        Ok(config)
+    }
+
     /// Reads and parses a file; relative description paths are resolved against its
     /// directory.
     pub fn load(path: impl AsRef<Path>) -> Result<Self, ConfigError> {
@@ -606,6 +622,17 @@ mod tests {
         assert_eq!(ServiceConfig::default().neural.precision, Precision::F32);
         let c = ServiceConfig::from_toml_str("[neural]\nprecision = \"f64\"", "x").unwrap();
         assert_eq!(c.neural.precision, Precision::F64);
+        // A logged configuration keeps what the run used; one from before the key existed
+        // ran in f64.
+        let logged = toml::to_string(&ServiceConfig::default()).unwrap();
+        assert!(logged.contains("precision = \"f32\""), "{logged}");
+        let c = ServiceConfig::from_logged_toml(&logged, "x").unwrap();
+        assert_eq!(c.neural.precision, Precision::F32);
+        let old = logged.replace("precision = \"f32\"", "");
+        for text in [old.as_str(), "fleet = \"demo\""] {
+            let c = ServiceConfig::from_logged_toml(text, "x").unwrap();
+            assert_eq!(c.neural.precision, Precision::F64, "{text}");
+        }
     }
 
     #[test]

@@ -130,11 +130,11 @@ impl ReplaySource {
         self.log_time_span
     }
 
-    /// The configuration of the live run that wrote the log (its `shoal.config` record):
-    /// `None` for logs without one (`shoal sim`).
+    /// The configuration of the live run that wrote the log (its `shoal.config` record,
+    /// see [`ServiceConfig::from_logged_toml`]): `None` for logs without one (`shoal sim`).
     pub fn logged_config(&self) -> Option<Result<ServiceConfig, ConfigError>> {
         let toml = self.metadata.get(CONFIG_METADATA)?.get("toml")?;
-        Some(ServiceConfig::from_toml_str(
+        Some(ServiceConfig::from_logged_toml(
             toml,
             &format!("{} (shoal.config)", self.path.display()),
         ))
