@@ -213,6 +213,39 @@ fn train_cli_is_reproducible_and_the_model_drives_a_filter() {
     );
     Network::load(&c).unwrap();
 
+    // `--sweep`: the 7 activations x 4 optimisers grid, one table per architecture, in the
+    // shape of the thesis' Tables 8 and 9, every cell a finite positive MSE.
+    let out = shoal(&[
+        "train",
+        s(&log),
+        "--sweep",
+        "--arch",
+        "per-dof,joint",
+        "--epochs",
+        "1",
+        "--hidden",
+        "4",
+        "--quiet",
+    ]);
+    let tables: Vec<&str> = out.split("\nMSE of the ").skip(1).collect();
+    assert_eq!(tables.len(), 2, "{out}");
+    for (table, arch) in tables.iter().zip(["1-D (per-DOF)", "4-D (joint)"]) {
+        assert!(table.starts_with(arch), "{table}");
+        let rows: Vec<Vec<&str>> = table
+            .lines()
+            .filter(|l| l.starts_with("| ") && !l.starts_with("| Non-Linearity"))
+            .map(|l| l.trim_matches('|').split('|').map(str::trim).collect())
+            .collect();
+        assert_eq!(rows.len(), 7, "{table}");
+        for row in &rows {
+            assert_eq!(row.len(), 5, "{row:?}");
+            for cell in &row[1..] {
+                let mse: f64 = cell.parse().unwrap_or_else(|_| panic!("{row:?}"));
+                assert!(mse.is_finite() && mse > 0.0, "{row:?}");
+            }
+        }
+    }
+
     // The trained file is a working process model: with the DVL on, a filter tracks BE1.
     assert_eq!(members[0].spec().hidden, vec![8]);
     let desc = VehicleDescription::builtin_or_file("rexrov").unwrap();
