@@ -29,10 +29,10 @@ pub const DOF_NAMES: [&str; OUTPUTS] = ["u_dot", "v_dot", "w_dot", "r_dot"];
 /// - `F64` (the default of a [`Network`]): within 1e-12 relative of the straightforward
 ///   passes, bit for bit where no `exp` is involved at the baseline SIMD level.
 /// - `F32`: the weights rounded to f32 once, and every sum in f32: twice the SIMD width and
-///   half the weight bytes (the per-DOF default model's weights then fit a 32 KB L1 cache).
-///   The outputs are within about 1e-6 of the f64 ones in normalised units (test), three
-///   orders of magnitude below a trained network's own error. The default of the
-///   EKF's `NeuralConfig`.
+///   half the weight bytes (42 KB instead of 84 KB for the per-DOF default model's two
+///   weight copies, against a 32 KB L1 cache). The outputs are within 1.7e-7 of the f64
+///   ones in normalised units (test, bound 2e-6), far below a trained network's own
+///   error. The default of the EKF's `NeuralConfig`.
 #[derive(
     Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize,
 )]
