@@ -47,7 +47,7 @@ pub struct DemoArgs {
     out: PathBuf,
 
     /// Models, comma separated: kinematic, kinematic-nobias, dynamic, dynamic-current,
-    /// neural (needs --neural-model).
+    /// dynamic-gm, neural (needs --neural-model).
     #[arg(long, value_delimiter = ',', default_value = "kinematic,dynamic")]
     models: Vec<ModelKind>,
 

@@ -13,9 +13,9 @@ use std::sync::OnceLock;
 use nalgebra::{DMatrix, DVector, Matrix2, SVector, Vector2, Vector3};
 use shoal_agents::{CourseSpec, FleetConfig, FleetSim, SensorPreset, SimEvent, layout_fleet};
 use shoal_estimator::{
-    DynamicConfig, DynamicModel, Ekf, EkfConfig, IX_BIAS_X, IX_BIAS_Z, IX_DOWN, IX_EAST,
-    IX_GYRO_BIAS_Z, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW, KinematicBiasModel, KinematicConfig,
-    KinematicModel, ProcessModel, generalized_thrust, wrap_angle,
+    DynamicConfig, DynamicGmModel, DynamicModel, Ekf, EkfConfig, IX_ACCEL_ERROR, IX_BIAS_X,
+    IX_DOWN, IX_EAST, IX_GYRO_BIAS_Z, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW, KinematicBiasModel,
+    KinematicConfig, KinematicModel, ProcessModel, generalized_thrust, wrap_angle,
 };
 use shoal_protocol::{GroundTruth, Telemetry, VehicleDescription};
 
@@ -106,6 +106,12 @@ impl Truth {
     }
 }
 
+/// Whether state `i` of model `name` has a ground truth to compare with: all but the
+/// Gauss-Markov acceleration errors of `dynamic-gm` (model error, not a physical state).
+fn has_truth(name: &str, i: usize) -> bool {
+    name != "dynamic-gm" || !(IX_ACCEL_ERROR..IX_ACCEL_ERROR + 4).contains(&i)
+}
+
 trait Filter {
     fn apply(&mut self, msg: &Telemetry);
     fn position(&self) -> Option<Vector2<f64>>;
@@ -143,8 +149,9 @@ impl<M: ProcessModel<N>, const N: usize> Filter for Ekf<M, N> {
         if let Some(ip) = self.model().pitch_index() {
             t[ip] = truth.pitch_rad;
         }
-        // The accelerometer biases, in the kinematic-bias model only (N = 13).
-        if N > IX_BIAS_Z {
+        // The accelerometer biases, in the kinematic-bias model only.
+        let name = self.model().name();
+        if name == "kinematic-bias" {
             for k in 0..3 {
                 t[IX_BIAS_X + k] = truth.accel_bias_mps2[k];
             }
@@ -152,16 +159,22 @@ impl<M: ProcessModel<N>, const N: usize> Filter for Ekf<M, N> {
         let mut e = self.state() - t;
         e[IX_YAW] = wrap_angle(e[IX_YAW]);
         let p = self.covariance();
+        // The acceleration errors have no truth: the other states are compared, against
+        // their marginal covariance.
+        let compared: Vec<usize> = (0..N).filter(|&i| has_truth(name, i)).collect();
+        let n = compared.len();
         Some((
-            DVector::from_column_slice(e.as_slice()),
-            DMatrix::from_column_slice(N, N, p.as_slice()),
+            DVector::from_fn(n, |i, _| e[compared[i]]),
+            DMatrix::from_fn(n, n, |i, k| p[(compared[i], compared[k])]),
         ))
     }
     fn resets(&self) -> u64 {
         self.counters().resets
     }
     fn dim(&self) -> usize {
-        N
+        (0..N)
+            .filter(|&i| has_truth(self.model().name(), i))
+            .count()
     }
 }
 
@@ -174,6 +187,11 @@ enum Model {
     /// user starts from, tens of percent off), the condition its model-error density is
     /// sized for.
     DynamicNominal,
+    /// The dynamic model with Gauss-Markov acceleration-error states (`DynamicGmModel`),
+    /// true description.
+    DynamicGm,
+    /// The same on the nominal description.
+    DynamicGmNominal,
 }
 
 impl Model {
@@ -183,6 +201,8 @@ impl Model {
             Self::KinematicBias => "kinematic-bias",
             Self::Dynamic => "dynamic",
             Self::DynamicNominal => "dynamic-nominal",
+            Self::DynamicGm => "dynamic-gm",
+            Self::DynamicGmNominal => "dynamic-gm-nominal",
         }
     }
 }
@@ -243,6 +263,20 @@ impl Variant {
                 };
                 let mut ekf = Ekf::new(
                     DynamicModel::new(&d, &DynamicConfig::default()).unwrap(),
+                    cfg,
+                )
+                .unwrap();
+                ekf.set_thrust_fn(Box::new(move |cmds| generalized_thrust(&d, cmds)));
+                Box::new(ekf)
+            }
+            Model::DynamicGm | Model::DynamicGmNominal => {
+                let d = if self.model == Model::DynamicGmNominal {
+                    VehicleDescription::builtin_or_file("rexrov-nominal").unwrap()
+                } else {
+                    desc.clone()
+                };
+                let mut ekf = Ekf::new(
+                    DynamicGmModel::new(&d, &DynamicConfig::default()).unwrap(),
                     cfg,
                 )
                 .unwrap();
@@ -349,10 +383,19 @@ fn scenario_name(s: SensorPreset) -> &'static str {
     }
 }
 
-/// Every variant of the campaign: each model with gyro updates off and on, and the bias
-/// models with fixes at arrival (default gyro setting).
+/// Every variant of the campaign: each model with gyro updates off and on, the bias models
+/// with fixes at arrival (default gyro setting), and the dynamic variants of [`Model`] on
+/// their defaults.
 fn campaign_variants() -> Vec<Variant> {
     let mut v = Vec::new();
+    // The dynamic model on the nominal description, and with coloured model error.
+    for model in [
+        Model::DynamicNominal,
+        Model::DynamicGm,
+        Model::DynamicGmNominal,
+    ] {
+        v.push(Variant::default_of(model));
+    }
     for model in [Model::Kinematic, Model::KinematicBias, Model::Dynamic] {
         for gyro_updates in [false, true] {
             v.push(Variant {
@@ -444,7 +487,14 @@ fn course_names() -> [&'static str; 3] {
 #[test]
 fn filters_on_simulated_courses() {
     let c = campaign();
-    let models = [Model::Kinematic, Model::KinematicBias, Model::Dynamic];
+    let models = [
+        Model::Kinematic,
+        Model::KinematicBias,
+        Model::Dynamic,
+        Model::DynamicNominal,
+        Model::DynamicGm,
+        Model::DynamicGmNominal,
+    ];
     println!(
         "Horizontal RMSE (m), {} seeds {:?}, default config (gyro updates {}): mean +- std (min-max)",
         SEEDS.len(),
@@ -505,29 +555,60 @@ fn filters_on_simulated_courses() {
     // The design's targets against the fair (bias-estimating) kinematic filter, on every
     // course and seed: during the 90 s DVL outage at most 0.6 x its RMSE, over the whole
     // run no worse than it + 5 %.
-    println!("dynamic / kinematic-bias during the outage, per seed:");
-    for course in course_names() {
-        let dynamic = Variant::default_of(Model::Dynamic);
-        let kin = Variant::default_of(Model::KinematicBias);
-        let mut ratios = Vec::new();
-        for seed in SEEDS {
-            let (d, k) = (
-                c.get(course, "dvl-outage", seed, dynamic),
-                c.get(course, "dvl-outage", seed, kin),
-            );
-            let (d_out, k_out) = (rmse(&d.outage), rmse(&k.outage));
-            let (d_all, k_all) = (rmse(&d.all), rmse(&k.all));
-            ratios.push(d_out / k_out);
-            assert!(
-                d_out <= 0.6 * k_out,
-                "{course} seed {seed}: outage {d_out} vs {k_out}"
-            );
-            assert!(
-                d_all <= 1.05 * k_all,
-                "{course} seed {seed}: run {d_all} vs {k_all}"
-            );
+    // The same targets hold for the dynamic model with Gauss-Markov model error.
+    for model in [Model::Dynamic, Model::DynamicGm] {
+        println!(
+            "{} / kinematic-bias during the outage, per seed:",
+            model.name()
+        );
+        for course in course_names() {
+            let dynamic = Variant::default_of(model);
+            let kin = Variant::default_of(Model::KinematicBias);
+            let mut ratios = Vec::new();
+            for seed in SEEDS {
+                let (d, k) = (
+                    c.get(course, "dvl-outage", seed, dynamic),
+                    c.get(course, "dvl-outage", seed, kin),
+                );
+                let (d_out, k_out) = (rmse(&d.outage), rmse(&k.outage));
+                let (d_all, k_all) = (rmse(&d.all), rmse(&k.all));
+                ratios.push(d_out / k_out);
+                assert!(
+                    d_out <= 0.6 * k_out,
+                    "{} {course} seed {seed}: outage {d_out} vs {k_out}",
+                    model.name()
+                );
+                assert!(
+                    d_all <= 1.05 * k_all,
+                    "{} {course} seed {seed}: run {d_all} vs {k_all}",
+                    model.name()
+                );
+            }
+            println!("{course}: {}", spread(&ratios));
         }
-        println!("{course}: {}", spread(&ratios));
+    }
+    // On the nominal coefficients (tens of percent off), the Gauss-Markov states carry the
+    // model error they learnt with the DVL into the outage: a lower outage RMSE than the
+    // white-noise dynamic model's on every course (over the seeds; measured 14-36 % lower
+    // on held-out seeds too, docs/accuracy.md).
+    for course in course_names() {
+        let outage = |m| {
+            let v = c.over_seeds(course, "dvl-outage", Variant::default_of(m), |e| {
+                rmse(&e.outage)
+            });
+            mean(&v)
+        };
+        let (white, gm) = (
+            outage(Model::DynamicNominal),
+            outage(Model::DynamicGmNominal),
+        );
+        println!(
+            "{course}: nominal coefficients, outage RMSE white {white:.3} m, gauss-markov {gm:.3} m"
+        );
+        assert!(
+            gm < 0.9 * white,
+            "{course}: dynamic-gm-nominal {gm} m vs dynamic-nominal {white} m"
+        );
     }
 }
 
@@ -683,6 +764,8 @@ fn nees_on_nominal_runs() {
         Model::KinematicBias,
         Model::Dynamic,
         Model::DynamicNominal,
+        Model::DynamicGm,
+        Model::DynamicGmNominal,
     ]
     .into_iter()
     .map(Variant::default_of)
@@ -715,6 +798,7 @@ fn nees_on_nominal_runs() {
         "BE2 nominal, seeds {NEES_SEEDS:?}: NEES of the {}-run average from t = 30 s",
         NEES_SEEDS.len()
     );
+    let mut full_means = Vec::new();
     for (k, v) in variants.iter().enumerate() {
         let label = format!(
             "{}{}",
@@ -761,10 +845,34 @@ fn nees_on_nominal_runs() {
             (band_p.0..=band_p.1).contains(&mean_p),
             "{name}: mean position NEES {mean_p} outside {band_p:?}"
         );
+        full_means.push((v.model, v.gyro_updates, mean_f, band_f));
         assert!(
             inside_p >= 0.9,
             "{name}: only {:.1} % of position NEES inside the band",
             100.0 * inside_p
         );
     }
+    // Coloured model error: the Gauss-Markov states let the white density drop to the
+    // model's own floor, which raises the full-state NEES of the (conservative) dynamic
+    // filter on both descriptions; on the nominal one, whose error they are for, the mean
+    // is inside its band (also on held-out seeds, docs/accuracy.md).
+    let full = |model| {
+        full_means
+            .iter()
+            .find(|m| m.0 == model && !m.1)
+            .map(|m| (m.2, m.3))
+            .expect("variant run")
+    };
+    for (white, gm) in [
+        (Model::Dynamic, Model::DynamicGm),
+        (Model::DynamicNominal, Model::DynamicGmNominal),
+    ] {
+        let ((w, _), (g, _)) = (full(white), full(gm));
+        assert!(g > w + 0.5, "{}: full NEES {g} vs {w}", gm.name());
+    }
+    let (g, band) = full(Model::DynamicGmNominal);
+    assert!(
+        (band.0..=band.1).contains(&g),
+        "dynamic-gm-nominal: full NEES {g} outside {band:?}"
+    );
 }

@@ -12,8 +12,8 @@ use std::hint::black_box;
 use criterion::{BatchSize, Criterion, Throughput, criterion_group, criterion_main};
 use nalgebra::{SVector, Vector3};
 use shoal_estimator::{
-    DynamicConfig, DynamicModel, Ekf, EkfConfig, KinematicBiasModel, KinematicConfig, ProcessModel,
-    UpdateOutcome, generalized_thrust,
+    DynamicConfig, DynamicGmModel, DynamicModel, Ekf, EkfConfig, KinematicBiasModel,
+    KinematicConfig, ProcessModel, UpdateOutcome, generalized_thrust,
 };
 use shoal_protocol::{
     Depth, Dvl, Heading, Imu, MsgHeader, Point, PositionFix, Telemetry, ThrusterState,
@@ -133,6 +133,13 @@ fn bench(c: &mut Criterion) {
         ekf.set_thrust(0, tau);
         ekf
     };
+    let new_dynamic_gm = || {
+        let mut ekf = initialised(DynamicGmModel::new(&desc, &DynamicConfig::default()).unwrap());
+        let thrust_desc = desc.clone();
+        ekf.set_thrust_fn(Box::new(move |cmds| generalized_thrust(&thrust_desc, cmds)));
+        ekf.set_thrust(0, tau);
+        ekf
+    };
     let imu = desc.sensors.imu.clone();
     let new_kinematic =
         || initialised(KinematicBiasModel::new(&imu, &KinematicConfig::default()).unwrap());
@@ -140,11 +147,17 @@ fn bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("predict_20ms_plus_dvl_update");
     group.throughput(Throughput::Elements(STEPS));
     group.bench_function("dynamic", bench_steps(&new_dynamic));
+    group.bench_function("dynamic_gm", bench_steps(&new_dynamic_gm));
     group.bench_function("kinematic_bias", bench_steps(&new_kinematic));
     group.finish();
     // Every measured step really updated the filter.
     assert!(
         dvl_steps(&mut new_dynamic())
+            .iter()
+            .all(|o| *o == UpdateOutcome::Accepted)
+    );
+    assert!(
+        dvl_steps(&mut new_dynamic_gm())
             .iter()
             .all(|o| *o == UpdateOutcome::Accepted)
     );
@@ -158,6 +171,7 @@ fn bench(c: &mut Criterion) {
     // core; the thread's own on-CPU time is the figure that does not depend on the load.
     for (name, per_step) in [
         ("dynamic", cpu_ns_per_step(&new_dynamic)),
+        ("dynamic_gm", cpu_ns_per_step(&new_dynamic_gm)),
         ("kinematic_bias", cpu_ns_per_step(&new_kinematic)),
     ] {
         if let Some(ns) = per_step {

@@ -6,7 +6,10 @@
 //!   (with accelerometer-bias states in the second, the fair baseline);
 //! - [`DynamicModel`] / [`DynamicCurrentModel`]: Fossen 4-DOF driven by the thrust computed
 //!   from reported rotor commands ([`generalized_thrust`]), coefficients replaceable at run
-//!   time for online identification.
+//!   time for online identification;
+//! - [`DynamicGmModel`]: the same with coloured model error, first-order Gauss-Markov
+//!   acceleration-error states per DOF ([`GaussMarkovConfig`]) beside a white floor: what
+//!   the DVL shows of the coefficients' error is carried into a DVL outage.
 //!
 //! Every model implements [`ProcessModel`]: the state derivative and its exact Jacobian
 //! (checked against finite differences), plus continuous process noise from the sensor
@@ -56,8 +59,8 @@ pub use model::{
     Inputs, ProcessModel,
 };
 pub use models::{
-    DynamicConfig, DynamicCurrentModel, DynamicModel, GyroBias, IX_BIAS_X, IX_BIAS_Y, IX_BIAS_Z,
-    IX_CURRENT_E, IX_CURRENT_N, IX_PITCH_DYNAMIC, IX_PITCH_DYNAMIC_CURRENT, IX_PITCH_KINEMATIC,
-    KinematicBiasModel, KinematicConfig, KinematicModel, ModelError, generalized_thrust,
-    pose_kinematics,
+    DynamicConfig, DynamicCurrentModel, DynamicGmModel, DynamicModel, GaussMarkovConfig, GyroBias,
+    IX_ACCEL_ERROR, IX_BIAS_X, IX_BIAS_Y, IX_BIAS_Z, IX_CURRENT_E, IX_CURRENT_N, IX_PITCH_DYNAMIC,
+    IX_PITCH_DYNAMIC_CURRENT, IX_PITCH_DYNAMIC_GM, IX_PITCH_KINEMATIC, KinematicBiasModel,
+    KinematicConfig, KinematicModel, ModelError, generalized_thrust, pose_kinematics,
 };

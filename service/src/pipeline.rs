@@ -10,11 +10,11 @@ use std::sync::Arc;
 use nalgebra::SVector;
 use serde::{Deserialize, Serialize};
 use shoal_estimator::{
-    BatchScratch, ConfigError, Counters, DynamicConfig, DynamicCurrentModel, DynamicModel, Ekf,
-    EkfConfig, IX_CURRENT_E, IX_CURRENT_N, IX_DOWN, IX_EAST, IX_NORTH, IX_R, IX_U, IX_V, IX_W,
-    IX_YAW, IdentConfig, IdentError, Identifier, InnovationEvent, KinematicBiasModel,
-    KinematicConfig, KinematicModel, MeasurementKind, ModelError, ProcessModel, UpdateOutcome,
-    generalized_thrust,
+    BatchScratch, ConfigError, Counters, DynamicConfig, DynamicCurrentModel, DynamicGmModel,
+    DynamicModel, Ekf, EkfConfig, IX_CURRENT_E, IX_CURRENT_N, IX_DOWN, IX_EAST, IX_NORTH, IX_R,
+    IX_U, IX_V, IX_W, IX_YAW, IdentConfig, IdentError, Identifier, InnovationEvent,
+    KinematicBiasModel, KinematicConfig, KinematicModel, MeasurementKind, ModelError, ProcessModel,
+    UpdateOutcome, generalized_thrust,
 };
 use shoal_neural::NeuralModel;
 use shoal_protocol::{
@@ -35,6 +35,9 @@ pub enum ModelKind {
     Dynamic,
     /// The dynamic model with water-current states.
     DynamicCurrent,
+    /// The dynamic model with Gauss-Markov acceleration-error states (coloured model
+    /// error): consistent on the nominal coefficients as well as on the true ones.
+    DynamicGm,
     /// A trained network (`shoal train`) in place of the Fossen model, driven by the same
     /// generalized thrust.
     Neural,
@@ -42,11 +45,12 @@ pub enum ModelKind {
 
 impl ModelKind {
     /// Every model, in the order of the docs.
-    pub const ALL: [Self; 5] = [
+    pub const ALL: [Self; 6] = [
         Self::Kinematic,
         Self::KinematicNobias,
         Self::Dynamic,
         Self::DynamicCurrent,
+        Self::DynamicGm,
         Self::Neural,
     ];
 
@@ -57,6 +61,7 @@ impl ModelKind {
             Self::KinematicNobias => "kinematic-nobias",
             Self::Dynamic => "dynamic",
             Self::DynamicCurrent => "dynamic-current",
+            Self::DynamicGm => "dynamic-gm",
             Self::Neural => "neural",
         }
     }
@@ -119,7 +124,7 @@ pub struct PipelineConfig {
     /// Emit one [`PipelineOutput::Innovation`] per measurement update and model.
     pub innovations: bool,
     /// Online identification of the hydrodynamic coefficients (`enabled` false: off). Its
-    /// adopted sets are handed to the `dynamic` and `dynamic-current` filters.
+    /// adopted sets are handed to the `dynamic`, `dynamic-current` and `dynamic-gm` filters.
     pub identification: IdentConfig,
 }
 
@@ -190,6 +195,11 @@ impl Hydro for DynamicModel {
     }
 }
 impl Hydro for DynamicCurrentModel {
+    fn set_hydro(&mut self, hydro: &HydroCoefficients) -> Result<bool, ModelError> {
+        self.set_hydrodynamics(hydro).map(|()| true)
+    }
+}
+impl Hydro for DynamicGmModel {
     fn set_hydro(&mut self, hydro: &HydroCoefficients) -> Result<bool, ModelError> {
         self.set_hydrodynamics(hydro).map(|()| true)
     }
@@ -530,7 +540,12 @@ impl VehiclePipeline {
         let velocity = self
             .slots
             .iter()
-            .filter(|s| matches!(s.kind, ModelKind::Dynamic | ModelKind::DynamicCurrent))
+            .filter(|s| {
+                matches!(
+                    s.kind,
+                    ModelKind::Dynamic | ModelKind::DynamicCurrent | ModelKind::DynamicGm
+                )
+            })
             .chain(self.slots.iter())
             .find_map(|s| s.filter.body_velocity());
         ident.observe(msg, velocity);
@@ -748,6 +763,14 @@ fn build_filter(
         ModelKind::DynamicCurrent => {
             let mut ekf = Ekf::new(
                 DynamicCurrentModel::new(desc, &config.dynamic).map_err(model_err)?,
+                config.filter.clone(),
+            )?;
+            ekf.set_thrust_fn(thrust());
+            Box::new(ekf)
+        }
+        ModelKind::DynamicGm => {
+            let mut ekf = Ekf::new(
+                DynamicGmModel::new(desc, &config.dynamic).map_err(model_err)?,
                 config.filter.clone(),
             )?;
             ekf.set_thrust_fn(thrust());

@@ -61,6 +61,23 @@
 //! a white acceleration), current `current_psd` on each axis, gyro bias the IMU's bias random
 //! walk squared (from the description's sensor suite), trim pitch `pitch_psd`. See
 //! [`DynamicConfig`].
+//!
+//! # Coloured model error ([`DynamicGmModel`])
+//!
+//! Coefficients tens of percent off do not make a white acceleration error: at a steady
+//! speed they make a bias, which follows the speed. A white density large enough to cover
+//! it keeps the velocities' covariance far above their error whenever the coefficients are
+//! right (the white models' full-state NEES sits below its band, docs/accuracy.md), and it
+//! forgets at once what the DVL showed of the bias. `DynamicGmModel` adds per DOF
+//! (u, v, w, r) a first-order Gauss-Markov acceleration error `a`,
+//!
+//! ```text
+//! nu_dot = M4^-1 (...) + a,   a_dot = -a / tau + w_a,   Qc(a) = 2 sigma^2 / tau
+//! ```
+//!
+//! and keeps on the velocities only the white floor `white_accel_psd` (the 4-DOF
+//! structure's own error with the true coefficients, about 1e-5 (m/s^2)^2/Hz in surge).
+//! The DVL makes `a` observable; in an outage its estimate decays with `tau`.
 
 use nalgebra::{Matrix3x4, Matrix4, SMatrix, SVector, UnitQuaternion, Vector4};
 use serde::{Deserialize, Serialize};
@@ -103,6 +120,35 @@ pub struct DynamicConfig {
     pub pitch_psd: f64,
     /// Initial sigma of the trim pitch, rad. Default 0.035 (2 deg).
     pub initial_pitch_sigma_rad: f64,
+    /// The coloured model error of [`DynamicGmModel`] (ignored by the other models).
+    pub gauss_markov: GaussMarkovConfig,
+}
+
+/// First-order Gauss-Markov acceleration-error states of [`DynamicGmModel`], one per DOF
+/// (u, v, w, r): `a_dot = -a / tau + w`, stationary standard deviation `sigma`, so that
+/// `Qc = 2 sigma^2 / tau`. They stand for the slow, correlated part of the model error
+/// (coefficients tens of percent off change the acceleration by a bias that follows the
+/// speed), and the white `white_accel_psd` for the fast rest.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GaussMarkovConfig {
+    /// Stationary sigma of the acceleration error on u, v, w (m/s^2) and r (rad/s^2).
+    pub sigma: [f64; 4],
+    /// Correlation time of each, s.
+    pub tau_s: [f64; 4],
+    /// White model-error acceleration PSD left on u, v, w, r beside the Gauss-Markov
+    /// states, as `DynamicConfig::accel_psd` for the white-only models.
+    pub white_accel_psd: [f64; 4],
+}
+
+impl Default for GaussMarkovConfig {
+    fn default() -> Self {
+        Self {
+            sigma: [0.02, 0.02, 0.02, 0.004],
+            tau_s: [30.0, 30.0, 30.0, 30.0],
+            white_accel_psd: [1e-5, 1e-5, 1e-5, 2e-6],
+        }
+    }
 }
 
 impl Default for DynamicConfig {
@@ -115,6 +161,7 @@ impl Default for DynamicConfig {
             initial_current_sigma_mps: 0.3,
             pitch_psd: 1e-6,
             initial_pitch_sigma_rad: 0.035,
+            gauss_markov: GaussMarkovConfig::default(),
         }
     }
 }
@@ -251,15 +298,16 @@ impl DynamicCore {
         Ok(())
     }
 
-    /// f and df/dx; the current is read at 9, 10 when `N == 12`, the trim pitch is the last
-    /// state (the gyro bias at 8 and the pitch have zero f and Jacobian row).
+    /// f and df/dx; the states after the gyro bias (8) are given by `extra`, the trim pitch
+    /// is the last state (the gyro bias and the pitch have zero f and Jacobian row).
     #[inline(always)]
     fn derivative<const N: usize>(
         &self,
         x: &SVector<f64, N>,
         inputs: &Inputs,
+        extra: &Extra,
     ) -> (SVector<f64, N>, SMatrix<f64, N, N>) {
-        let with_current = N > IX_CURRENT_E + 1;
+        let with_current = matches!(extra, Extra::Current);
         let mut f = SVector::<f64, N>::zeros();
         let mut j = SMatrix::<f64, N, N>::zeros();
         let (s, c) = pose_kinematics(x, &mut f, &mut j, Some(N - 1));
@@ -312,26 +360,72 @@ impl DynamicCore {
                 j[(VEL[i], IX_CURRENT_E)] = -s * du - c * dv;
             }
         }
+        if let Extra::ModelError { inv_tau } = extra {
+            for i in 0..4 {
+                let ia = IX_ACCEL_ERROR + i;
+                f[VEL[i]] += x[ia];
+                j[(VEL[i], ia)] = 1.0;
+                f[ia] = -x[ia] * inv_tau[i];
+                j[(ia, ia)] = -inv_tau[i];
+            }
+        }
         (f, j)
     }
 
-    fn process_noise<const N: usize>(&self, config: &DynamicConfig) -> SMatrix<f64, N, N> {
+    fn process_noise<const N: usize>(
+        &self,
+        config: &DynamicConfig,
+        extra: &Extra,
+    ) -> SMatrix<f64, N, N> {
         let mut q = SMatrix::<f64, N, N>::zeros();
         q[(IX_NORTH, IX_NORTH)] = config.position_psd;
         q[(IX_EAST, IX_EAST)] = config.position_psd;
         q[(IX_DOWN, IX_DOWN)] = config.position_psd;
         q[(IX_YAW, IX_YAW)] = config.yaw_psd;
+        let gm = &config.gauss_markov;
+        let white = match extra {
+            Extra::ModelError { .. } => &gm.white_accel_psd,
+            _ => &config.accel_psd,
+        };
         for (k, i) in [IX_U, IX_V, IX_W, IX_R].into_iter().enumerate() {
-            q[(i, i)] = config.accel_psd[k];
+            q[(i, i)] = white[k];
         }
         q[(IX_GYRO_BIAS_Z, IX_GYRO_BIAS_Z)] = self.gyro_bias.psd;
-        for i in IX_GYRO_BIAS_Z + 1..N - 1 {
-            q[(i, i)] = config.current_psd;
+        match extra {
+            Extra::None => {}
+            Extra::Current => {
+                q[(IX_CURRENT_N, IX_CURRENT_N)] = config.current_psd;
+                q[(IX_CURRENT_E, IX_CURRENT_E)] = config.current_psd;
+            }
+            Extra::ModelError { .. } => {
+                for k in 0..4 {
+                    q[(IX_ACCEL_ERROR + k, IX_ACCEL_ERROR + k)] =
+                        2.0 * gm.sigma[k] * gm.sigma[k] / gm.tau_s[k];
+                }
+            }
         }
         q[(N - 1, N - 1)] = config.pitch_psd;
         q
     }
 }
+
+/// The states a dynamic model carries between the gyro bias and the trim pitch.
+#[derive(Debug, Clone, PartialEq)]
+enum Extra {
+    None,
+    /// The water current at [`IX_CURRENT_N`], [`IX_CURRENT_E`].
+    Current,
+    /// Gauss-Markov acceleration errors at [`IX_ACCEL_ERROR`]`..+4`, with `1 / tau`.
+    ModelError {
+        inv_tau: [f64; 4],
+    },
+}
+
+/// Index of the first Gauss-Markov acceleration-error state (u; then v, w, r) in
+/// [`DynamicGmModel`]'s state: m/s^2, rad/s^2 for r.
+pub const IX_ACCEL_ERROR: usize = 9;
+/// Index of the trim pitch in [`DynamicGmModel`]'s state (after the acceleration errors).
+pub const IX_PITCH_DYNAMIC_GM: usize = 13;
 
 /// Index of the trim pitch (rad, nose up positive) in [`DynamicModel`]'s state.
 pub const IX_PITCH_DYNAMIC: usize = 9;
@@ -363,7 +457,7 @@ impl DynamicModel {
     ) -> Result<Self, ModelError> {
         config.validate()?;
         let core = DynamicCore::new(description)?;
-        let q = core.process_noise::<10>(config);
+        let q = core.process_noise::<10>(config, &Extra::None);
         Ok(Self {
             core,
             q,
@@ -393,7 +487,7 @@ impl ProcessModel<10> for DynamicModel {
         x: &SVector<f64, 10>,
         inputs: &Inputs,
     ) -> (SVector<f64, 10>, SMatrix<f64, 10, 10>) {
-        self.core.derivative(x, inputs)
+        self.core.derivative(x, inputs, &Extra::None)
     }
 
     fn process_noise(&self) -> SMatrix<f64, 10, 10> {
@@ -443,7 +537,7 @@ impl DynamicCurrentModel {
     ) -> Result<Self, ModelError> {
         config.validate()?;
         let core = DynamicCore::new(description)?;
-        let q = core.process_noise::<12>(config);
+        let q = core.process_noise::<12>(config, &Extra::Current);
         Ok(Self {
             core,
             q,
@@ -474,7 +568,7 @@ impl ProcessModel<12> for DynamicCurrentModel {
         x: &SVector<f64, 12>,
         inputs: &Inputs,
     ) -> (SVector<f64, 12>, SMatrix<f64, 12, 12>) {
-        self.core.derivative(x, inputs)
+        self.core.derivative(x, inputs, &Extra::Current)
     }
 
     fn process_noise(&self) -> SMatrix<f64, 12, 12> {
@@ -496,6 +590,129 @@ impl ProcessModel<12> for DynamicCurrentModel {
 
     fn gyro_bias_index(&self) -> Option<usize> {
         Some(IX_GYRO_BIAS_Z)
+    }
+
+    fn uses_imu(&self) -> bool {
+        false
+    }
+}
+
+/// Fossen 4-DOF dynamic model in still water with coloured model error: the gyro z bias at
+/// index 8, first-order Gauss-Markov acceleration errors on u, v, w, r at
+/// [`IX_ACCEL_ERROR`]`..=12` (added to the Fossen accelerations) and the trim pitch at 13,
+/// N = 14. See [`GaussMarkovConfig`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct DynamicGmModel {
+    core: DynamicCore,
+    extra: Extra,
+    q: SMatrix<f64, 14, 14>,
+    accel_error_sigma0: [f64; 4],
+    pitch_sigma0: f64,
+}
+
+const _: () = assert!(IX_PITCH_DYNAMIC_GM == DynamicGmModel::N - 1);
+
+impl DynamicGmModel {
+    /// State dimension.
+    pub const N: usize = 14;
+
+    /// Builds the model from a vehicle description and the noise settings. Fails when the
+    /// 4-DOF mass matrix is not positive definite or a Gauss-Markov setting is out of range.
+    pub fn new(
+        description: &VehicleDescription,
+        config: &DynamicConfig,
+    ) -> Result<Self, ModelError> {
+        config.validate()?;
+        let gm = &config.gauss_markov;
+        let mut inv_tau = [0.0; 4];
+        for k in 0..4 {
+            check_psd(GM_SIGMA_NAMES[k], gm.sigma[k])?;
+            check_psd(GM_WHITE_NAMES[k], gm.white_accel_psd[k])?;
+            let tau = gm.tau_s[k];
+            if !(tau.is_finite() && tau > 0.0) {
+                return Err(ModelError::InvalidConfig {
+                    field: GM_TAU_NAMES[k],
+                    message: format!("must be finite and > 0, got {tau}"),
+                });
+            }
+            inv_tau[k] = 1.0 / tau;
+        }
+        let core = DynamicCore::new(description)?;
+        let extra = Extra::ModelError { inv_tau };
+        let q = core.process_noise::<14>(config, &extra);
+        Ok(Self {
+            core,
+            extra,
+            q,
+            accel_error_sigma0: gm.sigma,
+            pitch_sigma0: config.initial_pitch_sigma_rad,
+        })
+    }
+
+    /// Replaces added mass and damping (online identification) and re-factors `M4`. On error
+    /// the previous coefficients stay in force.
+    pub fn set_hydrodynamics(&mut self, hydro: &HydroCoefficients) -> Result<(), ModelError> {
+        self.core.set_hydrodynamics(hydro)
+    }
+
+    /// The coefficients in force.
+    pub fn hydrodynamics(&self) -> &HydroCoefficients {
+        &self.core.hydro
+    }
+}
+
+const GM_SIGMA_NAMES: [&str; 4] = [
+    "gauss_markov.sigma[0]",
+    "gauss_markov.sigma[1]",
+    "gauss_markov.sigma[2]",
+    "gauss_markov.sigma[3]",
+];
+const GM_TAU_NAMES: [&str; 4] = [
+    "gauss_markov.tau_s[0]",
+    "gauss_markov.tau_s[1]",
+    "gauss_markov.tau_s[2]",
+    "gauss_markov.tau_s[3]",
+];
+const GM_WHITE_NAMES: [&str; 4] = [
+    "gauss_markov.white_accel_psd[0]",
+    "gauss_markov.white_accel_psd[1]",
+    "gauss_markov.white_accel_psd[2]",
+    "gauss_markov.white_accel_psd[3]",
+];
+
+impl ProcessModel<14> for DynamicGmModel {
+    fn name(&self) -> &str {
+        "dynamic-gm"
+    }
+
+    fn derivative(
+        &self,
+        x: &SVector<f64, 14>,
+        inputs: &Inputs,
+    ) -> (SVector<f64, 14>, SMatrix<f64, 14, 14>) {
+        self.core.derivative(x, inputs, &self.extra)
+    }
+
+    fn process_noise(&self) -> SMatrix<f64, 14, 14> {
+        self.q
+    }
+
+    fn initial_extra_sigma(&self) -> SVector<f64, 14> {
+        let mut s = SVector::<f64, 14>::zeros();
+        s[IX_GYRO_BIAS_Z] = self.core.gyro_bias.sigma0_radps;
+        for k in 0..4 {
+            s[IX_ACCEL_ERROR + k] = self.accel_error_sigma0[k];
+        }
+        s[IX_PITCH_DYNAMIC_GM] = self.pitch_sigma0;
+        s
+    }
+
+    fn gyro_bias_index(&self) -> Option<usize> {
+        Some(IX_GYRO_BIAS_Z)
+    }
+
+    fn pitch_index(&self) -> Option<usize> {
+        Some(IX_PITCH_DYNAMIC_GM)
     }
 
     fn uses_imu(&self) -> bool {

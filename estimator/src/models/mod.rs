@@ -35,8 +35,9 @@ mod thrust;
 mod tests;
 
 pub use dynamic::{
-    DynamicConfig, DynamicCurrentModel, DynamicModel, IX_CURRENT_E, IX_CURRENT_N, IX_PITCH_DYNAMIC,
-    IX_PITCH_DYNAMIC_CURRENT,
+    DynamicConfig, DynamicCurrentModel, DynamicGmModel, DynamicModel, GaussMarkovConfig,
+    IX_ACCEL_ERROR, IX_CURRENT_E, IX_CURRENT_N, IX_PITCH_DYNAMIC, IX_PITCH_DYNAMIC_CURRENT,
+    IX_PITCH_DYNAMIC_GM,
 };
 pub use kinematic::{
     IX_BIAS_X, IX_BIAS_Y, IX_BIAS_Z, IX_PITCH_KINEMATIC, KinematicBiasModel, KinematicConfig,

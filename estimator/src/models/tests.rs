@@ -138,7 +138,67 @@ fn dynamic_jacobians_match_central_differences() {
             &DynamicCurrentModel::new(&description, &config).unwrap(),
             seed + 1,
         );
+        check_all_jacobians(
+            &DynamicGmModel::new(&description, &config).unwrap(),
+            seed + 2,
+        );
     }
+}
+
+/// The Gauss-Markov states add to the Fossen accelerations and decay with their own
+/// correlation time; the rest of the derivative is the plain dynamic model's.
+#[test]
+fn gauss_markov_states_add_to_the_fossen_accelerations() {
+    let config = DynamicConfig {
+        gauss_markov: GaussMarkovConfig {
+            sigma: [0.02, 0.03, 0.04, 0.005],
+            tau_s: [10.0, 20.0, 40.0, 80.0],
+            white_accel_psd: [1e-5, 2e-5, 3e-5, 4e-6],
+        },
+        ..DynamicConfig::default()
+    };
+    let d = truth();
+    let plain = DynamicModel::new(&d, &config).unwrap();
+    let gm = DynamicGmModel::new(&d, &config).unwrap();
+    let mut rng = Lcg(7);
+    for _ in 0..20 {
+        let x = random_state::<14>(&mut rng);
+        let inputs = random_inputs(&mut rng);
+        let mut x10 = SVector::<f64, 10>::zeros();
+        x10.fixed_rows_mut::<9>(0).copy_from(&x.fixed_rows::<9>(0));
+        x10[IX_PITCH_DYNAMIC] = x[IX_PITCH_DYNAMIC_GM];
+        let (f10, _) = plain.derivative(&x10, &inputs);
+        let (f, _) = gm.derivative(&x, &inputs);
+        for i in 0..4 {
+            let a = x[IX_ACCEL_ERROR + i];
+            assert!((f[4 + i] - (f10[4 + i] + a)).abs() < 1e-12, "dof {i}");
+            let tau = config.gauss_markov.tau_s[i];
+            assert!((f[IX_ACCEL_ERROR + i] + a / tau).abs() < 1e-15);
+        }
+        for i in 0..4 {
+            assert_eq!(f[i], f10[i], "pose row {i}");
+        }
+        assert_eq!(f[IX_PITCH_DYNAMIC_GM], 0.0);
+    }
+    let q = gm.process_noise();
+    let s0 = gm.initial_extra_sigma();
+    for i in 0..4 {
+        let g = &config.gauss_markov;
+        assert_eq!(q[(4 + i, 4 + i)], g.white_accel_psd[i]);
+        let k = IX_ACCEL_ERROR + i;
+        let expected = 2.0 * g.sigma[i] * g.sigma[i] / g.tau_s[i];
+        assert!((q[(k, k)] - expected).abs() < 1e-18);
+        // Initialised at the stationary sigma.
+        assert_eq!(s0[k], g.sigma[i]);
+    }
+    assert_eq!(
+        q[(IX_PITCH_DYNAMIC_GM, IX_PITCH_DYNAMIC_GM)],
+        config.pitch_psd
+    );
+    assert_eq!(gm.pitch_index(), Some(IX_PITCH_DYNAMIC_GM));
+    assert!(!gm.uses_imu());
+    // The plain models keep their white density.
+    assert_eq!(plain.process_noise()[(4, 4)], config.accel_psd[0]);
 }
 
 #[test]
@@ -507,4 +567,37 @@ fn configs_reject_unknown_fields_and_fill_defaults() {
     };
     let err = DynamicModel::new(&nominal(), &bad).unwrap_err();
     assert!(err.to_string().contains("accel_psd[1]"), "{err}");
+    let gm: DynamicConfig = toml::from_str("[gauss_markov]\ntau_s = [5.0, 5.0, 5.0, 5.0]").unwrap();
+    assert_eq!(gm.gauss_markov.sigma, GaussMarkovConfig::default().sigma);
+    assert!(toml::from_str::<DynamicConfig>("[gauss_markov]\ntau = 5.0").is_err());
+    for (field, config) in [
+        (
+            "gauss_markov.tau_s[2]",
+            GaussMarkovConfig {
+                tau_s: [1.0, 1.0, 0.0, 1.0],
+                ..GaussMarkovConfig::default()
+            },
+        ),
+        (
+            "gauss_markov.sigma[3]",
+            GaussMarkovConfig {
+                sigma: [0.1, 0.1, 0.1, f64::NAN],
+                ..GaussMarkovConfig::default()
+            },
+        ),
+        (
+            "gauss_markov.white_accel_psd[0]",
+            GaussMarkovConfig {
+                white_accel_psd: [-1.0, 0.0, 0.0, 0.0],
+                ..GaussMarkovConfig::default()
+            },
+        ),
+    ] {
+        let bad = DynamicConfig {
+            gauss_markov: config,
+            ..DynamicConfig::default()
+        };
+        let err = DynamicGmModel::new(&nominal(), &bad).unwrap_err();
+        assert!(err.to_string().contains(field), "{err}");
+    }
 }
