@@ -65,6 +65,9 @@ pub enum LogError {
     /// MCAP numbers channels with 16 bits.
     #[error("too many channels: MCAP allows {max}", max = u16::MAX)]
     TooManyChannels,
+    /// A write named a channel id this file has not declared.
+    #[error("channel {0} is not declared in this file")]
+    UnknownChannel(u16),
     /// The message could not be encoded.
     #[error(transparent)]
     Encode(#[from] EncodeError),
@@ -373,6 +376,28 @@ impl<W: Write> McapLog<W> {
         payload: &[u8],
     ) -> Result<(), LogError> {
         let id = self.channel(topic, msg_path)?;
+        self.write_to_channel(id, log_time_ns, publish_time_ns, payload)
+    }
+
+    /// The id of `topic`'s channel (of type `msg_path`) in this file, declared on first
+    /// use, for [`write_to_channel`](Self::write_to_channel): a writer that keeps the ids
+    /// skips the per-message topic lookup.
+    pub fn channel_id(&mut self, topic: &str, msg_path: &str) -> Result<u16, LogError> {
+        self.channel(topic, msg_path)
+    }
+
+    /// Writes an already encoded payload on a channel of this file, `id` from
+    /// [`channel_id`](Self::channel_id).
+    pub fn write_to_channel(
+        &mut self,
+        id: u16,
+        log_time_ns: u64,
+        publish_time_ns: u64,
+        payload: &[u8],
+    ) -> Result<(), LogError> {
+        if id == 0 || usize::from(id) > self.channel_list.len() {
+            return Err(LogError::UnknownChannel(id));
+        }
         let slot = usize::from(id - 1);
         let channel = &mut self.channel_list[slot];
         let sequence = channel.sequence;
@@ -644,14 +669,30 @@ mod tests {
             .write("shoal/f/vehicles/a/telemetry/imu", 13, 8, &heading)
             .unwrap_err();
         assert!(matches!(err, LogError::TopicType { .. }), "{err}");
+        // By channel id: the id of a declared topic is its channel's, writes through it
+        // land on that channel, and an undeclared id is refused.
+        let b = log
+            .channel_id("shoal/f/vehicles/b/telemetry/imu", "shoal_msgs/Imu")
+            .unwrap();
+        assert_eq!(b, 2);
+        let payload = crate::encode(&imu).unwrap();
+        log.write_to_channel(b, 14, 9, &payload).unwrap();
+        for id in [0, 4] {
+            let err = log.write_to_channel(id, 15, 9, &payload).unwrap_err();
+            assert!(
+                matches!(err, LogError::UnknownChannel(i) if i == id),
+                "{err}"
+            );
+        }
         log.write_metadata("shoal.config", BTreeMap::from([("k".into(), "v".into())]))
             .unwrap();
-        assert_eq!(log.messages(), 3);
+        assert_eq!(log.messages(), 4);
         log.finish().unwrap();
 
         let data = bytes.into_inner();
         let summary = mcap::Summary::read(&data).unwrap().unwrap();
         assert_eq!(summary.channels.len(), 3);
+        assert_eq!(summary.stats.as_ref().unwrap().message_count, 4);
         assert_eq!(
             summary.schemas.len(),
             2,
@@ -672,7 +713,8 @@ mod tests {
             .unwrap()
             .map(|m| m.unwrap())
             .collect();
-        assert_eq!(msgs.len(), 3);
+        assert_eq!(msgs.len(), 4);
+        assert_eq!(msgs[3].channel.topic, "shoal/f/vehicles/b/telemetry/imu");
         assert_eq!(msgs[0].channel.topic, "shoal/f/vehicles/a/telemetry/imu");
         assert_eq!(msgs[0].log_time, 10);
         assert_eq!(msgs[0].publish_time, 5);

@@ -9,14 +9,16 @@
 //! - Rotation: by size (MiB of message payload) or by time; files are `fleet.mcap`,
 //!   `fleet.1.mcap`, `fleet.2.mcap`, ...
 //! - A full queue makes producers wait (nothing is lost); the waits are counted.
+//! - Topics are registered once ([`LogSender::register`]) and named on the queue by a
+//!   [`TopicId`].
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError, sync_channel};
+use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -48,15 +50,58 @@ pub enum LoggerError {
     /// The logger thread panicked.
     #[error("the logger thread panicked")]
     Panicked,
+    /// An item named a topic that this logger's registry does not hold (a [`TopicId`]
+    /// of another logger).
+    #[error("topic id {0} is not registered with this logger")]
+    UnknownTopic(u32),
+}
+
+/// A topic of the log (key and message type) as registered with the logger
+/// ([`LogSender::register`]). Items carry this id instead of the topic: per message the
+/// producer copies four bytes where it shared a string, whose reference count bounced
+/// between the workers' and the logger's cores (a tenth of a worker's samples at a
+/// thousand vehicles), and the logger indexes a table where it hashed the key.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct TopicId(u32);
+
+/// The registry behind [`TopicId`]s: append-only, shared by a logger and its producers.
+/// Locked once per registration and once per topic and file by the logger, never per
+/// message.
+#[derive(Debug, Default)]
+struct Topics {
+    /// Key to its registrations (one per message type it was registered with).
+    ids: HashMap<Arc<str>, Vec<(&'static str, TopicId)>>,
+    /// Id `i` is `entries[i]`.
+    entries: Vec<(Arc<str>, &'static str)>,
+}
+
+impl Topics {
+    fn register(&mut self, topic: &str, msg_path: &'static str) -> TopicId {
+        if let Some(found) = self
+            .ids
+            .get(topic)
+            .and_then(|v| v.iter().find(|(p, _)| *p == msg_path))
+        {
+            return found.1;
+        }
+        // Keys are per vehicle and stream: far below u32::MAX in any run.
+        let id = TopicId(u32::try_from(self.entries.len()).expect("fewer than 2^32 topics"));
+        let topic: Arc<str> = topic.into();
+        self.entries.push((topic.clone(), msg_path));
+        self.ids.entry(topic).or_default().push((msg_path, id));
+        id
+    }
+
+    fn get(&self, id: TopicId) -> Option<(Arc<str>, &'static str)> {
+        self.entries.get(id.0 as usize).cloned()
+    }
 }
 
 /// One message to log.
 #[derive(Debug, Clone)]
 pub struct LogItem {
-    /// The Zenoh key, used as topic.
-    pub topic: Arc<str>,
-    /// Message type (`shoal_msgs/Imu`).
-    pub msg_path: &'static str,
+    /// The topic (Zenoh key and message type), from [`LogSender::register`].
+    pub topic: TopicId,
     /// Receive time.
     pub log_time_ns: u64,
     /// Measurement stamp.
@@ -90,9 +135,19 @@ pub const LOG_BATCH_ITEMS: usize = 64;
 pub struct LogSender {
     tx: SyncSender<Vec<LogItem>>,
     counters: Arc<LogCounters>,
+    topics: Arc<Mutex<Topics>>,
 }
 
 impl LogSender {
+    /// The id of `topic` (a Zenoh key) with messages of type `msg_path`
+    /// (`shoal_msgs/Imu`): the same id for the same pair, every time and from every clone.
+    pub fn register(&self, topic: &str, msg_path: &'static str) -> TopicId {
+        self.topics
+            .lock()
+            .expect("never poisoned: no panics while held")
+            .register(topic, msg_path)
+    }
+
     /// Queues `item` on its own, waiting for room if the queue is full. Returns false
     /// only when the logger has stopped. Producers of many items use a [`LogBatcher`].
     pub fn send(&self, item: LogItem) -> bool {
@@ -172,6 +227,11 @@ impl LogBatcher {
     pub fn counters(&self) -> &LogCounters {
         self.sender.counters()
     }
+
+    /// [`LogSender::register`].
+    pub fn register(&self, topic: &str, msg_path: &'static str) -> TopicId {
+        self.sender.register(topic, msg_path)
+    }
 }
 
 impl Drop for LogBatcher {
@@ -208,7 +268,10 @@ impl Logger {
             path: settings.dir.clone(),
             source,
         })?;
+        let topics = Arc::new(Mutex::new(Topics::default()));
         let mut writer = Writer {
+            topics: topics.clone(),
+            channels: Vec::new(),
             settings: settings.clone(),
             metadata,
             segment: 0,
@@ -233,7 +296,11 @@ impl Logger {
                 source,
             })?;
         Ok(Self {
-            sender: Some(LogSender { tx, counters }),
+            sender: Some(LogSender {
+                tx,
+                counters,
+                topics,
+            }),
             thread: Some(thread),
             first_file,
         })
@@ -262,6 +329,9 @@ impl Logger {
 }
 
 struct Writer {
+    topics: Arc<Mutex<Topics>>,
+    /// Channel of each [`TopicId`] in the open file (0: not declared in it yet).
+    channels: Vec<u16>,
     settings: LogSettings,
     metadata: BTreeMap<String, BTreeMap<String, String>>,
     segment: u32,
@@ -321,6 +391,8 @@ impl Writer {
         // Make the header and metadata durable at once: an empty run is a readable file.
         log.flush().map_err(|e| self.err(e))?;
         self.log = Some(log);
+        // A new file declares its channels afresh.
+        self.channels.clear();
         self.segment += 1;
         self.bytes_in_file = 0;
         self.opened = Instant::now();
@@ -342,10 +414,28 @@ impl Writer {
         {
             self.open_next()?;
         }
+        let slot = item.topic.0 as usize;
+        let channel = match self.channels.get(slot) {
+            Some(&id) if id != 0 => id,
+            _ => {
+                let (topic, msg_path) = self
+                    .topics
+                    .lock()
+                    .expect("never poisoned: no panics while held")
+                    .get(item.topic)
+                    .ok_or(LoggerError::UnknownTopic(item.topic.0))?;
+                let log = self.log.as_mut().expect("open while running");
+                let id = log.channel_id(&topic, msg_path).map_err(|e| self.err(e))?;
+                if self.channels.len() <= slot {
+                    self.channels.resize(slot + 1, 0);
+                }
+                self.channels[slot] = id;
+                id
+            }
+        };
         let log = self.log.as_mut().expect("open while running");
-        let result = log.write_payload(
-            &item.topic,
-            item.msg_path,
+        let result = log.write_to_channel(
+            channel,
             item.log_time_ns,
             item.publish_time_ns,
             &item.payload,
@@ -430,14 +520,13 @@ mod tests {
         dir
     }
 
-    fn imu_item(i: u64) -> LogItem {
+    fn imu_item(tx: &LogSender, i: u64) -> LogItem {
         let imu = Imu {
             header: MsgHeader::new(i * 1000, i as u32),
             ..Default::default()
         };
         LogItem {
-            topic: "shoal/f/vehicles/a/telemetry/imu".into(),
-            msg_path: "shoal_msgs/Imu",
+            topic: tx.register("shoal/f/vehicles/a/telemetry/imu", "shoal_msgs/Imu"),
             log_time_ns: i * 1000 + 5,
             publish_time_ns: i * 1000,
             payload: encode(&imu).unwrap(),
@@ -457,7 +546,7 @@ mod tests {
         let tx = logger.sender();
         let n = 20_000u64; // ~ 160 B each with record overhead: about 3 MiB
         for i in 0..n {
-            assert!(tx.send(imu_item(i)));
+            assert!(tx.send(imu_item(&tx, i)));
         }
         drop(tx);
         let report = logger.finish().unwrap();
@@ -484,6 +573,100 @@ mod tests {
     }
 
     #[test]
+    fn topics_are_registered_once_and_written_by_id() {
+        let dir = temp_dir("topics");
+        let settings = LogSettings {
+            dir: dir.clone(),
+            ..Default::default()
+        };
+        let logger = Logger::start(&settings, BTreeMap::new()).unwrap();
+        let tx = logger.sender();
+        let imu = "shoal/f/vehicles/a/telemetry/imu";
+        let a = tx.register(imu, "shoal_msgs/Imu");
+        // The same pair, from a clone and from a batcher: the same id.
+        assert_eq!(tx.clone().register(imu, "shoal_msgs/Imu"), a);
+        assert_eq!(tx.batcher().register(imu, "shoal_msgs/Imu"), a);
+        let b = tx.register("shoal/f/vehicles/b/telemetry/imu", "shoal_msgs/Imu");
+        assert_ne!(a, b);
+        let items: Vec<LogItem> = (0..10).map(|i| imu_item(&tx, i)).collect();
+        for (i, mut item) in items.into_iter().enumerate() {
+            if i % 2 == 1 {
+                item.topic = b;
+            }
+            tx.send(item);
+        }
+        drop(tx);
+        let report = logger.finish().unwrap();
+        let log = RunLog::read(&report.files[0]).unwrap();
+        assert_eq!(log.records.len(), 10);
+        for (i, r) in log.records.iter().enumerate() {
+            let expected = if i % 2 == 1 { "b" } else { "a" };
+            let shoal_protocol::LogEntry::Telemetry { vehicle, .. } = &r.entry else {
+                panic!("not telemetry: {:?}", r.entry);
+            };
+            assert_eq!(vehicle.as_str(), expected);
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_topic_with_two_types_or_a_foreign_id_loses_only_what_follows() {
+        for case in ["two types", "foreign id"] {
+            let dir = temp_dir(if case == "two types" {
+                "types"
+            } else {
+                "foreign"
+            });
+            let settings = LogSettings {
+                dir: dir.clone(),
+                ..Default::default()
+            };
+            let logger = Logger::start(&settings, BTreeMap::new()).unwrap();
+            let tx = logger.sender();
+            tx.send(imu_item(&tx, 0));
+            let mut bad = imu_item(&tx, 1);
+            bad.topic = if case == "two types" {
+                // A second registration of the key with another type gets its own id; the
+                // file refuses the second type on the channel.
+                let other = tx.register("shoal/f/vehicles/a/telemetry/imu", "shoal_msgs/Dvl");
+                assert_ne!(other, bad.topic);
+                other
+            } else {
+                let other_dir = temp_dir("foreign-other");
+                let other = Logger::start(
+                    &LogSettings {
+                        dir: other_dir.clone(),
+                        ..Default::default()
+                    },
+                    BTreeMap::new(),
+                )
+                .unwrap();
+                let otx = other.sender();
+                otx.register("x", "shoal_msgs/Imu");
+                let id = otx.register("y", "shoal_msgs/Imu");
+                drop(otx);
+                other.finish().unwrap();
+                std::fs::remove_dir_all(&other_dir).unwrap();
+                id
+            };
+            tx.send(bad);
+            tx.send(imu_item(&tx, 2));
+            std::thread::sleep(Duration::from_millis(200));
+            assert_eq!(tx.counters().written.load(Ordering::Relaxed), 1, "{case}");
+            assert_eq!(tx.counters().lost.load(Ordering::Relaxed), 2, "{case}");
+            drop(tx);
+            let err = logger.finish().unwrap_err().to_string();
+            let expected = if case == "two types" {
+                "carries shoal_msgs/Imu, not shoal_msgs/Dvl"
+            } else {
+                "topic id 1 is not registered"
+            };
+            assert!(err.contains(expected), "{case}: {err}");
+            std::fs::remove_dir_all(&dir).unwrap();
+        }
+    }
+
+    #[test]
     fn flushes_on_time_so_an_unfinished_file_is_readable() {
         let dir = temp_dir("flush");
         let settings = LogSettings {
@@ -498,7 +681,7 @@ mod tests {
         let logger = Logger::start(&settings, metadata).unwrap();
         let tx = logger.sender();
         for i in 0..500 {
-            tx.send(imu_item(i));
+            tx.send(imu_item(&tx, i));
         }
         // Well past one flush period: the chunk is on disk although the file is unfinished.
         let deadline = Instant::now() + Duration::from_secs(10);

@@ -37,7 +37,7 @@ use zenoh::query::Query;
 use zenoh::sample::Sample;
 
 use crate::config::{ConfigError, DescriptionCache, OverflowPolicy, ServiceConfig};
-use crate::logger::{LogBatcher, LogItem, LogReport, LogSender, Logger, LoggerError};
+use crate::logger::{LogBatcher, LogItem, LogReport, LogSender, Logger, LoggerError, TopicId};
 use crate::ownership::OwnershipPolicy;
 use crate::pipeline::{
     ModelKind, NeuralBatch, PipelineConfig, PipelineOutput, VehiclePipeline,
@@ -331,7 +331,12 @@ impl EstimatorService {
             let shards = shards.clone();
             let stop = stop_stats.clone();
             let log = log_sender.clone();
-            let topic: Arc<str> = keys::estimator_stats(&fleet, &instance).into();
+            let topic = log_sender.as_ref().map(|log| {
+                log.register(
+                    &keys::estimator_stats(&fleet, &instance),
+                    EstimatorStatistics::MSG_PATH,
+                )
+            });
             let period = Duration::from_secs_f64(config.stats_period_s);
             let idle_epochs = (config.idle_timeout_s / config.stats_period_s).ceil() as u64;
             let inputs = inputs.clone();
@@ -374,10 +379,9 @@ impl EstimatorService {
                         if let Err(e) = publisher.put(bytes.clone()).wait() {
                             warn!("publishing statistics: {e}");
                         }
-                        if let Some(log) = &log {
+                        if let (Some(log), Some(topic)) = (&log, topic) {
                             log.send(LogItem {
-                                topic: topic.clone(),
-                                msg_path: EstimatorStatistics::MSG_PATH,
+                                topic,
                                 log_time_ns: now,
                                 publish_time_ns: now,
                                 payload: bytes,
@@ -634,8 +638,7 @@ fn log_passthrough(
     };
     let Ok(stamp_ns) = stamp_ns else { return };
     log.send(LogItem {
-        topic: sample.key_expr().as_str().into(),
-        msg_path,
+        topic: log.register(sample.key_expr().as_str(), msg_path),
         log_time_ns: wall_clock_ns(),
         publish_time_ns: stamp_ns,
         payload,
@@ -660,11 +663,21 @@ fn route_query(query: Query, fleet: &Id, shards: &[Shard]) {
     }
 }
 
+/// A vehicle's log topics, registered with the logger when the vehicle is created.
+struct VehicleTopics {
+    /// Indexed by `TelemetryKind::index`.
+    telemetry: Vec<TopicId>,
+    /// One per model, in model order.
+    estimate: Vec<TopicId>,
+    innovation: Vec<TopicId>,
+    coefficients: TopicId,
+    stats: TopicId,
+}
+
 struct VehicleState {
     pipeline: VehiclePipeline,
-    telemetry_topics: Vec<Arc<str>>,
-    estimate_topics: Vec<Arc<str>>,
-    innovation_topics: Vec<Arc<str>>,
+    /// `None` when logging is off.
+    topics: Option<VehicleTopics>,
     coefficients_topic: Arc<str>,
     /// Estimate keys, one per model in model order; these and the coefficient and
     /// statistics keys are declared (module `routes`) and undeclared on eviction.
@@ -672,7 +685,6 @@ struct VehicleState {
     /// Declared when the vehicle first publishes coefficients (identification on).
     coefficients_key: Option<KeyExpr<'static>>,
     stats_key: KeyExpr<'static>,
-    stats_topic: Arc<str>,
     state_key: String,
     latency: LatencyHistogram,
     last_seen: Instant,
@@ -879,10 +891,9 @@ impl Worker {
         let _enter = state.span.enter();
         state.last_seen = Instant::now();
         let stamp_ns = msg.stamp_ns();
-        if let Some(log) = &mut self.log {
+        if let (Some(log), Some(topics)) = (&mut self.log, &state.topics) {
             log.push(LogItem {
-                topic: state.telemetry_topics[kind.index()].clone(),
-                msg_path: Telemetry::msg_path(kind),
+                topic: topics.telemetry[kind.index()],
                 log_time_ns: receive_ns,
                 publish_time_ns: stamp_ns,
                 payload,
@@ -911,10 +922,9 @@ impl Worker {
                         .expect("never poisoned: no panics while held")
                         .record(latency_ns);
                     self.counters.estimates.fetch_add(1, Ordering::Relaxed);
-                    if let Some(log) = &mut self.log {
+                    if let (Some(log), Some(topics)) = (&mut self.log, &state.topics) {
                         log.push(LogItem {
-                            topic: state.estimate_topics[model].clone(),
-                            msg_path: shoal_protocol::Estimate::MSG_PATH,
+                            topic: topics.estimate[model],
                             log_time_ns: now,
                             publish_time_ns: estimate.header.stamp.as_ns(),
                             payload: bytes,
@@ -923,10 +933,12 @@ impl Worker {
                 }
                 // Logged only: one per update and model is too much traffic to publish.
                 PipelineOutput::Innovation { model, innovation } => {
-                    if let (Some(log), Ok(bytes)) = (&mut self.log, encode(&innovation)) {
+                    let (Some(log), Some(topics)) = (&mut self.log, &state.topics) else {
+                        continue;
+                    };
+                    if let Ok(bytes) = encode(&innovation) {
                         log.push(LogItem {
-                            topic: state.innovation_topics[model].clone(),
-                            msg_path: shoal_protocol::Innovation::MSG_PATH,
+                            topic: topics.innovation[model],
                             log_time_ns: receive_ns,
                             publish_time_ns: innovation.header.stamp.as_ns(),
                             payload: bytes,
@@ -944,10 +956,9 @@ impl Worker {
                     if let Err(e) = put(&self.session, key, bytes.clone()) {
                         warn!("publishing coefficients: {e}");
                     }
-                    if let Some(log) = &mut self.log {
+                    if let (Some(log), Some(topics)) = (&mut self.log, &state.topics) {
                         log.push(LogItem {
-                            topic: state.coefficients_topic.clone(),
-                            msg_path: shoal_protocol::Coefficients::MSG_PATH,
+                            topic: topics.coefficients,
                             log_time_ns: wall_clock_ns(),
                             publish_time_ns: coefficients.header.stamp.as_ns(),
                             payload: bytes,
@@ -986,20 +997,37 @@ impl Worker {
         let stats_key = key_expr(&stats_topic);
         debug!(models = ?pipeline.models(), worker = self.index, "new vehicle");
         self.counters.vehicles.fetch_add(1, Ordering::Relaxed);
-        Slot::Running(Box::new(VehicleState {
-            telemetry_topics: TelemetryKind::ALL
+        let topics = self.log.as_ref().map(|log| VehicleTopics {
+            telemetry: TelemetryKind::ALL
                 .iter()
-                .map(|k| keys::telemetry(&self.fleet, &id, *k).into())
+                .map(|&k| {
+                    log.register(
+                        &keys::telemetry(&self.fleet, &id, k),
+                        Telemetry::msg_path(k),
+                    )
+                })
                 .collect(),
-            innovation_topics: (0..pipeline.models().len())
-                .map(|i| keys::innovation(&self.fleet, &id, pipeline.model_id(i)).into())
+            estimate: estimate_topics
+                .iter()
+                .map(|t| log.register(t, shoal_protocol::Estimate::MSG_PATH))
                 .collect(),
+            innovation: (0..pipeline.models().len())
+                .map(|i| {
+                    log.register(
+                        &keys::innovation(&self.fleet, &id, pipeline.model_id(i)),
+                        shoal_protocol::Innovation::MSG_PATH,
+                    )
+                })
+                .collect(),
+            coefficients: log.register(&coefficients_topic, shoal_protocol::Coefficients::MSG_PATH),
+            stats: log.register(&stats_topic, VehicleStatistics::MSG_PATH),
+        });
+        Slot::Running(Box::new(VehicleState {
+            topics,
             coefficients_topic: coefficients_topic.into(),
-            estimate_topics: estimate_topics.into_iter().map(Into::into).collect(),
             estimate_keys,
             coefficients_key: None,
             stats_key,
-            stats_topic: stats_topic.into(),
             state_key: keys::vehicle_state(&self.fleet, &id),
             latency: LatencyHistogram::default(),
             last_seen: Instant::now(),
@@ -1063,10 +1091,9 @@ impl Worker {
             if let Err(e) = put(&self.session, &state.stats_key, bytes.clone()) {
                 warn!(vehicle, "publishing vehicle statistics: {e}");
             }
-            if let Some(log) = &mut self.log {
+            if let (Some(log), Some(topics)) = (&mut self.log, &state.topics) {
                 log.push(LogItem {
-                    topic: state.stats_topic.clone(),
-                    msg_path: VehicleStatistics::MSG_PATH,
+                    topic: topics.stats,
                     log_time_ns: now,
                     publish_time_ns: now,
                     payload: bytes,
