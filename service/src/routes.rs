@@ -109,7 +109,9 @@ pub(crate) struct DeclaredInputs {
     /// Advanced by [`DeclaredInputs::evict_idle`]; a coarse clock, so that a message costs
     /// no clock read.
     epoch: AtomicU64,
-    vehicles: Mutex<HashMap<Box<str>, VehicleInputs>>,
+    /// Looked up on every received message: foldhash, seeded per process (the ids come
+    /// from the network), in place of SipHash.
+    vehicles: Mutex<HashMap<Box<str>, VehicleInputs, foldhash::fast::RandomState>>,
 }
 
 impl DeclaredInputs {
@@ -118,7 +120,7 @@ impl DeclaredInputs {
             session,
             fleet,
             epoch: AtomicU64::new(0),
-            vehicles: Mutex::new(HashMap::new()),
+            vehicles: Mutex::new(HashMap::default()),
         }
     }
 

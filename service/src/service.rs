@@ -233,7 +233,7 @@ impl EstimatorService {
                 counters: counters.clone(),
                 latency: latency.clone(),
                 log: log_sender.as_ref().map(LogSender::batcher),
-                vehicles: HashMap::new(),
+                vehicles: HashMap::default(),
                 descriptions: DescriptionCache::default(),
                 evicted_late_dropped: 0,
                 neural_batch: pipeline_config
@@ -710,7 +710,9 @@ struct Worker {
     latency: Arc<Mutex<LatencyHistogram>>,
     /// Flushed whenever the input queue runs empty (and by housekeeping).
     log: Option<LogBatcher>,
-    vehicles: HashMap<String, Slot>,
+    /// Looked up twice per message: foldhash, seeded per process (the ids come from the
+    /// network), in place of SipHash.
+    vehicles: HashMap<String, Slot, foldhash::fast::RandomState>,
     descriptions: DescriptionCache,
     evicted_late_dropped: u64,
     /// With a neural model: the buffers of batched prediction across vehicles.
