@@ -13,9 +13,10 @@ use std::sync::OnceLock;
 use nalgebra::{DMatrix, DVector, Matrix2, SVector, Vector2, Vector3};
 use shoal_agents::{CourseSpec, FleetConfig, FleetSim, SensorPreset, SimEvent, layout_fleet};
 use shoal_estimator::{
-    DynamicConfig, DynamicGmModel, DynamicModel, Ekf, EkfConfig, IX_ACCEL_ERROR, IX_BIAS_X,
-    IX_DOWN, IX_EAST, IX_GYRO_BIAS_Z, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW, KinematicBiasModel,
-    KinematicConfig, KinematicModel, ProcessModel, generalized_thrust, wrap_angle,
+    DynamicConfig, DynamicGmModel, DynamicModel, Ekf, EkfConfig, FixOutliers, IX_ACCEL_ERROR,
+    IX_BIAS_X, IX_DOWN, IX_EAST, IX_GYRO_BIAS_Z, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW,
+    KinematicBiasModel, KinematicConfig, KinematicModel, ProcessModel, generalized_thrust,
+    wrap_angle,
 };
 use shoal_protocol::{GroundTruth, Telemetry, VehicleDescription};
 
@@ -121,6 +122,7 @@ trait Filter {
     fn full_error(&self, truth: &Truth) -> Option<(DVector<f64>, DMatrix<f64>)>;
     fn resets(&self) -> u64;
     fn dim(&self) -> usize;
+    fn set_fix_outliers(&mut self, outliers: Option<FixOutliers>);
 }
 
 impl<M: ProcessModel<N>, const N: usize> Filter for Ekf<M, N> {
@@ -176,6 +178,9 @@ impl<M: ProcessModel<N>, const N: usize> Filter for Ekf<M, N> {
             .filter(|&i| has_truth(self.model().name(), i))
             .count()
     }
+    fn set_fix_outliers(&mut self, outliers: Option<FixOutliers>) {
+        Ekf::set_fix_outliers(self, outliers);
+    }
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Debug)]
@@ -222,6 +227,8 @@ struct Variant {
     model: Model,
     gyro_updates: bool,
     fixes: Fixes,
+    /// `EkfConfig::robust_fixes` (fixes weighed by their outlier probability).
+    robust_fixes: bool,
 }
 
 impl Variant {
@@ -231,13 +238,23 @@ impl Variant {
             model,
             gyro_updates: EkfConfig::default().gyro_updates,
             fixes: Fixes::AtStamp,
+            robust_fixes: EkfConfig::default().robust_fixes,
         }
     }
 
     fn build(self, desc: &VehicleDescription) -> Box<dyn Filter> {
+        let mut filter = self.build_model(desc);
+        // As the service does: fixes weighed by their outlier probability, from the
+        // description's acoustic figures.
+        filter.set_fix_outliers(FixOutliers::from_acoustic(&desc.sensors.acoustic));
+        filter
+    }
+
+    fn build_model(self, desc: &VehicleDescription) -> Box<dyn Filter> {
         let imu = &desc.sensors.imu;
         let cfg = EkfConfig {
             gyro_updates: self.gyro_updates,
+            robust_fixes: self.robust_fixes,
             ..EkfConfig::default()
         };
         match self.model {
@@ -399,9 +416,8 @@ fn campaign_variants() -> Vec<Variant> {
     for model in [Model::Kinematic, Model::KinematicBias, Model::Dynamic] {
         for gyro_updates in [false, true] {
             v.push(Variant {
-                model,
                 gyro_updates,
-                fixes: Fixes::AtStamp,
+                ..Variant::default_of(model)
             });
         }
     }
@@ -679,9 +695,8 @@ fn gyro_updates_with_the_gyro_bias_state() {
         for scenario in ["nominal", "dvl-outage"] {
             for model in [Model::Kinematic, Model::KinematicBias, Model::Dynamic] {
                 let off = Variant {
-                    model,
                     gyro_updates: false,
-                    fixes: Fixes::AtStamp,
+                    ..Variant::default_of(model)
                 };
                 let on = Variant {
                     gyro_updates: true,
@@ -875,4 +890,40 @@ fn nees_on_nominal_runs() {
         (band.0..=band.1).contains(&g),
         "dynamic-gm-nominal: full NEES {g} outside {band:?}"
     );
+}
+
+/// An outlier fix 60 s into the DVL outage (BE1, seed 42, the fix stamped at 180 s: the
+/// scenario's 2 % outliers of 5-20 m) passes the gate of the kinematic-bias filter, whose
+/// position sigma is then several metres. Taken as a good fix it moved the filter about
+/// 22 m, the next three fixes were gated and the filter was reset at 210 s
+/// (docs/accuracy.md). Weighed by its outlier probability it no longer resets the filter.
+#[test]
+fn an_outlier_fix_in_the_outage_is_weighed_not_trusted() {
+    let weighed = Variant::default_of(Model::KinematicBias);
+    assert!(weighed.robust_fixes, "the default");
+    let plain = Variant {
+        robust_fixes: false,
+        ..weighed
+    };
+    let dynamic = Variant::default_of(Model::Dynamic);
+    let runs = run(
+        &CourseSpec::Be1,
+        SensorPreset::DvlOutage,
+        42,
+        RUN_S,
+        &[weighed, plain, dynamic],
+    );
+    let [w, p, d] = &runs[..] else { unreachable!() };
+    let (w_out, p_out) = (rmse(&w.outage), rmse(&p.outage));
+    println!(
+        "BE1 dvl-outage seed 42, kinematic-bias outage RMSE: weighed {w_out:.3} m ({} resets), \
+         plain {p_out:.3} m ({} resets); dynamic {:.3} m",
+        w.resets,
+        p.resets,
+        rmse(&d.outage)
+    );
+    assert_eq!(p.resets, 1, "the plain filter is locked out by the outlier");
+    assert_eq!(w.resets, 0);
+    assert!(w_out < 0.3 * p_out, "{w_out} vs {p_out}");
+    assert_eq!(d.resets, 0);
 }

@@ -14,7 +14,8 @@
 //! Every model implements [`ProcessModel`]: the state derivative and its exact Jacobian
 //! (checked against finite differences), plus continuous process noise from the sensor
 //! figures. The filter sub-steps long gaps, applies measurements through a Cholesky solve in
-//! Joseph form with chi-square gating and counters, applies late measurements at their own
+//! Joseph form with chi-square gating and counters, weighs position fixes by their
+//! probability of being outliers ([`FixOutliers`]), applies late measurements at their own
 //! stamp from a bounded history, and resets instead of producing NaN. There is no
 //! networking here: the live service, replay and tests all drive the same filters with
 //! [`Ekf::apply_telemetry`].
@@ -45,9 +46,9 @@ mod models;
 
 pub use ekf::{
     BatchProcessModel, BatchScratch, CHI2_999_1, CHI2_999_2, CHI2_999_3, ConfigError, Counters,
-    DivergenceBounds, Ekf, EkfConfig, GateConfig, InitialSigmas, Innovation, InnovationEvent,
-    KindCounters, LinearModel, Measurement, MeasurementKind, ResetReason, ThrustFn, UpdateOutcome,
-    discretise, substep_plan, wrap_angle,
+    DivergenceBounds, Ekf, EkfConfig, FixOutliers, GateConfig, InitialSigmas, Innovation,
+    InnovationEvent, KindCounters, LinearModel, Measurement, MeasurementKind, ResetReason,
+    ThrustFn, UpdateOutcome, discretise, substep_plan, wrap_angle,
 };
 pub use ident::{
     AccelerationSource, CoefficientEstimate, Decision, IX_ADDED_MASS_UV, IX_ADDED_MASS_VR,

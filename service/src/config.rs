@@ -330,18 +330,27 @@ impl ServiceConfig {
         Ok(config)
     }
 
-    /// Parses the configuration a live run logged (its `shoal.config` record). Logs
-    /// written before `[neural] precision` existed (2026-12-21) ran the networks in f64, so
-    /// a logged configuration without the key means f64, not today's default.
+    /// Parses the configuration a live run logged (its `shoal.config` record), so that a
+    /// replay runs what the live run ran. A logged configuration holds every key, except
+    /// those added after it was written, which take the behaviour of the time, not
+    /// today's default:
+    /// - `[neural] precision` (2026-12-21): absent means f64;
+    /// - `[filter] robust_fixes` (2026-12-21): absent means false (fixes not weighed).
     pub fn from_logged_toml(text: &str, origin: &str) -> Result<Self, ConfigError> {
         let mut config = Self::from_toml_str(text, origin)?;
-        let logged = toml::from_str::<toml::Table>(text).ok().is_some_and(|t| {
-            t.get("neural")
-                .and_then(toml::Value::as_table)
-                .is_some_and(|n| n.contains_key("precision"))
-        });
-        if !logged {
+        let table = toml::from_str::<toml::Table>(text).ok();
+        let logged = |section: &str, key: &str| {
+            table.as_ref().is_some_and(|t| {
+                t.get(section)
+                    .and_then(toml::Value::as_table)
+                    .is_some_and(|n| n.contains_key(key))
+            })
+        };
+        if !logged("neural", "precision") {
             config.neural.precision = Precision::F64;
+        }
+        if !logged("filter", "robust_fixes") {
+            config.filter.robust_fixes = false;
         }
         Ok(config)
     }
@@ -632,6 +641,26 @@ mod tests {
         for text in [old.as_str(), "fleet = \"demo\""] {
             let c = ServiceConfig::from_logged_toml(text, "x").unwrap();
             assert_eq!(c.neural.precision, Precision::F64, "{text}");
+        }
+    }
+
+    #[test]
+    fn robust_fixes_default_on_and_off_for_logs_from_before_the_key() {
+        assert!(ServiceConfig::default().filter.robust_fixes);
+        let c = ServiceConfig::from_toml_str("[filter]\nrobust_fixes = false", "x").unwrap();
+        assert!(!c.filter.robust_fixes);
+        let logged = toml::to_string(&ServiceConfig::default()).unwrap();
+        assert!(logged.contains("robust_fixes = true"), "{logged}");
+        assert!(
+            ServiceConfig::from_logged_toml(&logged, "x")
+                .unwrap()
+                .filter
+                .robust_fixes
+        );
+        let old = logged.replace("robust_fixes = true", "");
+        for text in [old.as_str(), "fleet = \"demo\""] {
+            let c = ServiceConfig::from_logged_toml(text, "x").unwrap();
+            assert!(!c.filter.robust_fixes, "{text}");
         }
     }
 

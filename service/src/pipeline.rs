@@ -11,8 +11,8 @@ use nalgebra::SVector;
 use serde::{Deserialize, Serialize};
 use shoal_estimator::{
     BatchScratch, ConfigError, Counters, DynamicConfig, DynamicCurrentModel, DynamicGmModel,
-    DynamicModel, Ekf, EkfConfig, IX_CURRENT_E, IX_CURRENT_N, IX_DOWN, IX_EAST, IX_NORTH, IX_R,
-    IX_U, IX_V, IX_W, IX_YAW, IdentConfig, IdentError, Identifier, InnovationEvent,
+    DynamicModel, Ekf, EkfConfig, FixOutliers, IX_CURRENT_E, IX_CURRENT_N, IX_DOWN, IX_EAST,
+    IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW, IdentConfig, IdentError, Identifier, InnovationEvent,
     KinematicBiasModel, KinematicConfig, KinematicModel, MeasurementKind, ModelError, ProcessModel,
     UpdateOutcome, generalized_thrust,
 };
@@ -743,21 +743,31 @@ fn build_filter(
             Box::new(move |cmds: &[f64]| generalized_thrust(&desc, cmds))
         }
     };
+    let outliers = FixOutliers::from_acoustic(&desc.sensors.acoustic);
     let filter: Box<dyn VehicleFilter> = match kind {
-        ModelKind::Kinematic => Box::new(Ekf::new(
-            KinematicBiasModel::new(imu, &config.kinematic).map_err(model_err)?,
-            config.filter.clone(),
-        )?),
-        ModelKind::KinematicNobias => Box::new(Ekf::new(
-            KinematicModel::new(imu, &config.kinematic).map_err(model_err)?,
-            config.filter.clone(),
-        )?),
+        ModelKind::Kinematic => {
+            let mut ekf = Ekf::new(
+                KinematicBiasModel::new(imu, &config.kinematic).map_err(model_err)?,
+                config.filter.clone(),
+            )?;
+            ekf.set_fix_outliers(outliers);
+            Box::new(ekf)
+        }
+        ModelKind::KinematicNobias => {
+            let mut ekf = Ekf::new(
+                KinematicModel::new(imu, &config.kinematic).map_err(model_err)?,
+                config.filter.clone(),
+            )?;
+            ekf.set_fix_outliers(outliers);
+            Box::new(ekf)
+        }
         ModelKind::Dynamic => {
             let mut ekf = Ekf::new(
                 DynamicModel::new(desc, &config.dynamic).map_err(model_err)?,
                 config.filter.clone(),
             )?;
             ekf.set_thrust_fn(thrust());
+            ekf.set_fix_outliers(outliers);
             Box::new(ekf)
         }
         ModelKind::DynamicCurrent => {
@@ -766,6 +776,7 @@ fn build_filter(
                 config.filter.clone(),
             )?;
             ekf.set_thrust_fn(thrust());
+            ekf.set_fix_outliers(outliers);
             Box::new(ekf)
         }
         ModelKind::DynamicGm => {
@@ -774,6 +785,7 @@ fn build_filter(
                 config.filter.clone(),
             )?;
             ekf.set_thrust_fn(thrust());
+            ekf.set_fix_outliers(outliers);
             Box::new(ekf)
         }
         ModelKind::Neural => {
@@ -781,6 +793,7 @@ fn build_filter(
             network.set_imu(imu).map_err(model_err)?;
             let mut ekf = Ekf::new(network, config.filter.clone())?;
             ekf.set_thrust_fn(thrust());
+            ekf.set_fix_outliers(outliers);
             Box::new(ekf)
         }
     };

@@ -38,6 +38,10 @@ pub struct EkfConfig {
     /// Whether position fixes also update down (3-D fix); otherwise north/east only.
     /// Default true.
     pub fix_updates_down: bool,
+    /// Whether a fix that passes the gate is weighed by the probability that it is an
+    /// outlier, given the vehicle's outlier figures ([`Ekf::set_fix_outliers`](crate::Ekf::set_fix_outliers);
+    /// the service sets them from the description's `sensors.acoustic`). Default true.
+    pub robust_fixes: bool,
 }
 
 impl Default for EkfConfig {
@@ -51,6 +55,7 @@ impl Default for EkfConfig {
             gyro_updates: false,
             gyro_sigma_radps: 0.005,
             fix_updates_down: true,
+            robust_fixes: true,
         }
     }
 }

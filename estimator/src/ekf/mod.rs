@@ -8,6 +8,7 @@ mod config;
 mod fast;
 mod history;
 mod linear;
+mod outliers;
 mod update;
 
 #[cfg(test)]
@@ -22,6 +23,7 @@ pub use config::{
     InitialSigmas,
 };
 pub use linear::LinearModel;
+pub use outliers::FixOutliers;
 pub use update::{Measurement, MeasurementKind, discretise, substep_plan, wrap_angle};
 
 use fast::{Pattern, all_finite, propagate_covariance, propagate_mean};
@@ -166,6 +168,8 @@ pub struct Ekf<M: ProcessModel<N>, const N: usize> {
     /// Whether first-verdict updates are recorded in `innovations`.
     record_innovations: bool,
     innovations: Vec<InnovationEvent>,
+    /// The vehicle's fix outlier figures ([`Ekf::set_fix_outliers`]).
+    fix_outliers: Option<FixOutliers>,
 }
 
 /// One measurement update as it happened (first verdict only; late re-runs do not repeat
@@ -220,9 +224,19 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
             seed_depth: None,
             record_innovations: false,
             innovations: Vec::new(),
+            fix_outliers: None,
             thrust_fn: None,
             rotor_commands: Vec::new(),
         })
+    }
+
+    /// The outlier figures of the vehicle's position fixes (from its description:
+    /// [`FixOutliers::from_acoustic`]). With them, and [`EkfConfig::robust_fixes`] on,
+    /// each fix that passes the gate is weighed by the probability that it is an outlier
+    /// (see [`FixOutliers`]). `None` (the default): every fix that passes the gate is a
+    /// good one.
+    pub fn set_fix_outliers(&mut self, outliers: Option<FixOutliers>) {
+        self.fix_outliers = outliers;
     }
 
     /// Installs the rotor-command-to-thrust map used for `ThrusterState` telemetry.
@@ -658,7 +672,18 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
     }
 
     fn measure(&mut self, stamp_ns: u64, m: &Measurement, count: bool) -> UpdateOutcome {
-        let raw = apply_measurement(&self.x, &self.p, m, &self.config, self.gyro_bias_ix);
+        let outliers = self
+            .fix_outliers
+            .as_ref()
+            .filter(|_| self.config.robust_fixes);
+        let raw = apply_measurement(
+            &self.x,
+            &self.p,
+            m,
+            &self.config,
+            self.gyro_bias_ix,
+            outliers,
+        );
         let (out, verdict) = match raw {
             RawOutcome::Accepted(..) => (UpdateOutcome::Accepted, Verdict::Accepted),
             RawOutcome::Gated(_) => (UpdateOutcome::Gated, Verdict::Gated),

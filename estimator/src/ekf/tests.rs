@@ -169,6 +169,67 @@ fn gating_rejects_20_sigma_outlier() {
     assert_eq!(ekf.counters().position.gated, 1);
 }
 
+/// With outlier figures, a far fix to an uncertain filter moves it by less than the full
+/// update and leaves it less certain; a near fix to a confident one is nearly the plain
+/// update; `robust_fixes = false` or no figures is the plain update exactly.
+#[test]
+fn fixes_are_weighed_by_their_outlier_probability() {
+    use crate::FixOutliers;
+    let figures = FixOutliers {
+        probability: 0.02,
+        min_m: 5.0,
+        max_m: 20.0,
+    };
+    let broad = |cfg: EkfConfig, outliers: Option<FixOutliers>| {
+        let mut ekf = Ekf::new(cv_model(), cfg).unwrap();
+        let sigma = V8::from_column_slice(&[6.0, 6.0, 1.0, 0.2, 0.3, 0.3, 0.1, 0.05]);
+        ekf.initialise(x0(), sigma, S);
+        ekf.set_fix_outliers(outliers);
+        ekf
+    };
+    let far = Vector3::new(x0()[0] + 16.0, x0()[1] + 12.0, x0()[2]);
+    let cov = Matrix3::identity();
+    let mut plain = broad(EkfConfig::default(), None);
+    let mut weighed = broad(EkfConfig::default(), Some(figures));
+    let mut off = broad(
+        EkfConfig {
+            robust_fixes: false,
+            ..EkfConfig::default()
+        },
+        Some(figures),
+    );
+    for ekf in [&mut plain, &mut weighed, &mut off] {
+        assert_eq!(ekf.update_position(S, far, cov), UpdateOutcome::Accepted);
+        assert_spd(ekf.covariance());
+    }
+    assert_eq!(off.state(), plain.state());
+    assert_eq!(off.covariance(), plain.covariance());
+    let moved = |e: &Ekf<LinearModel<8>, 8>| (e.state() - x0()).fixed_rows::<2>(0).norm();
+    // Prior sigma 6 m, a 20 m innovation: S = diag(37, 37, 2), beta about a quarter; the
+    // state moves (1 - beta) of the plain step.
+    let s = Matrix3::from_diagonal(&Vector3::new(37.0, 37.0, 2.0));
+    let beta = figures.outlier_probability(&Vector3::new(16.0, 12.0, 0.0), &s);
+    assert!(beta > 0.1 && beta < 0.5, "{beta}");
+    assert!(moved(&plain) > 19.0, "{}", moved(&plain));
+    assert!((moved(&weighed) - (1.0 - beta) * moved(&plain)).abs() < 1e-9);
+    let var = |e: &Ekf<LinearModel<8>, 8>| e.covariance()[(0, 0)];
+    assert!(
+        var(&weighed) > 20.0 * var(&plain),
+        "{} {}",
+        var(&weighed),
+        var(&plain)
+    );
+    // A confident filter (sigma 2 m) and a near fix: within a millimetre of the plain
+    // update (beta below 1e-3).
+    let mut plain = filter(EkfConfig::default());
+    let mut weighed = filter(EkfConfig::default());
+    weighed.set_fix_outliers(Some(figures));
+    let near = Vector3::new(x0()[0] + 1.0, x0()[1] - 0.5, x0()[2]);
+    plain.update_position(S, near, cov);
+    weighed.update_position(S, near, cov);
+    assert!((plain.state() - weighed.state()).abs().max() < 1e-3);
+}
+
 #[test]
 fn heading_innovation_wraps_across_pi() {
     let mut ekf = filter(EkfConfig::default());

@@ -7,6 +7,7 @@ use nalgebra::{Matrix2, Matrix3, SMatrix, SVector, Vector3};
 
 use super::config::EkfConfig;
 use super::fast::{Selector, all_finite, cholesky, joseph_update, solve_right};
+use super::outliers::{FixOutliers, blend};
 use crate::model::{IX_DOWN, IX_EAST, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW};
 
 /// The measurement kinds, each with its own gate and counters.
@@ -166,6 +167,7 @@ pub(crate) fn apply_measurement<const N: usize>(
     m: &Measurement,
     cfg: &EkfConfig,
     gyro_bias_ix: Option<usize>,
+    outliers: Option<&FixOutliers>,
 ) -> RawOutcome<N> {
     let g = &cfg.gating;
     let gate = |t: f64| if g.enabled { t } else { f64::INFINITY };
@@ -209,7 +211,8 @@ pub(crate) fn apply_measurement<const N: usize>(
                     return RawOutcome::Invalid;
                 }
                 let h = Selector::new([IX_NORTH, IX_EAST, IX_DOWN]);
-                kalman_update(x, p, &ned_m, &h, &c, [false; 3], gate(g.position_3d))
+                let raw = kalman_update(x, p, &ned_m, &h, &c, [false; 3], gate(g.position_3d));
+                weigh_fix::<N, 3>(x, p, raw, outliers)
             } else {
                 let c2: Matrix2<f64> = c.fixed_view::<2, 2>(0, 0).into_owned();
                 if (0..2).any(|i| c2[(i, i)].is_nan() || c2[(i, i)] <= 0.0) {
@@ -217,7 +220,8 @@ pub(crate) fn apply_measurement<const N: usize>(
                 }
                 let z = ned_m.xy();
                 let h = Selector::new([IX_NORTH, IX_EAST]);
-                kalman_update(x, p, &z, &h, &c2, [false; 2], gate(g.position_2d))
+                let raw = kalman_update(x, p, &z, &h, &c2, [false; 2], gate(g.position_2d));
+                weigh_fix::<N, 2>(x, p, raw, outliers)
             }
         }
     }
@@ -238,6 +242,26 @@ fn scalar<const N: usize>(
     let z = SVector::<f64, 1>::new(z);
     let r = SMatrix::<f64, 1, 1>::new(sigma * sigma);
     kalman_update(x, p, &z, h, &r, [angle], gate)
+}
+
+/// An accepted fix weighed by the probability that it is an outlier ([`FixOutliers`]).
+fn weigh_fix<const N: usize, const M: usize>(
+    x: &SVector<f64, N>,
+    p: &SMatrix<f64, N, N>,
+    raw: RawOutcome<N>,
+    outliers: Option<&FixOutliers>,
+) -> RawOutcome<N> {
+    let (Some(o), RawOutcome::Accepted(x_full, p_full, innovation)) = (outliers, &raw) else {
+        return raw;
+    };
+    let nu = SVector::<f64, M>::from_fn(|i, _| innovation.innovation[i]);
+    let s = SMatrix::<f64, M, M>::from_fn(|i, j| innovation.covariance[i * M + j]);
+    let beta = o.outlier_probability(&nu, &s);
+    if beta <= 0.0 {
+        return raw;
+    }
+    let (x_new, p_new) = blend(x, p, x_full, p_full, beta);
+    RawOutcome::Accepted(x_new, p_new, *innovation)
 }
 
 /// The Kalman update for a linear measurement z = H x + noise(R) with a selector H
