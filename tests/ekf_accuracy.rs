@@ -272,36 +272,32 @@ impl Variant {
                 )
                 .unwrap(),
             ),
-            Model::Dynamic | Model::DynamicNominal => {
-                let d = if self.model == Model::DynamicNominal {
+            Model::Dynamic | Model::DynamicNominal | Model::DynamicGm | Model::DynamicGmNominal => {
+                let d = if matches!(self.model, Model::DynamicNominal | Model::DynamicGmNominal) {
                     VehicleDescription::builtin_or_file("rexrov-nominal").unwrap()
                 } else {
                     desc.clone()
                 };
-                let mut ekf = Ekf::new(
-                    DynamicModel::new(&d, &DynamicConfig::default()).unwrap(),
-                    cfg,
-                )
-                .unwrap();
-                ekf.set_thrust_fn(Box::new(move |cmds| generalized_thrust(&d, cmds)));
-                Box::new(ekf)
-            }
-            Model::DynamicGm | Model::DynamicGmNominal => {
-                let d = if self.model == Model::DynamicGmNominal {
-                    VehicleDescription::builtin_or_file("rexrov-nominal").unwrap()
+                let config = DynamicConfig::default();
+                if matches!(self.model, Model::DynamicGm | Model::DynamicGmNominal) {
+                    thrust_driven(DynamicGmModel::new(&d, &config).unwrap(), cfg, d)
                 } else {
-                    desc.clone()
-                };
-                let mut ekf = Ekf::new(
-                    DynamicGmModel::new(&d, &DynamicConfig::default()).unwrap(),
-                    cfg,
-                )
-                .unwrap();
-                ekf.set_thrust_fn(Box::new(move |cmds| generalized_thrust(&d, cmds)));
-                Box::new(ekf)
+                    thrust_driven(DynamicModel::new(&d, &config).unwrap(), cfg, d)
+                }
             }
         }
     }
+}
+
+/// A filter of a thrust-driven model on description `d`.
+fn thrust_driven<M: ProcessModel<N> + 'static, const N: usize>(
+    model: M,
+    cfg: EkfConfig,
+    d: VehicleDescription,
+) -> Box<dyn Filter> {
+    let mut ekf = Ekf::new(model, cfg).unwrap();
+    ekf.set_thrust_fn(Box::new(move |cmds| generalized_thrust(&d, cmds)));
+    Box::new(ekf)
 }
 
 /// Runs one simulation and feeds every variant the same telemetry.

@@ -744,60 +744,72 @@ fn build_filter(
         }
     };
     let outliers = FixOutliers::from_acoustic(&desc.sensors.acoustic);
-    let filter: Box<dyn VehicleFilter> = match kind {
-        ModelKind::Kinematic => {
-            let mut ekf = Ekf::new(
+    let built: Box<dyn VehicleFilter> = match kind {
+        ModelKind::Kinematic => finish(
+            Ekf::new(
                 KinematicBiasModel::new(imu, &config.kinematic).map_err(model_err)?,
                 config.filter.clone(),
-            )?;
-            ekf.set_fix_outliers(outliers);
-            Box::new(ekf)
-        }
-        ModelKind::KinematicNobias => {
-            let mut ekf = Ekf::new(
+            )?,
+            None,
+            outliers,
+        ),
+        ModelKind::KinematicNobias => finish(
+            Ekf::new(
                 KinematicModel::new(imu, &config.kinematic).map_err(model_err)?,
                 config.filter.clone(),
-            )?;
-            ekf.set_fix_outliers(outliers);
-            Box::new(ekf)
-        }
-        ModelKind::Dynamic => {
-            let mut ekf = Ekf::new(
+            )?,
+            None,
+            outliers,
+        ),
+        ModelKind::Dynamic => finish(
+            Ekf::new(
                 DynamicModel::new(desc, &config.dynamic).map_err(model_err)?,
                 config.filter.clone(),
-            )?;
-            ekf.set_thrust_fn(thrust());
-            ekf.set_fix_outliers(outliers);
-            Box::new(ekf)
-        }
-        ModelKind::DynamicCurrent => {
-            let mut ekf = Ekf::new(
+            )?,
+            Some(thrust()),
+            outliers,
+        ),
+        ModelKind::DynamicCurrent => finish(
+            Ekf::new(
                 DynamicCurrentModel::new(desc, &config.dynamic).map_err(model_err)?,
                 config.filter.clone(),
-            )?;
-            ekf.set_thrust_fn(thrust());
-            ekf.set_fix_outliers(outliers);
-            Box::new(ekf)
-        }
-        ModelKind::DynamicGm => {
-            let mut ekf = Ekf::new(
+            )?,
+            Some(thrust()),
+            outliers,
+        ),
+        ModelKind::DynamicGm => finish(
+            Ekf::new(
                 DynamicGmModel::new(desc, &config.dynamic).map_err(model_err)?,
                 config.filter.clone(),
-            )?;
-            ekf.set_thrust_fn(thrust());
-            ekf.set_fix_outliers(outliers);
-            Box::new(ekf)
-        }
+            )?,
+            Some(thrust()),
+            outliers,
+        ),
         ModelKind::Neural => {
             let mut network = config.neural.clone().ok_or(PipelineError::NoNetwork)?;
             network.set_imu(imu).map_err(model_err)?;
-            let mut ekf = Ekf::new(network, config.filter.clone())?;
-            ekf.set_thrust_fn(thrust());
-            ekf.set_fix_outliers(outliers);
-            Box::new(ekf)
+            finish(
+                Ekf::new(network, config.filter.clone())?,
+                Some(thrust()),
+                outliers,
+            )
         }
     };
-    Ok(filter)
+    Ok(built)
+}
+
+/// A built filter with what every model gets: the fix outlier figures and, for the
+/// thrust-driven models, the rotor-command-to-thrust map.
+fn finish<M: ProcessModel<N> + Hydro + 'static, const N: usize>(
+    mut ekf: Ekf<M, N>,
+    thrust: Option<shoal_estimator::ThrustFn>,
+    outliers: Option<FixOutliers>,
+) -> Box<dyn VehicleFilter> {
+    if let Some(thrust) = thrust {
+        ekf.set_thrust_fn(thrust);
+    }
+    ekf.set_fix_outliers(outliers);
+    Box::new(ekf)
 }
 
 #[cfg(test)]
