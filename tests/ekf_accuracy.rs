@@ -200,6 +200,16 @@ enum Model {
 }
 
 impl Model {
+    /// Every model, in the order of the tables.
+    const ALL: [Self; 6] = [
+        Self::Kinematic,
+        Self::KinematicBias,
+        Self::Dynamic,
+        Self::DynamicNominal,
+        Self::DynamicGm,
+        Self::DynamicGmNominal,
+    ];
+
     fn name(self) -> &'static str {
         match self {
             Self::Kinematic => "kinematic",
@@ -499,14 +509,7 @@ fn course_names() -> [&'static str; 3] {
 #[test]
 fn filters_on_simulated_courses() {
     let c = campaign();
-    let models = [
-        Model::Kinematic,
-        Model::KinematicBias,
-        Model::Dynamic,
-        Model::DynamicNominal,
-        Model::DynamicGm,
-        Model::DynamicGmNominal,
-    ];
+    let models = Model::ALL;
     println!(
         "Horizontal RMSE (m), {} seeds {:?}, default config (gyro updates {}): mean +- std (min-max)",
         SEEDS.len(),
@@ -770,17 +773,7 @@ fn nees_on_nominal_runs() {
     // number of states compared).
     // The default configuration of each model, and the bias models with gyro updates on
     // (where the gyro bias state is observable).
-    let mut variants: Vec<Variant> = [
-        Model::Kinematic,
-        Model::KinematicBias,
-        Model::Dynamic,
-        Model::DynamicNominal,
-        Model::DynamicGm,
-        Model::DynamicGmNominal,
-    ]
-    .into_iter()
-    .map(Variant::default_of)
-    .collect();
+    let mut variants: Vec<Variant> = Model::ALL.into_iter().map(Variant::default_of).collect();
     for model in [Model::KinematicBias, Model::Dynamic] {
         variants.push(Variant {
             gyro_updates: !EkfConfig::default().gyro_updates,

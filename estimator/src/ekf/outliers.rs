@@ -28,11 +28,10 @@
 //! filter accepts, so that filter is unchanged in practice; the gate still applies first.
 
 use nalgebra::{SMatrix, SVector};
-use serde::{Deserialize, Serialize};
 use shoal_protocol::AcousticFixConfig;
 
 /// The outlier figures of a vehicle's position fixes.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FixOutliers {
     /// Probability that a fix is an outlier, in [0, 1).
     pub probability: f64,
