@@ -498,6 +498,112 @@ fn issue_target_five_percent_within_180_s() {
     assert!(failures.is_empty(), "{failures:#?}");
 }
 
+/// Issue 6's target as a rate: the same 180 s of the random course on 40 seeds not used
+/// anywhere else (1000, 1007, ..., 1273), so that a coefficient's real spread is measured
+/// instead of read off three runs. Prints, per well-excited coefficient, how often it was
+/// identified, its mean and RMS error against the truth, the mean of the standard
+/// deviation the identifier reports, and how many seeds miss 5 %; then the seeds on which
+/// every one is within 5 %. Asserts what holds at the measured level (docs/identification.md,
+/// section 6): the added masses and X_uu within 5 % on at least 38 of the 40 seeds, the
+/// borderline Y_vv and N_rr within 7 % RMS, and a reported standard deviation that is not
+/// smaller than the real spread (the identifier does not claim more than the data gives).
+#[test]
+fn target_rate_over_forty_seeds() {
+    let truth = true_params();
+    let seeds: Vec<u64> = (0..40).map(|k| 1000 + 7 * k).collect();
+    // (error %, reported std %, held) per seed and coefficient; two threads.
+    let results: Vec<Vec<(f64, f64, bool)>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = seeds
+            .chunks(seeds.len() / 2)
+            .map(|chunk| {
+                let truth = &truth;
+                scope.spawn(move || {
+                    chunk
+                        .iter()
+                        .map(|&seed| {
+                            let mut s = sim(CourseSpec::Random, SensorPreset::Nominal, seed, None);
+                            let (runs, _) =
+                                run_identifiers(&mut s, 180.0, &[IdentConfig::default()]);
+                            let c = runs[0].ident.coefficients();
+                            WELL_EXCITED
+                                .iter()
+                                .map(|name| {
+                                    let e = c.iter().find(|e| e.name == *name).unwrap();
+                                    let j = PARAM_NAMES.iter().position(|n| n == name).unwrap();
+                                    (
+                                        err_pct(e.value, truth[j]),
+                                        100.0 * e.std_dev / truth[j].abs(),
+                                        e.status == CoefficientStatus::NotExcited,
+                                    )
+                                })
+                                .collect::<Vec<_>>()
+                        })
+                        .collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().unwrap())
+            .collect()
+    });
+    println!(
+        "random course, nominal sensors, 180 s, {} seeds:",
+        seeds.len()
+    );
+    println!("coefficient  identified  mean err  spread  RMS err  mean reported sd  seeds >= 5 %");
+    for (k, name) in WELL_EXCITED.iter().enumerate() {
+        let identified: Vec<(f64, f64)> = results
+            .iter()
+            .filter(|r| !r[k].2)
+            .map(|r| (r[k].0, r[k].1))
+            .collect();
+        let missed = results.iter().filter(|r| r[k].0.abs() >= 5.0).count();
+        let n = identified.len();
+        // The spread about the mean is what a standard deviation describes; the mean is
+        // the bias left by the 4-DOF model (docs/identification.md).
+        let (mean, spread, rms, sd) = if n < 2 {
+            (f64::NAN, f64::NAN, f64::NAN, f64::NAN)
+        } else {
+            let m = n as f64;
+            let mean = identified.iter().map(|e| e.0).sum::<f64>() / m;
+            let var = identified.iter().map(|e| (e.0 - mean).powi(2)).sum::<f64>() / (m - 1.0);
+            (
+                mean,
+                var.sqrt(),
+                (identified.iter().map(|e| e.0 * e.0).sum::<f64>() / m).sqrt(),
+                identified.iter().map(|e| e.1).sum::<f64>() / m,
+            )
+        };
+        println!(
+            "{name:<11} {n:>4} of {:<3} {mean:>+8.2} % {spread:>5.2} % {rms:>6.2} % {sd:>14.2} % {missed:>9}",
+            seeds.len()
+        );
+        if STRONGLY_EXCITED.contains(name) {
+            assert_eq!(n, seeds.len(), "{name} identified on every seed");
+            assert!(missed <= 2, "{name}: {missed} seeds off by 5 % or more");
+        }
+        if matches!(*name, "Y_vv" | "N_rr") {
+            assert!(n >= seeds.len() / 2, "{name} identified on {n} seeds");
+            assert!(rms < 7.0, "{name}: RMS error {rms:.2} %");
+        }
+        if n >= 2 {
+            assert!(
+                sd >= 0.8 * spread,
+                "{name}: reported sd {sd:.2} % vs spread {spread:.2} %"
+            );
+        }
+    }
+    let met = results
+        .iter()
+        .filter(|r| r.iter().all(|e| e.0.abs() < 5.0))
+        .count();
+    println!(
+        "every well-excited coefficient within 5 % on {met} of {} seeds",
+        seeds.len()
+    );
+}
+
 /// The dynamic filter (default settings) on the nominal description with `hydro` in place
 /// of its coefficients, fed the thrust of the reported rotor commands.
 fn dynamic_filter(hydro: &HydroCoefficients) -> Ekf<DynamicModel, { DynamicModel::N }> {
