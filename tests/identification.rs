@@ -498,19 +498,32 @@ fn issue_target_five_percent_within_180_s() {
     assert!(failures.is_empty(), "{failures:#?}");
 }
 
-/// Issue 6's target as a rate: the same 180 s of the random course on 40 seeds not used
-/// anywhere else (1000, 1007, ..., 1273), so that a coefficient's real spread is measured
-/// instead of read off three runs. Prints, per well-excited coefficient, how often it was
-/// identified, its mean and RMS error against the truth, the mean of the standard
-/// deviation the identifier reports, and how many seeds miss 5 %; then the seeds on which
-/// every one is within 5 %. Asserts what holds at the measured level (docs/identification.md,
-/// section 6): the added masses and X_uu within 5 % on at least 38 of the 40 seeds, the
-/// borderline Y_vv and N_rr within 7 % RMS, and a reported standard deviation that is not
-/// smaller than the real spread (the identifier does not claim more than the data gives).
-#[test]
-fn target_rate_over_forty_seeds() {
+/// One coefficient's figures over the forty seeds of [`forty_seeds`].
+struct SeedSpread {
+    name: &'static str,
+    identified: usize,
+    mean_pct: f64,
+    spread_pct: f64,
+    rms_pct: f64,
+    reported_sd_pct: f64,
+    missed: usize,
+}
+
+/// The seeds of the rate tests: forty not used anywhere else.
+fn forty_seeds() -> Vec<u64> {
+    (0..40).map(|k| 1000 + 7 * k).collect()
+}
+
+/// 180 s of the random course (nominal sensors) per seed of [`forty_seeds`], plant
+/// `plant` and identifier defaults on prior `prior`; per well-excited coefficient, the
+/// error statistics of the identified runs (held ones excluded from mean and spread, but
+/// counted in `missed`), and the number of seeds with every one within 5 %. Prints the table.
+fn forty_seed_table(
+    plant: &VehicleDescription,
+    prior: &VehicleDescription,
+) -> (Vec<SeedSpread>, usize) {
     let truth = true_params();
-    let seeds: Vec<u64> = (0..40).map(|k| 1000 + 7 * k).collect();
+    let seeds = forty_seeds();
     // (error %, reported std %, held) per seed and coefficient; two threads.
     let results: Vec<Vec<(f64, f64, bool)>> = std::thread::scope(|scope| {
         let handles: Vec<_> = seeds
@@ -521,9 +534,15 @@ fn target_rate_over_forty_seeds() {
                     chunk
                         .iter()
                         .map(|&seed| {
-                            let mut s = sim(CourseSpec::Random, SensorPreset::Nominal, seed, None);
-                            let (runs, _) =
-                                run_identifiers(&mut s, 180.0, &[IdentConfig::default()]);
+                            let mut s = sim_of(
+                                plant.clone(),
+                                CourseSpec::Random,
+                                SensorPreset::Nominal,
+                                seed,
+                                None,
+                            );
+                            let ident = Identifier::new(prior, IdentConfig::default()).unwrap();
+                            let (runs, _) = run_these(&mut s, 180.0, vec![ident]);
                             let c = runs[0].ident.coefficients();
                             WELL_EXCITED
                                 .iter()
@@ -547,18 +566,14 @@ fn target_rate_over_forty_seeds() {
             .flat_map(|h| h.join().unwrap())
             .collect()
     });
-    println!(
-        "random course, nominal sensors, 180 s, {} seeds:",
-        seeds.len()
-    );
     println!("coefficient  identified  mean err  spread  RMS err  mean reported sd  seeds >= 5 %");
+    let mut table = Vec::new();
     for (k, name) in WELL_EXCITED.iter().enumerate() {
         let identified: Vec<(f64, f64)> = results
             .iter()
             .filter(|r| !r[k].2)
             .map(|r| (r[k].0, r[k].1))
             .collect();
-        let missed = results.iter().filter(|r| r[k].0.abs() >= 5.0).count();
         let n = identified.len();
         // The spread about the mean is what a standard deviation describes; the mean is
         // the bias left by the 4-DOF model (docs/identification.md).
@@ -575,24 +590,27 @@ fn target_rate_over_forty_seeds() {
                 identified.iter().map(|e| e.1).sum::<f64>() / m,
             )
         };
+        let row = SeedSpread {
+            name,
+            identified: n,
+            mean_pct: mean,
+            spread_pct: spread,
+            rms_pct: rms,
+            reported_sd_pct: sd,
+            missed: results.iter().filter(|r| r[k].0.abs() >= 5.0).count(),
+        };
         println!(
-            "{name:<11} {n:>4} of {:<3} {mean:>+8.2} % {spread:>5.2} % {rms:>6.2} % {sd:>14.2} % {missed:>9}",
-            seeds.len()
+            "{:<11} {:>4} of {:<3} {:>+8.2} % {:>5.2} % {:>6.2} % {:>14.2} % {:>9}",
+            row.name,
+            row.identified,
+            seeds.len(),
+            row.mean_pct,
+            row.spread_pct,
+            row.rms_pct,
+            row.reported_sd_pct,
+            row.missed
         );
-        if STRONGLY_EXCITED.contains(name) {
-            assert_eq!(n, seeds.len(), "{name} identified on every seed");
-            assert!(missed <= 2, "{name}: {missed} seeds off by 5 % or more");
-        }
-        if matches!(*name, "Y_vv" | "N_rr") {
-            assert!(n >= seeds.len() / 2, "{name} identified on {n} seeds");
-            assert!(rms < 7.0, "{name}: RMS error {rms:.2} %");
-        }
-        if n >= 2 {
-            assert!(
-                sd >= 0.8 * spread,
-                "{name}: reported sd {sd:.2} % vs spread {spread:.2} %"
-            );
-        }
+        table.push(row);
     }
     let met = results
         .iter()
@@ -601,6 +619,77 @@ fn target_rate_over_forty_seeds() {
     println!(
         "every well-excited coefficient within 5 % on {met} of {} seeds",
         seeds.len()
+    );
+    (table, met)
+}
+
+/// Issue 6's target as a rate: the same 180 s of the random course on the forty seeds of
+/// [`forty_seeds`], so that a coefficient's real spread is measured instead of read off
+/// three runs. Asserts what holds at the measured level (docs/identification.md, section
+/// 6): the added masses and X_uu identified on every seed and within 5 % on at least 38 of
+/// the 40, the borderline Y_vv and N_rr identified on at least half and within 7 % RMS,
+/// and no reported standard deviation below 0.8x the real spread (the identifier does not
+/// claim more than the data gives).
+#[test]
+fn target_rate_over_forty_seeds() {
+    println!("random course, nominal sensors, 180 s, forty seeds:");
+    let (table, _) = forty_seed_table(&truth_desc(), &nominal_desc());
+    let seeds = forty_seeds().len();
+    for row in &table {
+        let name = row.name;
+        if STRONGLY_EXCITED.contains(&name) {
+            assert_eq!(row.identified, seeds, "{name} identified on every seed");
+            assert!(
+                row.missed <= 2,
+                "{name}: {} seeds off by 5 % or more",
+                row.missed
+            );
+        }
+        if matches!(name, "Y_vv" | "N_rr") {
+            assert!(
+                row.identified >= seeds / 2,
+                "{name} identified on {} seeds",
+                row.identified
+            );
+            assert!(row.rms_pct < 7.0, "{name}: RMS error {:.2} %", row.rms_pct);
+        }
+        if row.identified >= 2 {
+            assert!(
+                row.reported_sd_pct >= 0.8 * row.spread_pct,
+                "{name}: reported sd {:.2} % vs spread {:.2} %",
+                row.reported_sd_pct,
+                row.spread_pct
+            );
+        }
+    }
+}
+
+/// What the misses of [`target_rate_over_forty_seeds`] come from: the same forty seeds
+/// with noise-free DVL and gyro (sensor noise removed), then also with the prior's linear
+/// dampings at the truth (the held X_u, Y_v, N_r no longer a few percent off). Prints the
+/// tables of docs/identification.md, section 6, "Forty seeds".
+#[test]
+#[ignore = "diagnostic: prints the tables of docs/identification.md, section 6"]
+fn diagnose_the_forty_seed_spread() {
+    let noise_free = |mut d: VehicleDescription| {
+        d.sensors.dvl.velocity_sigma_mps = 1e-7;
+        d.sensors.imu.gyro_noise_density_radps_per_sqrt_hz = 1e-9;
+        d.sensors.imu.gyro_bias_random_walk_radps2_per_sqrt_hz = 0.0;
+        d.sensors.imu.gyro_turn_on_bias_sigma_radps = 0.0;
+        d
+    };
+    let true_linear = |mut d: VehicleDescription| {
+        d.hydrodynamics.linear_damping = truth_desc().hydrodynamics.linear_damping;
+        d
+    };
+    println!("noise-free DVL and gyro:");
+    forty_seed_table(&noise_free(truth_desc()), &noise_free(nominal_desc()));
+    println!("\nprior with the true linear dampings:");
+    forty_seed_table(&truth_desc(), &true_linear(nominal_desc()));
+    println!("\nboth:");
+    forty_seed_table(
+        &noise_free(truth_desc()),
+        &true_linear(noise_free(nominal_desc())),
     );
 }
 
