@@ -94,8 +94,9 @@ pub fn run(args: &IdentifyArgs) -> Result<()> {
         .with_context(|| format!("writing {}", args.out.display()))?;
 
     println!(
-        "{} rows from {duration_s:.0} s of {vehicle} (excluded: DVL {}, IMU {}, thrusters {}, saturation {})",
+        "{} rows from {duration_s:.0} s of {vehicle}, {} of them at rest (excluded: DVL {}, IMU {}, thrusters {}, saturation {})",
         update.fit_rows,
+        stats.rows_at_rest,
         stats.excluded_dvl,
         stats.excluded_imu,
         stats.excluded_thrusters,

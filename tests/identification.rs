@@ -514,13 +514,15 @@ fn forty_seeds() -> Vec<u64> {
     (0..40).map(|k| 1000 + 7 * k).collect()
 }
 
-/// 180 s of the random course (nominal sensors) per seed of [`forty_seeds`], plant
-/// `plant` and identifier defaults on prior `prior`; per well-excited coefficient, the
-/// error statistics of the identified runs (held ones excluded from mean and spread, but
-/// counted in `missed`), and the number of seeds with every one within 5 %. Prints the table.
+/// `seconds` of the random course (nominal sensors; the course lasts at least that long)
+/// per seed of [`forty_seeds`], plant `plant`, identifier defaults on prior `prior` with a
+/// window of `seconds`; per well-excited coefficient, the error statistics of the
+/// identified runs (held ones excluded from mean and spread, but counted in `missed`), and
+/// the number of seeds with every one within 5 %. Prints the table.
 fn forty_seed_table(
     plant: &VehicleDescription,
     prior: &VehicleDescription,
+    seconds: f64,
 ) -> (Vec<SeedSpread>, usize) {
     let truth = true_params();
     let seeds = forty_seeds();
@@ -534,15 +536,23 @@ fn forty_seed_table(
                     chunk
                         .iter()
                         .map(|&seed| {
+                            let course = RandomCourseConfig {
+                                duration_s: seconds.max(RandomCourseConfig::default().duration_s),
+                                ..RandomCourseConfig::default()
+                            };
                             let mut s = sim_of(
                                 plant.clone(),
                                 CourseSpec::Random,
                                 SensorPreset::Nominal,
                                 seed,
-                                None,
+                                Some(course),
                             );
-                            let ident = Identifier::new(prior, IdentConfig::default()).unwrap();
-                            let (runs, _) = run_these(&mut s, 180.0, vec![ident]);
+                            let config = IdentConfig {
+                                window_s: seconds,
+                                ..IdentConfig::default()
+                            };
+                            let ident = Identifier::new(prior, config).unwrap();
+                            let (runs, _) = run_these(&mut s, seconds, vec![ident]);
                             let c = runs[0].ident.coefficients();
                             WELL_EXCITED
                                 .iter()
@@ -633,7 +643,7 @@ fn forty_seed_table(
 #[test]
 fn target_rate_over_forty_seeds() {
     println!("random course, nominal sensors, 180 s, forty seeds:");
-    let (table, _) = forty_seed_table(&truth_desc(), &nominal_desc());
+    let (table, _) = forty_seed_table(&truth_desc(), &nominal_desc(), 180.0);
     let seeds = forty_seeds().len();
     for row in &table {
         let name = row.name;
@@ -666,8 +676,9 @@ fn target_rate_over_forty_seeds() {
 
 /// What the misses of [`target_rate_over_forty_seeds`] come from: the same forty seeds
 /// with noise-free DVL and gyro (sensor noise removed), then also with the prior's linear
-/// dampings at the truth (the held X_u, Y_v, N_r no longer a few percent off). Prints the
-/// tables of docs/identification.md, section 6, "Forty seeds".
+/// dampings at the truth (the held X_u, Y_v, N_r no longer a few percent off), then with
+/// longer courses and windows (360 and 720 s; the course's default length is 300 s).
+/// Prints the tables of docs/identification.md, section 6, "Forty seeds".
 #[test]
 #[ignore = "diagnostic: prints the tables of docs/identification.md, section 6"]
 fn diagnose_the_forty_seed_spread() {
@@ -683,14 +694,29 @@ fn diagnose_the_forty_seed_spread() {
         d
     };
     println!("noise-free DVL and gyro:");
-    forty_seed_table(&noise_free(truth_desc()), &noise_free(nominal_desc()));
+    forty_seed_table(
+        &noise_free(truth_desc()),
+        &noise_free(nominal_desc()),
+        180.0,
+    );
     println!("\nprior with the true linear dampings:");
-    forty_seed_table(&truth_desc(), &true_linear(nominal_desc()));
+    forty_seed_table(&truth_desc(), &true_linear(nominal_desc()), 180.0);
     println!("\nboth:");
     forty_seed_table(
         &noise_free(truth_desc()),
         &true_linear(noise_free(nominal_desc())),
+        180.0,
     );
+    for seconds in [360.0, 720.0] {
+        println!("\n{seconds} s:");
+        forty_seed_table(&truth_desc(), &nominal_desc(), seconds);
+        println!("\n{seconds} s, noise-free DVL and gyro:");
+        forty_seed_table(
+            &noise_free(truth_desc()),
+            &noise_free(nominal_desc()),
+            seconds,
+        );
+    }
 }
 
 /// The dynamic filter (default settings) on the nominal description with `hydro` in place
@@ -1018,6 +1044,65 @@ fn station_keeping_holds_the_coefficients_and_reports_not_excited() {
         z0.std_dev,
         truth[IX_HEAVE_BIAS]
     );
+}
+
+/// The vehicle stops when its course ends (300 s) and then holds station: the set in force
+/// must stay what the course taught it. Rows at rest carry acceleration noise only, on
+/// which a smaller inertia always predicts better; validated on them, the hand-over once
+/// stepped Y_vdot to -50 % of the truth on seed 1007 and X_udot to -72 % on seed 1014
+/// (docs/identification.md, section 8). These three seeds each did so.
+#[test]
+fn holding_station_after_the_course_keeps_the_set_in_force() {
+    let truth = true_params();
+    for seed in [1007, 1014, 1021] {
+        let mut s = sim(CourseSpec::Random, SensorPreset::Nominal, seed, None);
+        let (runs, _) = run_identifiers(&mut s, 600.0, &[IdentConfig::default()]);
+        let run = &runs[0];
+        let in_force_at = |t_s: f64| {
+            let (_, c) = run
+                .trace
+                .iter()
+                .find(|(t, _)| *t >= t_s)
+                .expect("refits up to the end");
+            c.map(|e| e.in_force)
+        };
+        // From 60 s after the stop on, the held-out rows are all at rest: nothing adopted.
+        let (settled, end) = (in_force_at(360.0), in_force_at(599.0));
+        let stats = run.ident.stats();
+        println!(
+            "seed {seed}: {} rows at rest of {}, {} adoptions",
+            stats.rows_at_rest, stats.rows, stats.adoptions
+        );
+        assert!(stats.rows_at_rest > 400, "{stats:?}");
+        for (j, name) in PARAM_NAMES.iter().enumerate() {
+            assert_eq!(
+                settled[j], end[j],
+                "seed {seed}: {name} in force moved at rest"
+            );
+        }
+        for e in run.ident.coefficients() {
+            if STRONGLY_EXCITED.contains(&e.name) {
+                let j = PARAM_NAMES.iter().position(|n| *n == e.name).unwrap();
+                let err = err_pct(e.in_force, truth[j]);
+                println!("  {} in force {err:+.1} %", e.name);
+                // What the course left (X_uu -8.8 % on seed 1014, the rest within 4 %).
+                assert!(
+                    err.abs() < 10.0,
+                    "seed {seed}: {} in force {err:.1} %",
+                    e.name
+                );
+            }
+            // The window holds rest only by now: nothing but the heave bias is excited.
+            if e.name != "Z_0" {
+                assert_eq!(
+                    e.status,
+                    CoefficientStatus::NotExcited,
+                    "seed {seed}: {}",
+                    e.name
+                );
+            }
+        }
+    }
 }
 
 #[test]

@@ -67,6 +67,8 @@ pub(crate) struct CachedRow {
     /// Gyro bias removed from the yaw rate when regressed (0 when not from the gyro).
     pub bias: f64,
     pub r_from_gyro: bool,
+    /// The window row was taken at rest (not used for validation).
+    pub at_rest: bool,
 }
 
 impl CachedRow {
@@ -215,6 +217,7 @@ pub(crate) fn cache_row(
         inlier: [true; 4],
         bias,
         r_from_gyro: row.r_from_gyro,
+        at_rest: row.at_rest,
     }
 }
 

@@ -34,7 +34,8 @@
 //! 4. Hand-over: the newest `holdout_s` of rows are not fitted; a rate-limited step toward
 //!    the new estimate is adopted only if it predicts those held-out rows better (Huber
 //!    cost) than the coefficients in force, and not more often than
-//!    `min_adoption_interval_s`.
+//!    `min_adoption_interval_s`. Held-out rows taken at rest do not count: their
+//!    accelerations are noise only, on which a smaller inertia always predicts better.
 //!
 //! Nothing here does I/O: the service calls [`Identifier::observe`] for every telemetry
 //! message, [`Identifier::refit_if_due`] about once a second, hands
@@ -304,7 +305,9 @@ pub enum Decision {
     },
     /// Fewer fit rows than `min_fit_rows`: no fit.
     TooFewRows,
-    /// Fewer held-out rows than `min_holdout_rows` (or `holdout_s = 0`): fitted, not adopted.
+    /// Fewer held-out rows than `min_holdout_rows` with the vehicle moving (or `holdout_s =
+    /// 0`): fitted, not adopted. Rows at rest do not count: they cannot tell two sets apart
+    /// (their accelerations are noise, which favours the smaller inertia).
     NoHoldout,
     /// Every coefficient is held (no excitation): nothing to hand over.
     NothingExcited,
@@ -369,6 +372,9 @@ pub struct IdentStats {
     pub excluded_thrusters: u64,
     /// Rows skipped: a thruster near saturation.
     pub excluded_saturation: u64,
+    /// Rows taken with the vehicle at rest (velocities and accelerations within their
+    /// noise): fitted, but not used to validate a hand-over.
+    pub rows_at_rest: u64,
     /// Refits run.
     pub refits: u64,
     /// Sets adopted.
@@ -389,6 +395,32 @@ struct Row {
     vel_var: [f64; 4],
     /// Whether `sample.nu[3]` is the raw gyro (bias removed at refit time).
     r_from_gyro: bool,
+    /// The vehicle was at rest in the row's window ([`at_rest`]): the row's accelerations
+    /// are noise only, so it cannot validate a hand-over.
+    at_rest: bool,
+}
+
+/// Velocities and accelerations within this many of their noise sigmas of zero, on every
+/// DOF, make a row "at rest" ([`at_rest`]). At 4 sigmas a row of a vehicle truly at rest
+/// is classed as moving with probability about 5e-4 (8 Gaussian values).
+const REST_SIGMAS: f64 = 4.0;
+
+/// Whether every value is within [`REST_SIGMAS`] noise sigmas of zero. `values` are the
+/// sensor velocities (u, v, w, r, the gyro bias removed) and accelerations (u_dot, v_dot,
+/// w_dot, r_dot) of a row, `vars` their noise variances; a value of unknown noise (a
+/// variance of zero) never counts as at rest.
+///
+/// Why it matters: on a row at rest, the model says `(m + A) n = noise` for the
+/// acceleration noise `n`, and a set with a smaller inertia `m + A` always predicts that
+/// row better. Validated on such rows, the hand-over preferred ever smaller added masses:
+/// after a course ended and the vehicle held station, the in-force Y_vdot went to -50 %
+/// of the truth (one full rate-limited step) on seed 1007 (docs/identification.md,
+/// section 8).
+fn at_rest(values: &[f64; 8], vars: &[f64; 8]) -> bool {
+    values
+        .iter()
+        .zip(vars)
+        .all(|(x, v)| *v > 0.0 && x * x <= REST_SIGMAS * REST_SIGMAS * v)
 }
 
 /// One row regressed: left-hand side, regressor rows, time, acceleration noise variances
@@ -400,6 +432,7 @@ struct Regressed {
     t_s: f64,
     acc_var: [f64; 4],
     vel_noise: [[f64; N_PARAMS]; 4],
+    at_rest: bool,
 }
 
 /// Latest fit, per coefficient.
@@ -699,6 +732,8 @@ impl Identifier {
                 acc_var: [0.0; 4],
                 vel_var: [0.0; 4],
                 r_from_gyro: false,
+                // No noise variances: never at rest.
+                at_rest: false,
             });
             self.stats.rows += 1;
             self.next_row_id += 1;
@@ -865,6 +900,30 @@ impl Identifier {
             pq_dot: [imu.slope[3], imu.slope[4]],
             trend_s: lin_kernel.std_s(),
         };
+        // At rest, from the sensors whatever the sources: the DVL's kernel mean and slope,
+        // the gyro's (bias removed) and its slope.
+        let rest = at_rest(
+            &[
+                dvl_k[0],
+                dvl_k[1],
+                dvl_k[2],
+                imu_k[5] - self.gyro_bias.estimate_radps(),
+                dvl.slope[0],
+                dvl.slope[1],
+                dvl.slope[2],
+                imu.slope[5],
+            ],
+            &[
+                dvl_mean_var,
+                dvl_mean_var,
+                dvl_mean_var,
+                self.gyro_sigma_radps.powi(2) * imu_mean_f,
+                dvl_var,
+                dvl_var,
+                dvl_var,
+                gyro_var,
+            ],
+        );
         if sample
             .nu
             .iter()
@@ -881,7 +940,9 @@ impl Identifier {
                 acc_var: [lin_var, lin_var, lin_var, gyro_var],
                 vel_var,
                 r_from_gyro,
+                at_rest: rest,
             });
+            self.stats.rows_at_rest += u64::from(rest);
             self.stats.rows += 1;
             self.next_row_id += 1;
         }
@@ -922,6 +983,7 @@ impl Identifier {
                 t_s: row.t_s,
                 acc_var: row.acc_var,
                 vel_noise: self.physics.velocity_noise_power(&s, &row.vel_var),
+                at_rest: row.at_rest,
             }
         };
         self.holdout.clear();
@@ -943,6 +1005,7 @@ impl Identifier {
             debug_assert_eq!(self.cache.len(), n_fit);
         }
         let n_hold = self.rows.len() - n_fit;
+        let n_hold_moving = self.rows.iter().skip(n_fit).filter(|r| !r.at_rest).count();
         self.last_fit_rows = n_fit;
         let mut update = IdentUpdate {
             stamp_ns: now_ns,
@@ -1011,7 +1074,7 @@ impl Identifier {
             .is_some_and(|t| now - t < self.config.min_adoption_interval_s)
         {
             Decision::RateLimited
-        } else if n_hold < self.config.min_holdout_rows || self.config.holdout_s <= 0.0 {
+        } else if n_hold_moving < self.config.min_holdout_rows || self.config.holdout_s <= 0.0 {
             Decision::NoHoldout
         } else {
             let candidate_cost = self.holdout_cost(&candidate);
@@ -1219,7 +1282,8 @@ impl Identifier {
         Factor::from_normal(&g, &gb, &noise)
     }
 
-    /// Huber cost of the held-out rows with coefficients `theta`, in residual sigmas.
+    /// Huber cost of the held-out rows taken in motion with coefficients `theta`, in
+    /// residual sigmas (rows at rest are left out: see [`at_rest`]).
     fn holdout_cost(&self, theta: &[f64; N_PARAMS]) -> f64 {
         let k = self.config.huber_k;
         if !self.full_window {
@@ -1228,6 +1292,7 @@ impl Identifier {
             return self
                 .cache
                 .held_out()
+                .filter(|r| !r.at_rest)
                 .map(|r| {
                     (0..4)
                         .map(|d| huber_loss(r.residual(d, &delta) / self.sigma[d], k))
@@ -1237,6 +1302,7 @@ impl Identifier {
         }
         self.holdout
             .iter()
+            .filter(|r| !r.at_rest)
             .map(|r| {
                 (0..4)
                     .map(|d| {

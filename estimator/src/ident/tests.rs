@@ -569,3 +569,22 @@ fn trend_rows_are_the_window_mean_of_the_model() {
     // The products of means differ from the means of products: the correction is not nil.
     assert!(moved > 1e-3, "{moved}");
 }
+
+#[test]
+fn at_rest_needs_every_value_within_its_noise() {
+    let vars = [1e-4, 1e-4, 1e-4, 1e-6, 4e-4, 4e-4, 4e-4, 1e-6];
+    let sigma = vars.map(f64::sqrt);
+    // 3.9 sigmas on every value: at rest.
+    let near = sigma.map(|s| 3.9 * s);
+    assert!(at_rest(&near, &vars));
+    // One value at 4.1 sigmas (sway moving at 4 cm/s here): moving.
+    for i in 0..8 {
+        let mut x = near;
+        x[i] = -4.1 * sigma[i];
+        assert!(!at_rest(&x, &vars), "value {i}");
+    }
+    // A value of unknown noise never counts as at rest, even at zero.
+    let mut unknown = vars;
+    unknown[2] = 0.0;
+    assert!(!at_rest(&[0.0; 8], &unknown));
+}
