@@ -1105,6 +1105,70 @@ fn holding_station_after_the_course_keeps_the_set_in_force() {
     }
 }
 
+/// Offline over a log that goes on after the course (it ends at 300 s; the vehicle then
+/// rests): the idle 600 s must not move the added masses. Rows at rest carry acceleration
+/// noise only; Huber weighting gave their larger noise the smaller weights, so the
+/// errors-in-variables correction removed more noise than was left and inflated the added
+/// masses, the more the longer the rest (900 s logs, ten seeds: Z_wdot +7.0 %, X_udot
+/// +3.7 % on average against +0.0 and +0.9 % for the course alone; docs/identification.md,
+/// section 8).
+#[test]
+fn offline_fit_over_idle_time_keeps_the_added_masses() {
+    let truth = true_params();
+    let names = ["X_udot", "Y_vdot", "Z_wdot", "N_rdot"];
+    let seeds: Vec<u64> = (0..10).map(|k| 1000 + 7 * k).collect();
+    // Mean error (%) of each added mass over the seeds, offline over `seconds` of log.
+    let mean_errors = |seconds: f64| {
+        let per_seed: Vec<[f64; 4]> = std::thread::scope(|scope| {
+            let handles: Vec<_> = seeds
+                .chunks(seeds.len() / 2)
+                .map(|chunk| {
+                    let truth = &truth;
+                    scope.spawn(move || {
+                        chunk
+                            .iter()
+                            .map(|&seed| {
+                                let mut s =
+                                    sim(CourseSpec::Random, SensorPreset::Nominal, seed, None);
+                                let ident =
+                                    Identifier::new(&nominal_desc(), IdentConfig::offline(seconds))
+                                        .unwrap();
+                                let (mut runs, _) = run_these(&mut s, seconds, vec![ident]);
+                                runs[0].ident.refit((seconds * 1e9) as u64);
+                                let c = runs[0].ident.coefficients();
+                                names.map(|n| {
+                                    let j = PARAM_NAMES.iter().position(|m| *m == n).unwrap();
+                                    err_pct(c[j].value, truth[j])
+                                })
+                            })
+                            .collect::<Vec<_>>()
+                    })
+                })
+                .collect();
+            handles
+                .into_iter()
+                .flat_map(|h| h.join().unwrap())
+                .collect()
+        });
+        std::array::from_fn::<f64, 4, _>(|k| {
+            per_seed.iter().map(|e| e[k]).sum::<f64>() / per_seed.len() as f64
+        })
+    };
+    let (course, idle) = (mean_errors(300.0), mean_errors(900.0));
+    for (k, name) in names.iter().enumerate() {
+        println!(
+            "{name}: mean error {:+.2} % over the course alone, {:+.2} % with 600 s at rest",
+            course[k], idle[k]
+        );
+        assert!(
+            (idle[k] - course[k]).abs() < 1.5,
+            "{name}: {:+.2} % with the rest against {:+.2} %",
+            idle[k],
+            course[k]
+        );
+    }
+}
+
 #[test]
 fn filter_velocity_source_matches_the_sensor_source() {
     // The dynamic filter's velocity as the regressors (what the service can pass in):

@@ -360,8 +360,9 @@ impl BlockCache {
         for b in &mut self.blocks {
             for r in &mut b.rows {
                 for d in 0..4 {
-                    // `huber_weight` is exactly 1 up to k sigma.
-                    let inlier = res[i][d].abs() <= bound[d];
+                    // `huber_weight` is exactly 1 up to k sigma; a row at rest is never
+                    // down-weighted (`row_weight`).
+                    let inlier = r.at_rest || res[i][d].abs() <= bound[d];
                     if inlier != r.inlier[d] {
                         r.inlier[d] = inlier;
                         // Move the row between the cached inlier sums and the outliers.

@@ -20,7 +20,8 @@
 //!    (one reweighting step per refit, so the iteration continues across refits; a held
 //!    coefficient's force would otherwise inflate the sigmas that keep it held), inflated
 //!    for the residuals' lag-1 autocorrelation so the standard deviations are not
-//!    optimistic.
+//!    optimistic. Rows taken at rest are never down-weighted (their residual is their
+//!    acceleration noise, which the errors-in-variables correction assumes unweighted).
 //! 3. Solve ([`solve`]): the weighted normal equations of the window, combined from cached
 //!    per-block sums ([`blocks`]: each row is regressed once and only rows crossing the
 //!    Huber threshold, entering or leaving are re-summed, so a refit costs
@@ -518,6 +519,16 @@ pub fn status_name(status: CoefficientStatus) -> &'static str {
 fn huber_weight(x: f64, k: f64) -> f64 {
     let a = x.abs();
     if a <= k { 1.0 } else { k / a }
+}
+
+/// The IRLS weight of a row's residual `x` (in sigmas): Huber's, except for a row at rest,
+/// which is never down-weighted. Its residual is its acceleration noise times the inertia,
+/// and Huber would give the rows of larger noise the smaller weights: the weighted noise
+/// power would fall below the `sum w^2 acc_var` that the errors-in-variables correction
+/// removes, and the correction would inflate the added masses (offline over a log with
+/// 600 s at rest after a 300 s course: Z_wdot +7 %, X_udot +3.7 % on average).
+fn row_weight(x: f64, k: f64, at_rest: bool) -> f64 {
+    if at_rest { 1.0 } else { huber_weight(x, k) }
 }
 
 fn huber_loss(x: f64, k: f64) -> f64 {
@@ -1174,7 +1185,7 @@ impl Identifier {
         for (r, res) in self.scratch.iter().zip(&self.res) {
             for d in 0..4 {
                 let e = res[d] / self.sigma[d];
-                let w = huber_weight(e, k) / (self.sigma[d] * inflation[d].sqrt());
+                let w = row_weight(e, k, r.at_rest) / (self.sigma[d] * inflation[d].sqrt());
                 if w < TINY_WEIGHT {
                     continue;
                 }
