@@ -677,7 +677,8 @@ fn target_rate_over_forty_seeds() {
 /// What the misses of [`target_rate_over_forty_seeds`] come from: the same forty seeds
 /// with noise-free DVL and gyro (sensor noise removed), then also with the prior's linear
 /// dampings at the truth (the held X_u, Y_v, N_r no longer a few percent off), then with
-/// longer courses and windows (360 and 720 s; the course's default length is 300 s).
+/// longer courses and windows (360 and 720 s; the course's default length is 300 s), then
+/// on the plant without the off-diagonal added mass that the regression holds.
 /// Prints the tables of docs/identification.md, section 6, "Forty seeds".
 #[test]
 #[ignore = "diagnostic: prints the tables of docs/identification.md, section 6"]
@@ -717,6 +718,19 @@ fn diagnose_the_forty_seed_spread() {
             seconds,
         );
     }
+    // The plant without the off-diagonal added mass the regression holds at the prior's
+    // zeros (its X_vdot and Y_rdot are zero too; errors of the others against the truth,
+    // whose diagonal entries it shares).
+    for seconds in [180.0, 360.0, 720.0] {
+        println!("\ndiagonal plant, {seconds} s:");
+        forty_seed_table(&diagonal_truth_desc(), &nominal_desc(), seconds);
+    }
+    println!("\ndiagonal plant, 180 s, noise-free DVL and gyro:");
+    forty_seed_table(
+        &noise_free(diagonal_truth_desc()),
+        &noise_free(nominal_desc()),
+        180.0,
+    );
 }
 
 /// The dynamic filter (default settings) on the nominal description with `hydro` in place
