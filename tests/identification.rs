@@ -509,6 +509,23 @@ struct SeedSpread {
     missed: usize,
 }
 
+/// `run(seed)` for every seed, on two threads (the machine's cores), in seed order.
+fn on_two_threads<T: Send>(seeds: &[u64], run: impl Fn(u64) -> T + Sync) -> Vec<T> {
+    std::thread::scope(|scope| {
+        let run = &run;
+        let handles: Vec<_> = seeds
+            .chunks(seeds.len().div_ceil(2).max(1))
+            .map(|chunk| {
+                scope.spawn(move || chunk.iter().map(|&seed| run(seed)).collect::<Vec<_>>())
+            })
+            .collect();
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().unwrap())
+            .collect()
+    })
+}
+
 /// The seeds of the rate tests: forty not used anywhere else.
 fn forty_seeds() -> Vec<u64> {
     (0..40).map(|k| 1000 + 7 * k).collect()
@@ -526,54 +543,37 @@ fn forty_seed_table(
 ) -> (Vec<SeedSpread>, usize) {
     let truth = true_params();
     let seeds = forty_seeds();
-    // (error %, reported std %, held) per seed and coefficient; two threads.
-    let results: Vec<Vec<(f64, f64, bool)>> = std::thread::scope(|scope| {
-        let handles: Vec<_> = seeds
-            .chunks(seeds.len() / 2)
-            .map(|chunk| {
-                let truth = &truth;
-                scope.spawn(move || {
-                    chunk
-                        .iter()
-                        .map(|&seed| {
-                            let course = RandomCourseConfig {
-                                duration_s: seconds.max(RandomCourseConfig::default().duration_s),
-                                ..RandomCourseConfig::default()
-                            };
-                            let mut s = sim_of(
-                                plant.clone(),
-                                CourseSpec::Random,
-                                SensorPreset::Nominal,
-                                seed,
-                                Some(course),
-                            );
-                            let config = IdentConfig {
-                                window_s: seconds,
-                                ..IdentConfig::default()
-                            };
-                            let ident = Identifier::new(prior, config).unwrap();
-                            let (runs, _) = run_these(&mut s, seconds, vec![ident]);
-                            let c = runs[0].ident.coefficients();
-                            WELL_EXCITED
-                                .iter()
-                                .map(|name| {
-                                    let e = c.iter().find(|e| e.name == *name).unwrap();
-                                    let j = PARAM_NAMES.iter().position(|n| n == name).unwrap();
-                                    (
-                                        err_pct(e.value, truth[j]),
-                                        100.0 * e.std_dev / truth[j].abs(),
-                                        e.status == CoefficientStatus::NotExcited,
-                                    )
-                                })
-                                .collect::<Vec<_>>()
-                        })
-                        .collect::<Vec<_>>()
-                })
+    // (error %, reported std %, held) per seed and coefficient.
+    let results: Vec<Vec<(f64, f64, bool)>> = on_two_threads(&seeds, |seed| {
+        let course = RandomCourseConfig {
+            duration_s: seconds.max(RandomCourseConfig::default().duration_s),
+            ..RandomCourseConfig::default()
+        };
+        let mut s = sim_of(
+            plant.clone(),
+            CourseSpec::Random,
+            SensorPreset::Nominal,
+            seed,
+            Some(course),
+        );
+        let config = IdentConfig {
+            window_s: seconds,
+            ..IdentConfig::default()
+        };
+        let ident = Identifier::new(prior, config).unwrap();
+        let (runs, _) = run_these(&mut s, seconds, vec![ident]);
+        let c = runs[0].ident.coefficients();
+        WELL_EXCITED
+            .iter()
+            .map(|name| {
+                let e = c.iter().find(|e| e.name == *name).unwrap();
+                let j = PARAM_NAMES.iter().position(|n| n == name).unwrap();
+                (
+                    err_pct(e.value, truth[j]),
+                    100.0 * e.std_dev / truth[j].abs(),
+                    e.status == CoefficientStatus::NotExcited,
+                )
             })
-            .collect();
-        handles
-            .into_iter()
-            .flat_map(|h| h.join().unwrap())
             .collect()
     });
     println!("coefficient  identified  mean err  spread  RMS err  mean reported sd  seeds >= 5 %");
@@ -1133,36 +1133,16 @@ fn offline_fit_over_idle_time_keeps_the_added_masses() {
     let seeds: Vec<u64> = (0..10).map(|k| 1000 + 7 * k).collect();
     // Mean error (%) of each added mass over the seeds, offline over `seconds` of log.
     let mean_errors = |seconds: f64| {
-        let per_seed: Vec<[f64; 4]> = std::thread::scope(|scope| {
-            let handles: Vec<_> = seeds
-                .chunks(seeds.len() / 2)
-                .map(|chunk| {
-                    let truth = &truth;
-                    scope.spawn(move || {
-                        chunk
-                            .iter()
-                            .map(|&seed| {
-                                let mut s =
-                                    sim(CourseSpec::Random, SensorPreset::Nominal, seed, None);
-                                let ident =
-                                    Identifier::new(&nominal_desc(), IdentConfig::offline(seconds))
-                                        .unwrap();
-                                let (mut runs, _) = run_these(&mut s, seconds, vec![ident]);
-                                runs[0].ident.refit((seconds * 1e9) as u64);
-                                let c = runs[0].ident.coefficients();
-                                names.map(|n| {
-                                    let j = PARAM_NAMES.iter().position(|m| *m == n).unwrap();
-                                    err_pct(c[j].value, truth[j])
-                                })
-                            })
-                            .collect::<Vec<_>>()
-                    })
-                })
-                .collect();
-            handles
-                .into_iter()
-                .flat_map(|h| h.join().unwrap())
-                .collect()
+        let per_seed: Vec<[f64; 4]> = on_two_threads(&seeds, |seed| {
+            let mut s = sim(CourseSpec::Random, SensorPreset::Nominal, seed, None);
+            let ident = Identifier::new(&nominal_desc(), IdentConfig::offline(seconds)).unwrap();
+            let (mut runs, _) = run_these(&mut s, seconds, vec![ident]);
+            runs[0].ident.refit((seconds * 1e9) as u64);
+            let c = runs[0].ident.coefficients();
+            names.map(|n| {
+                let j = PARAM_NAMES.iter().position(|m| *m == n).unwrap();
+                err_pct(c[j].value, truth[j])
+            })
         });
         std::array::from_fn::<f64, 4, _>(|k| {
             per_seed.iter().map(|e| e[k]).sum::<f64>() / per_seed.len() as f64
