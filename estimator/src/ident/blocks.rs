@@ -67,7 +67,7 @@ pub(crate) struct CachedRow {
     /// Gyro bias removed from the yaw rate when regressed (0 when not from the gyro).
     pub bias: f64,
     pub r_from_gyro: bool,
-    /// The window row was taken at rest (not used for validation).
+    /// The window row was taken at rest: never down-weighted, not used for validation.
     pub at_rest: bool,
 }
 

@@ -374,7 +374,7 @@ pub struct IdentStats {
     /// Rows skipped: a thruster near saturation.
     pub excluded_saturation: u64,
     /// Rows taken with the vehicle at rest (velocities and accelerations within their
-    /// noise): fitted, but not used to validate a hand-over.
+    /// noise): fitted with weight 1, but not used to validate a hand-over.
     pub rows_at_rest: u64,
     /// Refits run.
     pub refits: u64,
@@ -397,7 +397,8 @@ struct Row {
     /// Whether `sample.nu[3]` is the raw gyro (bias removed at refit time).
     r_from_gyro: bool,
     /// The vehicle was at rest in the row's window ([`at_rest`]): the row's accelerations
-    /// are noise only, so it cannot validate a hand-over.
+    /// are noise only, so it cannot validate a hand-over, and its weight stays 1
+    /// ([`row_weight`]).
     at_rest: bool,
 }
 
