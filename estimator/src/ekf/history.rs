@@ -13,9 +13,16 @@ use nalgebra::{SMatrix, SVector, Vector3, Vector6};
 use super::update::Measurement;
 use crate::model::Inputs;
 
-/// Events between two checkpoints. At about 80 events per second a late fix re-runs its
-/// ~80 events of lag plus at most 7 more; each checkpoint saves ~7 copies of x and P.
-pub(crate) const CHECKPOINT_EVERY: usize = 8;
+/// Events between two checkpoints. At about 90 events per second (the kinematic filters,
+/// which take every IMU sample) a fix 1 s late re-runs its ~90 events of lag plus at most
+/// 15 more. A checkpoint is most of the history's memory (x, P and the inputs: 1 576
+/// bytes at 13 states, against 112 per event), so this spacing sets the history's size:
+/// 16 halved it against 8 (docs/performance.md, "Smaller filter histories"), for about 4
+/// more re-run events per late fix on average.
+pub(crate) const CHECKPOINT_EVERY: usize = 16;
+
+/// Initial capacity of the event buffer (see [`History::new`]).
+const INITIAL_EVENTS: usize = 128;
 
 /// Something the filter applied at a stamp.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -59,11 +66,15 @@ pub(crate) struct History<const N: usize> {
 }
 
 impl<const N: usize> History<N> {
+    /// An empty history of `window_s`. Its buffers start small (3 s of about 35 events per
+    /// second, a dynamic filter's with 10 Hz thruster reports) and grow by doubling to
+    /// what the filter's event rate needs (a kinematic filter takes every IMU sample too),
+    /// instead of starting at a size that fits every filter.
     pub fn new(window_s: f64) -> Self {
         Self {
-            events: VecDeque::with_capacity(256),
+            events: VecDeque::with_capacity(INITIAL_EVENTS),
             first_abs: 0,
-            checkpoints: VecDeque::with_capacity(64),
+            checkpoints: VecDeque::with_capacity(INITIAL_EVENTS / CHECKPOINT_EVERY),
             since_checkpoint: 0,
             window_ns: (window_s * 1e9).round() as u64,
         }
@@ -153,3 +164,41 @@ impl<const N: usize> History<N> {
 
 /// What a checkpoint stores: stamp, x, P, inputs.
 pub(crate) type State<const N: usize> = (u64, SVector<f64, N>, SMatrix<f64, N, N>, Inputs);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Pushes `seconds` of events at `rate_hz` and returns the buffers' capacities.
+    fn capacities_at(rate_hz: u64, seconds: u64) -> (usize, usize) {
+        let mut h = History::<10>::new(3.0);
+        let period_ns = 1_000_000_000 / rate_hz;
+        for i in 0..rate_hz * seconds {
+            let state = || {
+                (
+                    i * period_ns,
+                    SVector::zeros(),
+                    SMatrix::zeros(),
+                    Inputs::default(),
+                )
+            };
+            h.push(i * period_ns, Event::Thrust(Vector6::zeros()), state);
+        }
+        (h.events.capacity(), h.checkpoints.capacity())
+    }
+
+    #[test]
+    fn the_buffers_follow_the_event_rate() {
+        // 3 s of events at 30 per second, plus the ones back to the checkpoint before the
+        // cut-off, fit the initial buffers; at 90 per second they grow to what that rate
+        // needs, and no further.
+        let (events, checkpoints) = capacities_at(30, 60);
+        assert_eq!((events, checkpoints), (INITIAL_EVENTS, 8));
+        let (events, checkpoints) = capacities_at(90, 60);
+        assert!((270..=512).contains(&events), "{events} events");
+        assert!(
+            (17..=32).contains(&checkpoints),
+            "{checkpoints} checkpoints"
+        );
+    }
+}
