@@ -193,7 +193,10 @@ mod tests {
         // cut-off, fit the initial buffers; at 90 per second they grow to what that rate
         // needs, and no further.
         let (events, checkpoints) = capacities_at(30, 60);
-        assert_eq!((events, checkpoints), (INITIAL_EVENTS, 8));
+        assert_eq!(
+            (events, checkpoints),
+            (INITIAL_EVENTS, INITIAL_EVENTS / CHECKPOINT_EVERY)
+        );
         let (events, checkpoints) = capacities_at(90, 60);
         assert!((270..=512).contains(&events), "{events} events");
         assert!(
