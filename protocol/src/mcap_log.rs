@@ -180,16 +180,6 @@ struct ChannelEntry {
     count: u64,
 }
 
-struct ChunkIndexEntry {
-    message_bounds: (u64, u64),
-    offset: u64,
-    length: u64,
-    message_index_offsets: Vec<(u16, u64)>,
-    message_index_length: u64,
-    compressed_size: u64,
-    uncompressed_size: u64,
-}
-
 struct MetadataIndexEntry {
     offset: u64,
     length: u64,
@@ -222,7 +212,13 @@ pub struct McapLog<W: Write> {
     /// The finished chunk and its message indexes, written in one call.
     scratch: Vec<u8>,
     compressed: Vec<u8>,
-    chunk_indexes: Vec<ChunkIndexEntry>,
+    /// The summary's chunk index records, serialized as each chunk is written: 10 bytes
+    /// per channel of each chunk, which at 1000 vehicles (about 4 000 channels a chunk)
+    /// is the largest part of the writer's memory until the summary. Kept as the bytes
+    /// the summary needs rather than as entries to serialize at the end, which held 16
+    /// bytes per channel and then a second, serialized copy (docs/performance.md).
+    chunk_index_records: Vec<u8>,
+    chunk_count: u32,
     metadata_indexes: Vec<MetadataIndexEntry>,
     message_bounds: Option<(u64, u64)>,
     buf: Vec<u8>,
@@ -274,7 +270,8 @@ impl<W: Write> McapLog<W> {
             chunk_channels: Vec::new(),
             scratch: Vec::new(),
             compressed: Vec::new(),
-            chunk_indexes: Vec::new(),
+            chunk_index_records: Vec::new(),
+            chunk_count: 0,
             metadata_indexes: Vec::new(),
             message_bounds: None,
             buf: Vec::with_capacity(256),
@@ -453,31 +450,39 @@ impl<W: Write> McapLog<W> {
         });
         let length = b.len() as u64;
         self.chunk_channels.sort_unstable();
-        let mut message_index_offsets = Vec::with_capacity(self.chunk_channels.len());
-        for &id in &self.chunk_channels {
-            message_index_offsets.push((id, offset + b.len() as u64));
-            let entries = &mut self.chunk_entries[usize::from(id - 1)];
-            put_record(b, op::MESSAGE_INDEX, |b| {
-                put_u16(b, id);
-                put_u32(b, (entries.len() * 16) as u32);
-                for &(t, o) in entries.iter() {
-                    put_u64(b, t);
-                    put_u64(b, o);
+        // The chunk's index record goes straight into the summary's bytes, its offsets map
+        // filled in as the message indexes are written.
+        let (compressed_size, uncompressed_size) =
+            (self.compressed.len() as u64, self.chunk.len() as u64);
+        let (channels, chunk_entries) = (&self.chunk_channels, &mut self.chunk_entries);
+        put_record(&mut self.chunk_index_records, op::CHUNK_INDEX, |ci| {
+            put_u64(ci, bounds.0);
+            put_u64(ci, bounds.1);
+            put_u64(ci, offset);
+            put_u64(ci, length);
+            put_prefixed_u32(ci, |ci| {
+                for &id in channels {
+                    put_u16(ci, id);
+                    put_u64(ci, offset + b.len() as u64);
+                    let entries = &mut chunk_entries[usize::from(id - 1)];
+                    put_record(b, op::MESSAGE_INDEX, |b| {
+                        put_u16(b, id);
+                        put_u32(b, (entries.len() * 16) as u32);
+                        for &(t, o) in entries.iter() {
+                            put_u64(b, t);
+                            put_u64(b, o);
+                        }
+                    });
+                    entries.clear();
                 }
             });
-            entries.clear();
-        }
-        let message_index_length = b.len() as u64 - length;
-        self.out.write(&self.scratch)?;
-        self.chunk_indexes.push(ChunkIndexEntry {
-            message_bounds: bounds,
-            offset,
-            length,
-            message_index_offsets,
-            message_index_length,
-            compressed_size: self.compressed.len() as u64,
-            uncompressed_size: self.chunk.len() as u64,
+            put_u64(ci, b.len() as u64 - length); // message index length
+            put_str(ci, "zstd");
+            put_u64(ci, compressed_size);
+            put_u64(ci, uncompressed_size);
         });
+        self.chunk_count += 1;
+        self.out.write(&self.scratch)?;
         self.chunk.clear();
         self.chunk_channels.clear();
         self.chunk_bounds = None;
@@ -550,7 +555,7 @@ impl<W: Write> McapLog<W> {
                 put_u32(s, self.channel_list.len() as u32);
                 put_u32(s, 0); // attachments
                 put_u32(s, self.metadata_indexes.len() as u32);
-                put_u32(s, self.chunk_indexes.len() as u32);
+                put_u32(s, self.chunk_count);
                 put_u64(s, bounds.0);
                 put_u64(s, bounds.1);
                 put_prefixed_u32(s, |s| {
@@ -561,26 +566,22 @@ impl<W: Write> McapLog<W> {
                 });
             });
         });
-        group(&mut s, op::CHUNK_INDEX, &mut |s| {
-            for c in &self.chunk_indexes {
-                put_record(s, op::CHUNK_INDEX, |s| {
-                    put_u64(s, c.message_bounds.0);
-                    put_u64(s, c.message_bounds.1);
-                    put_u64(s, c.offset);
-                    put_u64(s, c.length);
-                    put_prefixed_u32(s, |s| {
-                        for &(id, o) in &c.message_index_offsets {
-                            put_u16(s, id);
-                            put_u64(s, o);
-                        }
-                    });
-                    put_u64(s, c.message_index_length);
-                    put_str(s, "zstd");
-                    put_u64(s, c.compressed_size);
-                    put_u64(s, c.uncompressed_size);
-                });
+        // The chunk index records are already bytes: written from their own buffer between
+        // the two halves of the summary, not copied into it.
+        let chunk_index_start = summary_start + s.len() as u64;
+        let chunk_index_len = self.chunk_index_records.len() as u64;
+        if chunk_index_len > 0 {
+            groups.push((op::CHUNK_INDEX, chunk_index_start, chunk_index_len));
+        }
+        let head_len = s.len();
+        let mut group = |s: &mut Vec<u8>, opcode: u8, f: &mut dyn FnMut(&mut Vec<u8>)| {
+            let start = s.len() as u64 - head_len as u64 + chunk_index_start + chunk_index_len;
+            let before = s.len();
+            f(s);
+            if s.len() > before {
+                groups.push((opcode, start, (s.len() - before) as u64));
             }
-        });
+        };
         group(&mut s, op::METADATA_INDEX, &mut |s| {
             for m in &self.metadata_indexes {
                 put_record(s, op::METADATA_INDEX, |s| {
@@ -590,7 +591,7 @@ impl<W: Write> McapLog<W> {
                 });
             }
         });
-        let summary_offset_start = summary_start + s.len() as u64;
+        let summary_offset_start = summary_start + s.len() as u64 + chunk_index_len;
         for (opcode, start, length) in groups {
             put_record(&mut s, op::SUMMARY_OFFSET, |s| {
                 s.push(opcode);
@@ -603,10 +604,15 @@ impl<W: Write> McapLog<W> {
         put_u64(&mut s, 20);
         put_u64(&mut s, summary_start);
         put_u64(&mut s, summary_offset_start);
-        let summary_crc = crc32fast::hash(&s);
-        put_u32(&mut s, summary_crc);
+        let mut crc = crc32fast::Hasher::new();
+        crc.update(&s[..head_len]);
+        crc.update(&self.chunk_index_records);
+        crc.update(&s[head_len..]);
+        put_u32(&mut s, crc.finalize());
         s.extend_from_slice(MAGIC);
-        self.out.write(&s)?;
+        self.out.write(&s[..head_len])?;
+        self.out.write(&self.chunk_index_records)?;
+        self.out.write(&s[head_len..])?;
         self.out.w.flush()?;
         self.finished = true;
         Ok(())
