@@ -455,6 +455,7 @@ impl<W: Write> McapLog<W> {
         let (compressed_size, uncompressed_size) =
             (self.compressed.len() as u64, self.chunk.len() as u64);
         let (channels, chunk_entries) = (&self.chunk_channels, &mut self.chunk_entries);
+        let records_before = self.chunk_index_records.len();
         put_record(&mut self.chunk_index_records, op::CHUNK_INDEX, |ci| {
             put_u64(ci, bounds.0);
             put_u64(ci, bounds.1);
@@ -481,8 +482,12 @@ impl<W: Write> McapLog<W> {
             put_u64(ci, compressed_size);
             put_u64(ci, uncompressed_size);
         });
+        if let Err(e) = self.out.write(&self.scratch) {
+            // No index record for a chunk that did not reach the file.
+            self.chunk_index_records.truncate(records_before);
+            return Err(e.into());
+        }
         self.chunk_count += 1;
-        self.out.write(&self.scratch)?;
         self.chunk.clear();
         self.chunk_channels.clear();
         self.chunk_bounds = None;
