@@ -535,24 +535,29 @@ impl<W: Write> McapLog<W> {
         let summary_start = self.out.position;
         let mut s = Vec::new();
         let mut groups = Vec::new();
-        let mut group = |s: &mut Vec<u8>, opcode: u8, f: &mut dyn FnMut(&mut Vec<u8>)| {
-            let start = s.len() as u64;
-            f(s);
-            if s.len() as u64 > start {
-                groups.push((opcode, summary_start + start, s.len() as u64 - start));
-            }
-        };
-        group(&mut s, op::SCHEMA, &mut |s| {
+        // A group of records that `f` appends to `s`: (opcode, file offset, length), or
+        // `None` when it is empty. `elsewhere`: the summary bytes written from another
+        // buffer before this point of `s` (the chunk index records).
+        let group =
+            |s: &mut Vec<u8>, elsewhere: u64, opcode: u8, f: &mut dyn FnMut(&mut Vec<u8>)| {
+                let start = s.len();
+                f(s);
+                (s.len() > start).then(|| {
+                    let offset = summary_start + elsewhere + start as u64;
+                    (opcode, offset, (s.len() - start) as u64)
+                })
+            };
+        groups.extend(group(&mut s, 0, op::SCHEMA, &mut |s| {
             for schema in &self.schemas {
                 put_schema(s, schema);
             }
-        });
-        group(&mut s, op::CHANNEL, &mut |s| {
+        }));
+        groups.extend(group(&mut s, 0, op::CHANNEL, &mut |s| {
             for (i, channel) in self.channel_list.iter().enumerate() {
                 put_channel(s, i as u16 + 1, channel);
             }
-        });
-        group(&mut s, op::STATISTICS, &mut |s| {
+        }));
+        groups.extend(group(&mut s, 0, op::STATISTICS, &mut |s| {
             let bounds = self.message_bounds.unwrap_or((0, 0));
             put_record(s, op::STATISTICS, |s| {
                 put_u64(s, self.messages);
@@ -570,32 +575,32 @@ impl<W: Write> McapLog<W> {
                     }
                 });
             });
-        });
+        }));
         // The chunk index records are already bytes: written from their own buffer between
-        // the two halves of the summary, not copied into it.
-        let chunk_index_start = summary_start + s.len() as u64;
+        // the two parts of `s`, not copied into it.
+        let head_len = s.len();
         let chunk_index_len = self.chunk_index_records.len() as u64;
         if chunk_index_len > 0 {
-            groups.push((op::CHUNK_INDEX, chunk_index_start, chunk_index_len));
+            groups.push((
+                op::CHUNK_INDEX,
+                summary_start + head_len as u64,
+                chunk_index_len,
+            ));
         }
-        let head_len = s.len();
-        let mut group = |s: &mut Vec<u8>, opcode: u8, f: &mut dyn FnMut(&mut Vec<u8>)| {
-            let start = s.len() as u64 - head_len as u64 + chunk_index_start + chunk_index_len;
-            let before = s.len();
-            f(s);
-            if s.len() > before {
-                groups.push((opcode, start, (s.len() - before) as u64));
-            }
-        };
-        group(&mut s, op::METADATA_INDEX, &mut |s| {
-            for m in &self.metadata_indexes {
-                put_record(s, op::METADATA_INDEX, |s| {
-                    put_u64(s, m.offset);
-                    put_u64(s, m.length);
-                    put_str(s, &m.name);
-                });
-            }
-        });
+        groups.extend(group(
+            &mut s,
+            chunk_index_len,
+            op::METADATA_INDEX,
+            &mut |s| {
+                for m in &self.metadata_indexes {
+                    put_record(s, op::METADATA_INDEX, |s| {
+                        put_u64(s, m.offset);
+                        put_u64(s, m.length);
+                        put_str(s, &m.name);
+                    });
+                }
+            },
+        ));
         let summary_offset_start = summary_start + s.len() as u64 + chunk_index_len;
         for (opcode, start, length) in groups {
             put_record(&mut s, op::SUMMARY_OFFSET, |s| {
