@@ -14,8 +14,8 @@ use shoal_agents::{
 use shoal_estimator::{
     AccelerationSource, CoefficientEstimate, DynamicConfig, DynamicModel, Ekf, EkfConfig,
     IX_ADDED_MASS_UV, IX_ADDED_MASS_VR, IX_EAST, IX_HEAVE_BIAS, IX_NORTH, IX_R, IX_U, IX_V, IX_W,
-    IdentConfig, Identifier, N_PARAMS, PARAM_NAMES, VelocitySource, generalized_thrust,
-    status_name,
+    IdentConfig, Identifier, N_PARAMS, NoiseCorrection, PARAM_NAMES, VelocitySource,
+    generalized_thrust, status_name,
 };
 use shoal_protocol::{
     CoefficientStatus, GroundTruth, HydroCoefficients, Telemetry, Time, VehicleDescription,
@@ -541,6 +541,16 @@ fn forty_seed_table(
     prior: &VehicleDescription,
     seconds: f64,
 ) -> (Vec<SeedSpread>, usize) {
+    forty_seed_table_with(plant, prior, seconds, &IdentConfig::default())
+}
+
+/// [`forty_seed_table`] with the identifier settings `base` (its window set to `seconds`).
+fn forty_seed_table_with(
+    plant: &VehicleDescription,
+    prior: &VehicleDescription,
+    seconds: f64,
+    base: &IdentConfig,
+) -> (Vec<SeedSpread>, usize) {
     let truth = true_params();
     let seeds = forty_seeds();
     // (error %, reported std %, held) per seed and coefficient.
@@ -558,7 +568,7 @@ fn forty_seed_table(
         );
         let config = IdentConfig {
             window_s: seconds,
-            ..IdentConfig::default()
+            ..base.clone()
         };
         let ident = Identifier::new(prior, config).unwrap();
         let (runs, _) = run_these(&mut s, seconds, vec![ident]);
@@ -672,6 +682,45 @@ fn target_rate_over_forty_seeds() {
             );
         }
     }
+}
+
+/// The noise correction given the residual (`NoiseCorrection::GivenResidual`) against the
+/// default, on the plant inside the model class (no off-diagonal added mass), forty seeds:
+/// the default's correction over-counts the noise left in the Huber-weighted sums and
+/// inflates Z_wdot by about 3.5 % (docs/identification.md, section 6); given the residual,
+/// the added masses' mean errors are within 1 %, and more seeds have every well-excited
+/// coefficient within 5 %.
+#[test]
+fn the_noise_correction_given_the_residual_removes_the_huber_bias_of_the_added_masses() {
+    let mean =
+        |table: &[SeedSpread], name: &str| table.iter().find(|r| r.name == name).unwrap().mean_pct;
+    println!("diagonal plant, default correction:");
+    let (default, met_default) = forty_seed_table(&diagonal_truth_desc(), &nominal_desc(), 180.0);
+    println!("diagonal plant, correction given the residual:");
+    let given = IdentConfig {
+        noise_correction: NoiseCorrection::GivenResidual,
+        ..IdentConfig::default()
+    };
+    let (conditional, met_conditional) =
+        forty_seed_table_with(&diagonal_truth_desc(), &nominal_desc(), 180.0, &given);
+    assert!(
+        mean(&default, "Z_wdot") > 2.0,
+        "the bias this test is about: Z_wdot {:+.2} %",
+        mean(&default, "Z_wdot")
+    );
+    for name in ["X_udot", "Y_vdot", "Z_wdot", "N_rdot"] {
+        let m = mean(&conditional, name);
+        assert!(m.abs() < 1.0, "{name}: mean error {m:+.2} %");
+        assert!(
+            m.abs() <= mean(&default, name).abs() + 0.1,
+            "{name}: {m:+.2} % against the default's {:+.2} %",
+            mean(&default, name)
+        );
+    }
+    assert!(
+        met_conditional > met_default,
+        "{met_conditional} seeds against {met_default}"
+    );
 }
 
 /// What the misses of [`target_rate_over_forty_seeds`] come from: the same forty seeds
@@ -944,10 +993,23 @@ fn learned_coefficients_bring_the_outage_error_close_to_the_true_ones() {
 /// rad/s) and rounding.
 #[test]
 fn block_path_matches_the_full_window_path_on_the_random_course() {
+    for noise_correction in [
+        NoiseCorrection::Unconditional,
+        NoiseCorrection::GivenResidual,
+    ] {
+        println!("{noise_correction:?}:");
+        block_path_matches_the_full_window_path(IdentConfig {
+            noise_correction,
+            ..IdentConfig::default()
+        });
+    }
+}
+
+fn block_path_matches_the_full_window_path(config: IdentConfig) {
     let mut s = sim(CourseSpec::Random, SensorPreset::Nominal, 11, None);
     let nominal = nominal_desc();
-    let blocks = Identifier::new(&nominal, IdentConfig::default()).unwrap();
-    let mut full = Identifier::new(&nominal, IdentConfig::default()).unwrap();
+    let blocks = Identifier::new(&nominal, config.clone()).unwrap();
+    let mut full = Identifier::new(&nominal, config).unwrap();
     full.set_full_window_reference(true);
     let (runs, _) = run_these(&mut s, 240.0, vec![blocks, full]);
     assert_eq!(runs[0].trace.len(), runs[1].trace.len());

@@ -53,7 +53,7 @@ pub use ekf::{
 pub use ident::{
     AccelerationSource, CoefficientEstimate, Decision, IX_ADDED_MASS_UV, IX_ADDED_MASS_VR,
     IX_HEAVE_BIAS, IdentConfig, IdentError, IdentStats, IdentUpdate, Identifier, N_PARAMS,
-    PARAM_NAMES, PARAM_UNITS, Sample, VelocitySource, status_name,
+    NoiseCorrection, PARAM_NAMES, PARAM_UNITS, Sample, VelocitySource, status_name,
 };
 pub use model::{
     BASE_STATES, IX_DOWN, IX_EAST, IX_GYRO_BIAS_Z, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW,

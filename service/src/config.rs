@@ -627,6 +627,28 @@ mod tests {
     }
 
     #[test]
+    fn the_identifier_noise_correction_parses_by_name() {
+        use shoal_estimator::NoiseCorrection;
+        assert_eq!(
+            ServiceConfig::default().identification.noise_correction,
+            NoiseCorrection::Unconditional
+        );
+        let c = ServiceConfig::from_toml_str(
+            "[identification]\nnoise_correction = \"given-residual\"",
+            "x",
+        )
+        .unwrap();
+        assert_eq!(
+            c.identification.noise_correction,
+            NoiseCorrection::GivenResidual
+        );
+        let err = ServiceConfig::from_toml_str("[identification]\nnoise_correction = \"x\"", "x")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("`unconditional` or `given-residual`"), "{err}");
+    }
+
+    #[test]
     fn neural_precision_defaults_to_f32_and_parses() {
         assert_eq!(ServiceConfig::default().neural.precision, Precision::F32);
         let c = ServiceConfig::from_toml_str("[neural]\nprecision = \"f64\"", "x").unwrap();

@@ -105,6 +105,24 @@ pub enum VelocitySource {
     Filter,
 }
 
+/// How the errors-in-variables correction counts the acceleration noise left in the
+/// Huber-weighted normal equations.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum NoiseCorrection {
+    /// Each row's weight squared times the noise variance it was sampled with (default).
+    /// Huber gives the smallest weights to the rows whose noise made their residual large,
+    /// so this over-counts the noise left in the sums and inflates the added masses
+    /// (docs/identification.md, section 6).
+    Unconditional,
+    /// Each row's weight squared times the expected noise power *given its residual*
+    /// (Gaussian conditioning on the residual, whose noise part is the inertia times the
+    /// acceleration noise): the noise the weighted sums actually hold. Removes the Huber
+    /// bias of the added masses on a plant inside the model class; on RexROV it unmasks
+    /// the 4-DOF structure's bias of Z_wdot, which the default's happens to cancel.
+    GivenResidual,
+}
+
 /// Identification settings: the service's `[identification]` table. Every field has a
 /// default; unknown fields are errors.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -144,6 +162,8 @@ pub struct IdentConfig {
     pub excitation_threshold: f64,
     /// Huber threshold in residual sigmas. Default 1.345 (95 % efficiency on Gaussian data).
     pub huber_k: f64,
+    /// Acceleration noise power removed from the weighted sums. Default `unconditional`.
+    pub noise_correction: NoiseCorrection,
     /// Reweighting passes per refit (each a residual pass and a combine of the cached
     /// blocks). Default 1: the
     /// iteration continues across refits because the window barely moves in a second.
@@ -179,6 +199,7 @@ impl Default for IdentConfig {
             prior_relative_sigma: 0.5,
             excitation_threshold: 0.2,
             huber_k: 1.345,
+            noise_correction: NoiseCorrection::Unconditional,
             irls_iterations: 1,
             min_fit_rows: 60,
             min_holdout_rows: 10,
@@ -530,6 +551,20 @@ fn huber_weight(x: f64, k: f64) -> f64 {
 /// 600 s at rest after a 300 s course: Z_wdot +7 %, X_udot +3.7 % on average).
 fn row_weight(x: f64, k: f64, at_rest: bool) -> f64 {
     if at_rest { 1.0 } else { huber_weight(x, k) }
+}
+
+/// Expected power of a row's acceleration noise `n` (variance `acc_var`) given the row's
+/// residual in the same DOF, whose noise part is `inertia * n` among other errors of total
+/// variance `sigma^2` (Gaussian conditioning): `acc_var (1 - rho^2) + (rho^2 residual /
+/// inertia)^2` with `rho^2 = inertia^2 acc_var / sigma^2`, capped at 1 (all of the residual
+/// is that noise). Averaged over rows with all weights 1 it is `acc_var` again.
+fn noise_power_given_residual(acc_var: f64, inertia: f64, residual: f64, sigma: f64) -> f64 {
+    if !(inertia > 0.0 && sigma > 0.0) {
+        return acc_var;
+    }
+    let rho2 = (inertia * inertia * acc_var / (sigma * sigma)).min(1.0);
+    let mean = rho2 / inertia * residual;
+    acc_var * (1.0 - rho2) + mean * mean
 }
 
 fn huber_loss(x: f64, k: f64) -> f64 {
@@ -1196,7 +1231,16 @@ impl Identifier {
                     a[(i, j)] = r.phi[d][j] * self.scale[j] * w;
                 }
                 a[(i, N_PARAMS)] = b * w;
-                let nv = w * w * r.acc_var[d];
+                let own_var = match self.config.noise_correction {
+                    NoiseCorrection::Unconditional => r.acc_var[d],
+                    NoiseCorrection::GivenResidual => noise_power_given_residual(
+                        r.acc_var[d],
+                        m_known[d] + theta[d],
+                        res[d],
+                        self.sigma[d],
+                    ),
+                };
+                let nv = w * w * own_var;
                 noise.acc[d] += self.scale[d] * self.scale[d] * nv;
                 noise.acc_target[d] += self.scale[d] * (m_known[d] + self.nominal[d]) * nv;
                 for &(j, row, kk) in &CROSS_NOISE {
@@ -1247,6 +1291,30 @@ impl Identifier {
             .classify(&self.res, &self.sigma, &inflation, k, TINY_WEIGHT);
         let inliers = self.cache.inlier_sums();
         let m_known = self.physics.known_inertia_diag();
+        // Per DOF, `sum h^2 E[n^2 | residual]` over the rows (not cached: it moves with the
+        // residuals at every refit; one pass over the rows).
+        let given_residual = match self.config.noise_correction {
+            NoiseCorrection::Unconditional => None,
+            NoiseCorrection::GivenResidual => {
+                let mut sums = [0.0; 4];
+                for (r, res) in self.cache.rows().zip(&self.res) {
+                    for d in 0..4 {
+                        let h = row_weight(res[d] / self.sigma[d], k, r.at_rest);
+                        if h / (self.sigma[d] * inflation[d].sqrt()) >= TINY_WEIGHT {
+                            sums[d] += h
+                                * h
+                                * noise_power_given_residual(
+                                    r.acc_var[d],
+                                    m_known[d] + theta[d],
+                                    res[d],
+                                    self.sigma[d],
+                                );
+                        }
+                    }
+                }
+                Some(sums)
+            }
+        };
         let mut g = [[0.0; N_PARAMS]; N_PARAMS];
         let mut gb = [0.0; N_PARAMS];
         let mut noise = Noise::default();
@@ -1268,7 +1336,10 @@ impl Identifier {
             let av = |kk: usize| {
                 c * (outliers.av[d][kk] + if use_inliers { inliers.av[d][kk] } else { 0.0 })
             };
-            let nv = av(d);
+            let nv = match given_residual {
+                Some(sums) => c * sums[d],
+                None => av(d),
+            };
             noise.acc[d] += self.scale[d] * self.scale[d] * nv;
             noise.acc_target[d] += self.scale[d] * (m_known[d] + self.nominal[d]) * nv;
             for &(j, row, kk) in &CROSS_NOISE {

@@ -588,3 +588,46 @@ fn at_rest_needs_every_value_within_its_noise() {
     unknown[2] = 0.0;
     assert!(!at_rest(&[0.0; 8], &unknown));
 }
+
+/// The expected noise power given the residual: its average over Gaussian residuals is the
+/// noise variance (nothing changes while every weight is 1); it grows with the residual's
+/// size, so down-weighting the large residuals removes more than their share of the
+/// variance; and it is the variance itself when the residual carries none of the noise.
+#[test]
+fn noise_power_given_the_residual_averages_to_the_variance() {
+    let (acc_var, inertia) = (0.02f64.powi(2), 2600.0);
+    let noise_sd = inertia * acc_var.sqrt();
+    let other_sd = 30.0;
+    let sigma = noise_sd.hypot(other_sd);
+    // Deterministic standard normals (Box-Muller on the xorshift stream).
+    let mut rng = Rng(7);
+    let mut normal = || {
+        let u1 = 0.5 * (rng.next() + 1.0) + 1e-12;
+        let u2 = 0.5 * (rng.next() + 1.0);
+        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    };
+    let n = 200_000;
+    let mean = (0..n)
+        .map(|_| noise_power_given_residual(acc_var, inertia, sigma * normal(), sigma))
+        .sum::<f64>()
+        / f64::from(n);
+    assert!((mean / acc_var - 1.0).abs() < 0.01, "{}", mean / acc_var);
+    let small = noise_power_given_residual(acc_var, inertia, 0.1 * sigma, sigma);
+    let large = noise_power_given_residual(acc_var, inertia, 3.0 * sigma, sigma);
+    assert!(
+        small < acc_var && acc_var < large,
+        "{small} {acc_var} {large}"
+    );
+    // All of the residual is noise: the noise is the residual over the inertia.
+    let all = noise_power_given_residual(acc_var, inertia, 100.0, 0.5 * noise_sd);
+    assert!((all - (100.0 / inertia).powi(2)).abs() < 1e-15);
+    // A degenerate inertia or sigma falls back to the variance.
+    assert_eq!(
+        noise_power_given_residual(acc_var, 0.0, 100.0, sigma),
+        acc_var
+    );
+    assert_eq!(
+        noise_power_given_residual(acc_var, inertia, 100.0, 0.0),
+        acc_var
+    );
+}
