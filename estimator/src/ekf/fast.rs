@@ -16,6 +16,24 @@ fn axpy<const N: usize>(y: &mut [f64; N], a: f64, x: &[f64; N]) {
     }
 }
 
+/// `a b` for small matrices (a gain times S or times an innovation), as column axpys:
+/// column j is `sum_l b[l, j] a[:, l]`, l ascending. That is nalgebra's own order of
+/// operations for `a * b` (so the same values, bit for bit up to the sign of a zero), without
+/// its generic gemm's per-column call overhead, which was half of a measurement update.
+#[inline(always)]
+pub(crate) fn mul_small<const R: usize, const M: usize, const C: usize>(
+    a: &SMatrix<f64, R, M>,
+    b: &SMatrix<f64, M, C>,
+) -> SMatrix<f64, R, C> {
+    let mut out = SMatrix::<f64, R, C>::zeros();
+    for (col, b_col) in out.data.0.iter_mut().zip(&b.data.0) {
+        for (a_col, &b_lj) in a.data.0.iter().zip(b_col) {
+            axpy(col, b_lj, a_col);
+        }
+    }
+    out
+}
+
 /// The structural non-zero pattern of the Jacobian F and of `Phi = I + F h + F^2 h^2 / 2`,
 /// kept by the filter across sub-steps: a model's Jacobian has the same pattern at every
 /// state (about half of it zero), so the products below run over precomputed index lists
@@ -312,7 +330,7 @@ pub(crate) fn joseph_update<const N: usize, const M: usize>(
     s: &SMatrix<f64, M, M>,
     k: &SMatrix<f64, N, M>,
 ) -> SMatrix<f64, N, N> {
-    let d = k * s - c;
+    let d = mul_small(k, s) - c;
     let mut out = *p;
     let (d_cols, k_cols, c_cols) = (&d.data.0, &k.data.0, &c.data.0);
     // Whole columns (cheaper than the triangle alone), the upper triangle mirrored:

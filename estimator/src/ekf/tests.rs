@@ -784,6 +784,24 @@ fn fast_joseph_update_matches_the_textbook_form() {
     assert!(worst < 1e-12, "fast vs textbook Joseph: {worst:e}");
 }
 
+/// `mul_small` is nalgebra's product in nalgebra's order: equal values (`==`, which only
+/// ignores the sign of a zero) at the update's shapes.
+#[test]
+fn small_products_equal_nalgebras() {
+    fn check<const R: usize, const M: usize, const C: usize>(rng: &mut Lcg) {
+        let a = SMatrix::<f64, R, M>::from_fn(|_, _| rng.next() * 1e3);
+        let b = SMatrix::<f64, M, C>::from_fn(|_, _| rng.next() * 1e-3);
+        assert_eq!(fast::mul_small(&a, &b), a * b);
+    }
+    let mut rng = Lcg(5);
+    for _ in 0..100 {
+        check::<10, 3, 3>(&mut rng);
+        check::<10, 3, 1>(&mut rng);
+        check::<13, 2, 2>(&mut rng);
+        check::<14, 1, 1>(&mut rng);
+    }
+}
+
 #[test]
 fn sparse_propagation_matches_the_dense_discretisation() {
     let mut rng = Lcg(77);

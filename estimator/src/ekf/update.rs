@@ -6,7 +6,7 @@ use std::f64::consts::{PI, TAU};
 use nalgebra::{Matrix2, Matrix3, SMatrix, SVector, Vector3};
 
 use super::config::EkfConfig;
-use super::fast::{Selector, all_finite, cholesky, joseph_update, solve_right};
+use super::fast::{Selector, all_finite, cholesky, joseph_update, mul_small, solve_right};
 use super::outliers::{FixOutliers, blend};
 use crate::model::{IX_DOWN, IX_EAST, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW};
 
@@ -357,7 +357,7 @@ pub(crate) fn kalman_update_portable<const N: usize, const M: usize>(
     }
     // K = P H^T S^-1 = C S^-1.
     let k = solve_right(&l, &c);
-    let x_new = x + k * nu;
+    let x_new = x + mul_small(&k, &nu);
     let p_new = joseph_update(p, &c, &s, &k);
     if !(all_finite(x_new.as_slice()) && all_finite(p_new.as_slice())) {
         return RawOutcome::Invalid;
