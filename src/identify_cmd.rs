@@ -5,8 +5,8 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
-use clap::Args;
-use shoal_estimator::{IdentConfig, Identifier, status_name};
+use clap::{Args, ValueEnum};
+use shoal_estimator::{IdentConfig, Identifier, NoiseCorrection, status_name};
 use shoal_protocol::{LogEntry, RunLog, VehicleDescription};
 
 #[derive(Args)]
@@ -28,6 +28,29 @@ pub struct IdentifyArgs {
     /// Output: the `[hydrodynamics]` fragment with standard deviations and verdicts.
     #[arg(long, default_value = "coefficients.toml")]
     out: PathBuf,
+
+    /// Acceleration noise removed from the Huber-weighted sums (docs/identification.md,
+    /// section 3): each row's variance (`unconditional`), or its expected noise power given
+    /// its residual (`given-residual`: unbiased added masses when the 4-DOF model class
+    /// fits the vehicle; on RexROV it unmasks a -3 % bias of Z_wdot).
+    #[arg(long, value_enum, default_value_t = NoiseCorrectionArg::Unconditional)]
+    noise_correction: NoiseCorrectionArg,
+}
+
+/// [`NoiseCorrection`] on the command line (the estimator crate has no clap).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum NoiseCorrectionArg {
+    Unconditional,
+    GivenResidual,
+}
+
+impl From<NoiseCorrectionArg> for NoiseCorrection {
+    fn from(arg: NoiseCorrectionArg) -> Self {
+        match arg {
+            NoiseCorrectionArg::Unconditional => Self::Unconditional,
+            NoiseCorrectionArg::GivenResidual => Self::GivenResidual,
+        }
+    }
 }
 
 pub fn run(args: &IdentifyArgs) -> Result<()> {
@@ -71,7 +94,11 @@ pub fn run(args: &IdentifyArgs) -> Result<()> {
         );
     };
     let duration_s = (last - first) as f64 * 1e-9;
-    let mut ident = Identifier::new(&prior, IdentConfig::offline(duration_s))?;
+    let config = IdentConfig {
+        noise_correction: args.noise_correction.into(),
+        ..IdentConfig::offline(duration_s)
+    };
+    let mut ident = Identifier::new(&prior, config)?;
     for t in &telemetry {
         ident.observe(t, None);
     }

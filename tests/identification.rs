@@ -1340,6 +1340,36 @@ fn offline_identify_writes_a_fragment_that_parses_as_hydrodynamics() {
         );
         assert!(e.abs() < 10.0, "quadratic damping {i}: {e:.1} %");
     }
+    // The other noise correction is chosen by name, and changes the fit.
+    let frag2 = dir.join("given-residual.toml");
+    let st = std::process::Command::new(exe)
+        .arg("identify")
+        .arg(&log)
+        .args([
+            "--vehicle",
+            "rov1",
+            "--noise-correction",
+            "given-residual",
+            "--out",
+        ])
+        .arg(&frag2)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    assert_ne!(std::fs::read_to_string(&frag2).unwrap(), text);
+    let bad = std::process::Command::new(exe)
+        .arg("identify")
+        .arg(&log)
+        .args(["--noise-correction", "x"])
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(err.contains("given-residual"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
 }
 
