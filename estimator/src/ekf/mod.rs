@@ -711,8 +711,9 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
         if let RawOutcome::Accepted(mut x, p, _) = raw {
             x[IX_YAW] = wrap_angle(x[IX_YAW]);
             // The candidate is checked before it replaces the state, so a reset keeps the
-            // last healthy state without a copy of it on every update.
-            if let Some(reason) = health(&x, &p, &self.var_bound) {
+            // last healthy state without a copy of it on every update. An accepted P is
+            // finite (`RawOutcome::Accepted`): only its diagonal's bounds are left.
+            if let Some(reason) = health_given(&x, true, &p, &self.var_bound) {
                 self.reset(reason);
                 return out;
             }
@@ -795,10 +796,20 @@ fn health<const N: usize>(
     p: &SMatrix<f64, N, N>,
     var_bound: &SVector<f64, N>,
 ) -> Option<ResetReason> {
+    health_given(x, all_finite(p.as_slice()), p, var_bound)
+}
+
+/// [`health`] with P's finiteness already known (`p_finite`).
+fn health_given<const N: usize>(
+    x: &SVector<f64, N>,
+    p_finite: bool,
+    p: &SMatrix<f64, N, N>,
+    var_bound: &SVector<f64, N>,
+) -> Option<ResetReason> {
     if !all_finite(x.as_slice()) {
         return Some(ResetReason::NonFiniteState);
     }
-    if !all_finite(p.as_slice()) {
+    if !p_finite {
         return Some(ResetReason::NonFiniteCovariance);
     }
     for i in 0..N {

@@ -84,6 +84,7 @@ impl Measurement {
 /// commit, or why there is none (x and P are never touched here).
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) enum RawOutcome<const N: usize> {
+    /// The updated x and P, both finite.
     Accepted(SVector<f64, N>, SMatrix<f64, N, N>, Innovation),
     Gated(Innovation),
     Invalid,
@@ -261,6 +262,11 @@ fn weigh_fix<const N: usize, const M: usize>(
         return raw;
     }
     let (x_new, p_new) = blend(x, p, x_full, p_full, beta);
+    // Finite like every accepted outcome (`kalman_update` checks its own), so that the
+    // filter need not check again.
+    if !(all_finite(x_new.as_slice()) && all_finite(p_new.as_slice())) {
+        return RawOutcome::Invalid;
+    }
     RawOutcome::Accepted(x_new, p_new, *innovation)
 }
 
