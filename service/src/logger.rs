@@ -17,7 +17,7 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError, sync_channel};
+use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, TrySendError, sync_channel};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -125,6 +125,11 @@ pub struct LogCounters {
 
 /// Items per batch on the logger's queue (see [`LogBatcher`]).
 pub const LOG_BATCH_ITEMS: usize = 64;
+
+/// How long the logger sleeps when its queue is empty. At a thousand vehicles' rates
+/// (170 000 records/s) the queue holds about 170 records after it, far below any bound;
+/// producers that find the queue full wait at most this long for room.
+const LOG_POLL_INTERVAL: Duration = Duration::from_millis(1);
 
 /// A handle producers log through; cheap to clone.
 ///
@@ -467,11 +472,18 @@ impl Writer {
         let mut next_flush = Instant::now() + period;
         let mut failure: Option<LoggerError> = None;
         loop {
-            let timeout = next_flush.saturating_duration_since(Instant::now());
-            let batch = match rx.recv_timeout(timeout) {
+            let batch = match rx.try_recv() {
                 Ok(batch) => batch,
-                Err(RecvTimeoutError::Timeout) => Vec::new(),
-                Err(RecvTimeoutError::Disconnected) => break,
+                Err(TryRecvError::Empty) => {
+                    // Polled, not woken: a producer's hand-over then never has to wake this
+                    // thread (a futex wake, and an inter-processor interrupt when it sleeps
+                    // on the other core), which workers that flush whenever their input is
+                    // empty did thousands of times a second.
+                    let timeout = next_flush.saturating_duration_since(Instant::now());
+                    std::thread::sleep(timeout.min(LOG_POLL_INTERVAL));
+                    Vec::new()
+                }
+                Err(TryRecvError::Disconnected) => break,
             };
             let mut written = 0;
             for item in &batch {
