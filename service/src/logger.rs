@@ -17,7 +17,9 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, TrySendError, sync_channel};
+use std::sync::mpsc::{
+    Receiver, RecvTimeoutError, SyncSender, TryRecvError, TrySendError, sync_channel,
+};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -130,6 +132,11 @@ pub const LOG_BATCH_ITEMS: usize = 64;
 /// (170 000 records/s) the queue holds about 170 records after it, far below any bound;
 /// producers that find the queue full wait at most this long for room.
 const LOG_POLL_INTERVAL: Duration = Duration::from_millis(1);
+
+/// Empty polls in a row (about this many ms without a record) after which the logger
+/// waits on its queue instead, so that an idle service does not wake a thousand times a
+/// second.
+const LOG_IDLE_POLLS: u32 = 10;
 
 /// A handle producers log through; cheap to clone.
 ///
@@ -471,17 +478,36 @@ impl Writer {
         let period = Duration::from_secs_f64(self.settings.flush_interval_s);
         let mut next_flush = Instant::now() + period;
         let mut failure: Option<LoggerError> = None;
+        // Consecutive polls that found the queue empty.
+        let mut empty_polls = 0;
         loop {
             let batch = match rx.try_recv() {
-                Ok(batch) => batch,
+                Ok(batch) => {
+                    empty_polls = 0;
+                    batch
+                }
                 Err(TryRecvError::Empty) => {
-                    // Polled, not woken: a producer's hand-over then never has to wake this
-                    // thread (a futex wake, and an inter-processor interrupt when it sleeps
-                    // on the other core), which workers that flush whenever their input is
-                    // empty did thousands of times a second.
+                    // Under load the queue is polled, not waited on: a producer's hand-over
+                    // then never has to wake this thread (a futex wake, and an
+                    // inter-processor interrupt when it sleeps on the other core), which
+                    // workers that flush whenever their input is empty did thousands of
+                    // times a second. An idle logger blocks instead of polling forever; the
+                    // first hand-over after the pause wakes it.
                     let timeout = next_flush.saturating_duration_since(Instant::now());
-                    std::thread::sleep(timeout.min(LOG_POLL_INTERVAL));
-                    Vec::new()
+                    empty_polls += 1;
+                    if empty_polls <= LOG_IDLE_POLLS {
+                        std::thread::sleep(timeout.min(LOG_POLL_INTERVAL));
+                        Vec::new()
+                    } else {
+                        match rx.recv_timeout(timeout) {
+                            Ok(batch) => {
+                                empty_polls = 0;
+                                batch
+                            }
+                            Err(RecvTimeoutError::Timeout) => Vec::new(),
+                            Err(RecvTimeoutError::Disconnected) => break,
+                        }
+                    }
                 }
                 Err(TryRecvError::Disconnected) => break,
             };
