@@ -481,36 +481,32 @@ impl Writer {
         // Consecutive polls that found the queue empty.
         let mut empty_polls = 0;
         loop {
-            let batch = match rx.try_recv() {
-                Ok(batch) => {
-                    empty_polls = 0;
-                    batch
+            // Under load the queue is polled, not waited on: a producer's hand-over then
+            // never has to wake this thread (a futex wake, and an inter-processor interrupt
+            // when it sleeps on the other core), which workers that flush whenever their
+            // input is empty did thousands of times a second. An idle logger waits instead
+            // of polling forever; the first hand-over after the pause wakes it.
+            let received = match rx.try_recv() {
+                Ok(batch) => Some(batch),
+                Err(TryRecvError::Disconnected) => break,
+                Err(TryRecvError::Empty) if empty_polls < LOG_IDLE_POLLS => {
+                    empty_polls += 1;
+                    let timeout = next_flush.saturating_duration_since(Instant::now());
+                    std::thread::sleep(timeout.min(LOG_POLL_INTERVAL));
+                    None
                 }
                 Err(TryRecvError::Empty) => {
-                    // Under load the queue is polled, not waited on: a producer's hand-over
-                    // then never has to wake this thread (a futex wake, and an
-                    // inter-processor interrupt when it sleeps on the other core), which
-                    // workers that flush whenever their input is empty did thousands of
-                    // times a second. An idle logger blocks instead of polling forever; the
-                    // first hand-over after the pause wakes it.
-                    let timeout = next_flush.saturating_duration_since(Instant::now());
-                    empty_polls += 1;
-                    if empty_polls <= LOG_IDLE_POLLS {
-                        std::thread::sleep(timeout.min(LOG_POLL_INTERVAL));
-                        Vec::new()
-                    } else {
-                        match rx.recv_timeout(timeout) {
-                            Ok(batch) => {
-                                empty_polls = 0;
-                                batch
-                            }
-                            Err(RecvTimeoutError::Timeout) => Vec::new(),
-                            Err(RecvTimeoutError::Disconnected) => break,
-                        }
+                    match rx.recv_timeout(next_flush.saturating_duration_since(Instant::now())) {
+                        Ok(batch) => Some(batch),
+                        Err(RecvTimeoutError::Timeout) => None,
+                        Err(RecvTimeoutError::Disconnected) => break,
                     }
                 }
-                Err(TryRecvError::Disconnected) => break,
             };
+            if received.is_some() {
+                empty_polls = 0;
+            }
+            let batch = received.unwrap_or_default();
             let mut written = 0;
             for item in &batch {
                 if failure.is_some() {
