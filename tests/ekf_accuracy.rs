@@ -42,6 +42,8 @@ struct Errors {
     per_state_n: usize,
     /// Divergence resets (lock-outs included) during the run.
     resets: u64,
+    /// Re-anchorings on an outlier first fix during the run.
+    reanchors: u64,
     /// State dimension.
     dim: usize,
 }
@@ -121,6 +123,7 @@ trait Filter {
     /// Full-state error (yaw wrapped) and covariance, while initialised.
     fn full_error(&self, truth: &Truth) -> Option<(DVector<f64>, DMatrix<f64>)>;
     fn resets(&self) -> u64;
+    fn reanchors(&self) -> u64;
     fn dim(&self) -> usize;
     fn set_fix_outliers(&mut self, outliers: Option<FixOutliers>);
 }
@@ -172,6 +175,9 @@ impl<M: ProcessModel<N>, const N: usize> Filter for Ekf<M, N> {
     }
     fn resets(&self) -> u64 {
         self.counters().resets
+    }
+    fn reanchors(&self) -> u64 {
+        self.counters().reanchors
     }
     fn dim(&self) -> usize {
         (0..N)
@@ -239,6 +245,8 @@ struct Variant {
     fixes: Fixes,
     /// `EkfConfig::robust_fixes` (fixes weighed by their outlier probability).
     robust_fixes: bool,
+    /// `EkfConfig::confirm_initial_fix` (re-anchoring on an outlier first fix).
+    confirm_initial_fix: bool,
 }
 
 impl Variant {
@@ -249,6 +257,7 @@ impl Variant {
             gyro_updates: EkfConfig::default().gyro_updates,
             fixes: Fixes::AtStamp,
             robust_fixes: EkfConfig::default().robust_fixes,
+            confirm_initial_fix: EkfConfig::default().confirm_initial_fix,
         }
     }
 
@@ -265,6 +274,7 @@ impl Variant {
         let cfg = EkfConfig {
             gyro_updates: self.gyro_updates,
             robust_fixes: self.robust_fixes,
+            confirm_initial_fix: self.confirm_initial_fix,
             ..EkfConfig::default()
         };
         match self.model {
@@ -382,6 +392,7 @@ fn run(
         }
         for (f, errs) in filters.iter().zip(errors.iter_mut()) {
             errs.resets = f.resets();
+            errs.reanchors = f.reanchors();
         }
     }
     errors
@@ -915,4 +926,56 @@ fn an_outlier_fix_in_the_outage_is_weighed_not_trusted() {
     assert_eq!(w.resets, 0);
     assert!(w_out < 0.3 * p_out, "{w_out} vs {p_out}");
     assert_eq!(d.resets, 0);
+}
+
+/// An outlier as the first fix (BE1 `dvl-outage`, seed 46, found by scanning seeds 1-120
+/// with `shoal sim` and `shoal replay`: 4 of them start with one). Both filters start about
+/// 10 m off, and the good fixes after it are gated. With the confirmation of the initial
+/// fix, the fixes of 10 and 20 s agree with each other and the filter is re-anchored at 20
+/// s; without it, it is reset at the third gated fix (30 s) and has no estimate until the
+/// next one (40 s).
+#[test]
+fn an_outlier_first_fix_is_outvoted_by_the_next_two() {
+    let mut variants = Vec::new();
+    for model in [Model::KinematicBias, Model::Dynamic] {
+        let on = Variant::default_of(model);
+        assert!(on.confirm_initial_fix, "the default");
+        variants.push(on);
+        variants.push(Variant {
+            confirm_initial_fix: false,
+            ..on
+        });
+    }
+    let runs = run(&CourseSpec::Be1, SensorPreset::DvlOutage, 46, 60, &variants);
+    for (v, pair) in variants.chunks(2).zip(runs.chunks(2)) {
+        let [on, off] = pair else { unreachable!() };
+        // Truth samples at 10 Hz from the first fix (t = 0) to 60 s, once initialised.
+        let (first_on, first_off) = (rmse(&on.all[..200]), rmse(&off.all[..200]));
+        let (late_on, late_off) = (rmse(&on.all[250..]), rmse(&off.all[250..]));
+        println!(
+            "BE1 dvl-outage seed 46, {}: first 20 s {first_on:.2} / {first_off:.2} m, after \
+             25 s {late_on:.2} / {late_off:.2} m, samples {} / {}, re-anchorings {} / {}, \
+             resets {} / {} (confirmed / not)",
+            v[0].model.name(),
+            on.all.len(),
+            off.all.len(),
+            on.reanchors,
+            off.reanchors,
+            on.resets,
+            off.resets,
+        );
+        assert!(first_on > 5.0, "the first fix is an outlier: {first_on}");
+        assert_eq!((on.reanchors, on.resets), (1, 0));
+        assert_eq!((off.reanchors, off.resets), (0, 1));
+        // Re-anchored, the filter is on the fixes' level of error from the third fix on;
+        // the reset one is off until 30 s and without an estimate for 10 s.
+        assert!(late_on < 1.0, "{late_on}");
+        assert!(
+            off.all.len() + 90 < on.all.len(),
+            "{} {}",
+            off.all.len(),
+            on.all.len()
+        );
+        assert!(rmse(&on.all) < 0.8 * rmse(&off.all));
+    }
 }

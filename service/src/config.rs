@@ -335,7 +335,9 @@ impl ServiceConfig {
     /// those added after it was written, which take the behaviour of the time, not
     /// today's default:
     /// - `[neural] precision` (2026-12-21): absent means f64;
-    /// - `[filter] robust_fixes` (2026-12-21): absent means false (fixes not weighed).
+    /// - `[filter] robust_fixes` (2026-12-21): absent means false (fixes not weighed);
+    /// - `[filter] confirm_initial_fix` (2026-12-21): absent means false (no
+    ///   re-anchoring of an unconfirmed filter).
     pub fn from_logged_toml(text: &str, origin: &str) -> Result<Self, ConfigError> {
         let mut config = Self::from_toml_str(text, origin)?;
         let table = toml::from_str::<toml::Table>(text).ok();
@@ -351,6 +353,9 @@ impl ServiceConfig {
         }
         if !logged("filter", "robust_fixes") {
             config.filter.robust_fixes = false;
+        }
+        if !logged("filter", "confirm_initial_fix") {
+            config.filter.confirm_initial_fix = false;
         }
         Ok(config)
     }
@@ -684,6 +689,19 @@ mod tests {
             let c = ServiceConfig::from_logged_toml(text, "x").unwrap();
             assert!(!c.filter.robust_fixes, "{text}");
         }
+    }
+
+    #[test]
+    fn confirm_initial_fix_default_on_and_off_for_logs_from_before_the_key() {
+        assert!(ServiceConfig::default().filter.confirm_initial_fix);
+        let logged = toml::to_string(&ServiceConfig::default()).unwrap();
+        assert!(logged.contains("confirm_initial_fix = true"), "{logged}");
+        let c = ServiceConfig::from_logged_toml(&logged, "x").unwrap();
+        assert!(c.filter.confirm_initial_fix && c.filter.robust_fixes);
+        // A log from between the two keys: weighed fixes, no confirmation.
+        let old = logged.replace("confirm_initial_fix = true", "");
+        let c = ServiceConfig::from_logged_toml(&old, "x").unwrap();
+        assert!(!c.filter.confirm_initial_fix && c.filter.robust_fixes);
     }
 
     #[test]

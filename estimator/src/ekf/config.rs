@@ -42,6 +42,12 @@ pub struct EkfConfig {
     /// outlier, given the vehicle's outlier figures ([`Ekf::set_fix_outliers`](crate::Ekf::set_fix_outliers);
     /// the service sets them from the description's `sensors.acoustic`). Default true.
     pub robust_fixes: bool,
+    /// Whether a filter initialised from a fix waits for a later fix to confirm it, and
+    /// re-anchors its horizontal position when two later fixes agree with each other but
+    /// not with it (the initial fix was an outlier; `anchor.rs`). Default true. Off, such
+    /// a filter is caught only by `divergence.max_consecutive_gated_fixes`, three gated
+    /// fixes later.
+    pub confirm_initial_fix: bool,
 }
 
 impl Default for EkfConfig {
@@ -56,6 +62,7 @@ impl Default for EkfConfig {
             gyro_sigma_radps: 0.005,
             fix_updates_down: true,
             robust_fixes: true,
+            confirm_initial_fix: true,
         }
     }
 }
@@ -123,7 +130,8 @@ pub struct InitialSigmas {
     /// true): an outlier among the next fixes is then gated instead of being trusted as much
     /// as the first one (with 10 m an 11 m acoustic outlier at the second fix passed the gate
     /// and held the filter 11 m off until the gated-fix guard reset it). An outlier as the
-    /// first fix is caught by that guard (`divergence.max_consecutive_gated_fixes`).
+    /// first fix is caught by the confirmation of `confirm_initial_fix`, or else by the
+    /// gated-fix guard (`divergence.max_consecutive_gated_fixes`).
     pub position_from_fix: bool,
     /// Down (m). Default 2.
     pub down_m: f64,

@@ -3,6 +3,7 @@
 //! measurements applied at their own stamp from a bounded history, and a divergence guard
 //! that resets the filter instead of letting it output NaN.
 
+mod anchor;
 mod batch;
 mod config;
 mod fast;
@@ -14,7 +15,7 @@ mod update;
 #[cfg(test)]
 mod tests;
 
-use nalgebra::{Matrix3, SMatrix, SVector, Vector3, Vector6};
+use nalgebra::{Matrix2, Matrix3, SMatrix, SVector, Vector2, Vector3, Vector6};
 use shoal_protocol::Telemetry;
 
 pub use batch::{BatchProcessModel, BatchScratch};
@@ -26,6 +27,7 @@ pub use linear::LinearModel;
 pub use outliers::FixOutliers;
 pub use update::{Measurement, MeasurementKind, discretise, substep_plan, wrap_angle};
 
+use anchor::{Decision, FixVote, Unconfirmed};
 use fast::{Pattern, all_finite, propagate_covariance, propagate_mean};
 use history::{Event, History};
 pub use update::Innovation;
@@ -113,6 +115,10 @@ pub struct Counters {
     pub invalid_inputs: u64,
     /// (Re)initialisations (explicit or from a fix).
     pub initialisations: u64,
+    /// Horizontal re-anchorings of an unconfirmed filter on two fixes that agreed with
+    /// each other and not with the fix it was initialised from
+    /// ([`EkfConfig::confirm_initial_fix`]).
+    pub reanchors: u64,
     /// Divergence resets.
     pub resets: u64,
 }
@@ -155,6 +161,10 @@ pub struct Ekf<M: ProcessModel<N>, const N: usize> {
     history: History<N>,
     last_reset: Option<ResetReason>,
     gated_fix_streak: u32,
+    /// Set while a filter initialised from a fix has not been confirmed by a later one.
+    unconfirmed: Option<Unconfirmed>,
+    /// A re-anchoring happened in this event: the history before it is dropped.
+    reanchored: bool,
     seed_yaw: Option<(f64, f64)>,
     seed_depth: Option<(f64, f64)>,
     thrust_fn: Option<ThrustFn>,
@@ -220,6 +230,8 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
             counters: Counters::default(),
             last_reset: None,
             gated_fix_streak: 0,
+            unconfirmed: None,
+            reanchored: false,
             seed_yaw: None,
             seed_depth: None,
             record_innovations: false,
@@ -330,6 +342,7 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
         self.p = p;
         self.stamp_ns = stamp_ns;
         self.initialised = true;
+        self.unconfirmed = None;
         self.counters.initialisations += 1;
         self.history.clear();
         self.record(stamp_ns, Event::Anchor);
@@ -512,8 +525,20 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
     // internals
     // -----------------------------------------------------------------------------------
 
-    /// In-order or late processing of one event.
+    /// One event, then the history dropped if the event re-anchored the filter: a later
+    /// roll-back to before the re-anchoring would re-run the fix that caused it without
+    /// its vote (first verdicts only) and undo it.
     fn process(&mut self, stamp_ns: u64, event: Event) -> UpdateOutcome {
+        let out = self.process_event(stamp_ns, event);
+        if std::mem::take(&mut self.reanchored) && self.initialised {
+            self.history.clear();
+            self.record(self.stamp_ns, Event::Anchor);
+        }
+        out
+    }
+
+    /// In-order or late processing of one event.
+    fn process_event(&mut self, stamp_ns: u64, event: Event) -> UpdateOutcome {
         if !self.initialised || stamp_ns >= self.stamp_ns {
             if self.initialised {
                 self.predict_internal(stamp_ns);
@@ -665,6 +690,7 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
         }
         self.initialise(x, sigma, stamp_ns);
         if self.initialised {
+            self.unconfirmed = self.config.confirm_initial_fix.then(Unconfirmed::default);
             UpdateOutcome::Initialised
         } else {
             UpdateOutcome::Invalid
@@ -676,6 +702,10 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
             .fix_outliers
             .as_ref()
             .filter(|_| self.config.robust_fixes);
+        // The prior of a fix that votes on an unconfirmed filter (`anchor.rs`).
+        let vote_prior =
+            (count && self.unconfirmed.is_some() && matches!(m, Measurement::Position { .. }))
+                .then(|| horizontal(&self.x, &self.p));
         let raw = apply_measurement(
             &self.x,
             &self.p,
@@ -684,6 +714,15 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
             self.gyro_bias_ix,
             outliers,
         );
+        // A fix agrees with an unconfirmed filter when it is accepted and not taken for an
+        // outlier (the weighing of `outliers.rs` gives it less than half the weight).
+        let agrees = vote_prior.is_some()
+            && match &raw {
+                RawOutcome::Accepted(_, _, innovation) => {
+                    outliers.is_none_or(|o| o.outlier_probability_of(innovation) < 0.5)
+                }
+                _ => false,
+            };
         let (out, verdict) = match raw {
             RawOutcome::Accepted(..) => (UpdateOutcome::Accepted, Verdict::Accepted),
             RawOutcome::Gated(_) => (UpdateOutcome::Gated, Verdict::Gated),
@@ -721,6 +760,30 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
             self.p = p;
         }
         // Only first verdicts count (`count`): a late re-run re-applies old fixes.
+        if let Some((prior_ne_m, prior_cov_m2)) = vote_prior
+            && let Measurement::Position {
+                ned_m,
+                covariance_m2,
+            } = *m
+            && verdict != Verdict::Invalid
+            && let Some(unconfirmed) = self.unconfirmed.as_mut()
+        {
+            let vote = FixVote {
+                agrees,
+                fix_ne_m: ned_m.xy(),
+                fix_cov_m2: covariance_m2.fixed_view::<2, 2>(0, 0).into_owned(),
+                prior_ne_m,
+                prior_cov_m2,
+            };
+            match unconfirmed.vote(&vote, self.config.gating.position_2d) {
+                Decision::Confirmed => self.unconfirmed = None,
+                Decision::Pending => {}
+                Decision::Reanchor => {
+                    self.reanchor(stamp_ns, &vote);
+                    return out;
+                }
+            }
+        }
         if count && m.kind() == MeasurementKind::Position {
             self.gated_fix_streak = match verdict {
                 Verdict::Gated => self.gated_fix_streak + 1,
@@ -759,6 +822,32 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
         self.stamp_ns = stamp_ns;
     }
 
+    /// Moves the horizontal position to the fix of `vote` with the fix's covariance and no
+    /// correlation with the other states, which keep their estimates.
+    fn reanchor(&mut self, stamp_ns: u64, vote: &FixVote) {
+        tracing::warn!(
+            model = self.model.name(),
+            stamp_ns,
+            offset_m = (vote.fix_ne_m - self.x.fixed_rows::<2>(IX_NORTH)).norm(),
+            "EKF re-anchored on two fixes that agree: the fix it was initialised from was an outlier"
+        );
+        for ix in [IX_NORTH, IX_EAST] {
+            self.p.row_mut(ix).fill(0.0);
+            self.p.column_mut(ix).fill(0.0);
+        }
+        let c = (vote.fix_cov_m2 + vote.fix_cov_m2.transpose()) * 0.5;
+        self.p[(IX_NORTH, IX_NORTH)] = c[(0, 0)];
+        self.p[(IX_NORTH, IX_EAST)] = c[(0, 1)];
+        self.p[(IX_EAST, IX_NORTH)] = c[(1, 0)];
+        self.p[(IX_EAST, IX_EAST)] = c[(1, 1)];
+        self.x[IX_NORTH] = vote.fix_ne_m.x;
+        self.x[IX_EAST] = vote.fix_ne_m.y;
+        self.unconfirmed = None;
+        self.gated_fix_streak = 0;
+        self.reanchored = true;
+        self.counters.reanchors += 1;
+    }
+
     /// Marks the filter uninitialised (until the next fix), keeping a finite state.
     fn reset(&mut self, reason: ResetReason) {
         tracing::warn!(
@@ -773,10 +862,22 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
         }
         self.initialised = false;
         self.gated_fix_streak = 0;
+        self.unconfirmed = None;
         self.last_reset = Some(reason);
         self.counters.resets += 1;
         self.history.clear();
     }
+}
+
+/// North, east and their covariance.
+fn horizontal<const N: usize>(
+    x: &SVector<f64, N>,
+    p: &SMatrix<f64, N, N>,
+) -> (Vector2<f64>, Matrix2<f64>) {
+    (
+        x.fixed_rows::<2>(IX_NORTH).into_owned(),
+        p.fixed_view::<2, 2>(IX_NORTH, IX_NORTH).into_owned(),
+    )
 }
 
 /// First verdict of a measurement, for the counters.

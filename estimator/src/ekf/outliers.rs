@@ -30,6 +30,8 @@
 use nalgebra::{SMatrix, SVector};
 use shoal_protocol::AcousticFixConfig;
 
+use super::Innovation;
+
 /// The outlier figures of a vehicle's position fixes.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FixOutliers {
@@ -93,6 +95,16 @@ impl FixOutliers {
         let odds = (self.probability.ln() + log_l1) - ((1.0 - self.probability).ln() + log_l0);
         let beta = 1.0 / (1.0 + (-odds).exp());
         if beta.is_finite() { beta } else { 0.0 }
+    }
+
+    /// [`Self::outlier_probability`] of a position fix's innovation (2 or 3 dof; 0 for
+    /// any other kind).
+    pub(crate) fn outlier_probability_of(&self, innovation: &Innovation) -> f64 {
+        match innovation.dim {
+            2 => self.outlier_probability(&innovation.vector::<2>(), &innovation.matrix::<2>()),
+            3 => self.outlier_probability(&innovation.vector::<3>(), &innovation.matrix::<3>()),
+            _ => 0.0,
+        }
     }
 }
 

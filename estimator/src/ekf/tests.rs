@@ -1201,3 +1201,128 @@ fn batched_prediction_equals_one_filter_at_a_time() {
     assert!(batched.iter().all(|f| f.counters().late_applied > 0));
     assert!(batched[5].counters().initialisations >= 1);
 }
+
+/// A vehicle moving at (0.5, 0.2) m/s north and east from the origin at 20 m depth, with
+/// DVL at 10 Hz, from 0.1 s to `until_ns`. Fix `k` (stamp, north offset in m) is delivered
+/// `delay_ns` after its stamp; the outcomes of the fixes come back in order.
+fn drive_with_fixes(
+    ekf: &mut Ekf<LinearModel<8>, 8>,
+    fixes: &[(u64, f64)],
+    delay_ns: u64,
+    until_ns: u64,
+) -> Vec<UpdateOutcome> {
+    let truth = |t_ns: u64| {
+        let t = t_ns as f64 * 1e-9;
+        Vector3::new(0.5 * t, 0.2 * t, 20.0)
+    };
+    let cov = Matrix3::identity() * 0.25;
+    let mut out = Vec::new();
+    let mut next = 0;
+    let mut t = 100 * MS;
+    while t <= until_ns {
+        while next < fixes.len() && fixes[next].0 + delay_ns <= t {
+            let (stamp, offset_m) = fixes[next];
+            let fix = truth(stamp) + Vector3::new(offset_m, 0.0, 0.0);
+            out.push(ekf.update_position(stamp, fix, cov));
+            next += 1;
+        }
+        ekf.update_dvl(t, Vector3::new(0.5, 0.2, 0.0), 0.01);
+        t += 100 * MS;
+    }
+    out
+}
+
+fn horizontal_error_m(ekf: &Ekf<LinearModel<8>, 8>) -> f64 {
+    let t = ekf.stamp_ns() as f64 * 1e-9;
+    let x = ekf.state();
+    (x[IX_NORTH] - 0.5 * t).hypot(x[IX_EAST] - 0.2 * t)
+}
+
+#[test]
+fn an_outlier_first_fix_is_re_anchored_by_the_two_fixes_after_it() {
+    use UpdateOutcome::{Accepted, Gated, Initialised};
+    // The first fix is 12 m off; the next ones are good.
+    let fixes = [(S, 12.0), (11 * S, 0.0), (21 * S, 0.0), (31 * S, 0.0)];
+    for delay_ns in [0, 1_500 * MS] {
+        let mut ekf = Ekf::new(cv_model(), EkfConfig::default()).unwrap();
+        let out = drive_with_fixes(&mut ekf, &fixes, delay_ns, 45 * S);
+        // The second fix disagrees: one against one, no majority. The third agrees with the
+        // second and re-anchors (its own verdict stays gated); the fourth is accepted.
+        assert_eq!(
+            out,
+            [Initialised, Gated, Gated, Accepted],
+            "delay {delay_ns}"
+        );
+        let c = ekf.counters();
+        assert_eq!((c.reanchors, c.resets), (1, 0));
+        assert_eq!((c.position.gated, c.position.accepted), (2, 1));
+        assert!(
+            horizontal_error_m(&ekf) < 0.5,
+            "{}",
+            horizontal_error_m(&ekf)
+        );
+        assert_spd(ekf.covariance());
+    }
+    // Without the confirmation the gated-fix guard resets at the third gated fix: the
+    // filter stays 12 m off until then.
+    let cfg = EkfConfig {
+        confirm_initial_fix: false,
+        ..EkfConfig::default()
+    };
+    let mut ekf = Ekf::new(cv_model(), cfg).unwrap();
+    let out = drive_with_fixes(&mut ekf, &fixes, 0, 45 * S);
+    assert_eq!(out, [Initialised, Gated, Gated, Gated]);
+    assert_eq!(ekf.last_reset(), Some(ResetReason::GatedFixes(3)));
+    assert_eq!(ekf.counters().reanchors, 0);
+}
+
+#[test]
+fn a_re_anchoring_is_not_undone_by_a_late_event_before_it() {
+    // The third fix (stamped 21 s) arrives at 22 s and re-anchors; the drive stops at 22 s.
+    let mut ekf = Ekf::new(cv_model(), EkfConfig::default()).unwrap();
+    let fixes = [(S, 12.0), (11 * S, 0.0), (21 * S, 0.0)];
+    drive_with_fixes(&mut ekf, &fixes, 1_000 * MS, 22 * S);
+    assert_eq!(ekf.counters().reanchors, 1);
+    assert_eq!(ekf.stamp_ns(), 22 * S);
+    let before = *ekf.state();
+    assert!(horizontal_error_m(&ekf) < 0.5);
+    // A DVL sample stamped 20.5 s, within the 3-s history window: re-running from before
+    // the re-anchoring would re-apply the third fix without its vote and put the filter
+    // 12 m off again. There is no checkpoint before the re-anchoring, so it is dropped.
+    let out = ekf.update_dvl(20 * S + 500 * MS, Vector3::new(0.5, 0.2, 0.0), 0.01);
+    assert_eq!(out, UpdateOutcome::LateDropped);
+    assert_eq!(*ekf.state(), before);
+    // Later events still go through the late path.
+    let out = ekf.update_dvl(21 * S + 950 * MS, Vector3::new(0.5, 0.2, 0.0), 0.01);
+    assert_eq!(out, UpdateOutcome::Accepted);
+    assert_eq!(
+        ekf.counters().late_applied,
+        3,
+        "two late fixes, one DVL sample"
+    );
+}
+
+#[test]
+fn a_confirmed_filter_is_never_re_anchored() {
+    use UpdateOutcome::{Accepted, Gated, Initialised};
+    // A good first fix, an outlier, a good fix (confirms), then two outliers that agree with
+    // each other: gated, as for any confirmed filter.
+    let fixes = [
+        (S, 0.0),
+        (11 * S, 15.0),
+        (21 * S, 0.0),
+        (31 * S, 15.0),
+        (41 * S, 15.0),
+    ];
+    let mut ekf = Ekf::new(cv_model(), EkfConfig::default()).unwrap();
+    let out = drive_with_fixes(&mut ekf, &fixes, 0, 45 * S);
+    assert_eq!(out, [Initialised, Gated, Accepted, Gated, Gated]);
+    assert_eq!(ekf.counters().reanchors, 0);
+    assert!(horizontal_error_m(&ekf) < 0.5);
+    // Confirmed by the first fix after it: the same two outliers right after are gated.
+    let fixes = [(S, 0.0), (11 * S, 0.0), (21 * S, 15.0), (31 * S, 15.0)];
+    let mut ekf = Ekf::new(cv_model(), EkfConfig::default()).unwrap();
+    let out = drive_with_fixes(&mut ekf, &fixes, 0, 45 * S);
+    assert_eq!(out, [Initialised, Accepted, Gated, Gated]);
+    assert_eq!(ekf.counters().reanchors, 0);
+}

@@ -114,6 +114,16 @@ impl Innovation {
     pub fn covariance(&self) -> &[f64] {
         &self.covariance[..self.dim * self.dim]
     }
+
+    /// The first `M` entries of y (`M` = `dim` where it matters).
+    pub(crate) fn vector<const M: usize>(&self) -> SVector<f64, M> {
+        SVector::from_fn(|i, _| self.innovation[i])
+    }
+
+    /// S as an `M x M` matrix (`M` = `dim`).
+    pub(crate) fn matrix<const M: usize>(&self) -> SMatrix<f64, M, M> {
+        SMatrix::from_fn(|i, j| self.covariance[i * M + j])
+    }
 }
 
 /// Wraps an angle to (-pi, pi]; angles already in range are returned bit for bit.
@@ -255,9 +265,7 @@ fn weigh_fix<const N: usize, const M: usize>(
     let (Some(o), RawOutcome::Accepted(x_full, p_full, innovation)) = (outliers, &raw) else {
         return raw;
     };
-    let nu = SVector::<f64, M>::from_fn(|i, _| innovation.innovation[i]);
-    let s = SMatrix::<f64, M, M>::from_fn(|i, j| innovation.covariance[i * M + j]);
-    let beta = o.outlier_probability(&nu, &s);
+    let beta = o.outlier_probability(&innovation.vector::<M>(), &innovation.matrix::<M>());
     if beta <= 0.0 {
         return raw;
     }
