@@ -299,10 +299,12 @@ fn a_simulated_run_gets_estimates() {
 }
 
 /// What a vehicle's filters log carries its id (the `vehicle` span around its pipeline).
-/// rov7 of this simulated fleet (BE1, `dvl-outage`) has its first three fixes gated, so
-/// both of its filters reset at 30 s (docs/accuracy.md, "Gating lock-out").
+/// rov7 of this simulated fleet (BE1, `dvl-outage`) starts on an outlier fix 9.7 m off, so
+/// the fixes of 10 and 20 s are gated. They agree with each other, and both of its filters
+/// are re-anchored at 20 s instead of being reset at 30 s (docs/accuracy.md, "An outlier
+/// as the first fix").
 #[test]
-fn a_filter_reset_is_logged_with_its_vehicle() {
+fn a_filter_event_is_logged_with_its_vehicle() {
     let dir = support::temp_dir("replay-span");
     let sim = dir.join("sim.mcap");
     shoal(&[
@@ -330,13 +332,15 @@ fn a_filter_reset_is_logged_with_its_vehicle() {
             plain.push(c);
         }
     }
-    let resets: Vec<&str> = plain
+    let reanchored: Vec<&str> = plain
         .lines()
-        .filter(|l| l.contains("EKF diverged"))
+        .filter(|l| l.contains("EKF re-anchored"))
         .collect();
-    assert!(!resets.is_empty(), "no reset logged:\n{plain}");
-    for line in &resets {
+    assert_eq!(reanchored.len(), 2, "one per model:\n{plain}");
+    for line in &reanchored {
         assert!(line.contains("vehicle{id=rov7}"), "{line}");
+        assert!(line.contains("stamp_ns=20000000000"), "{line}");
     }
+    assert!(!plain.contains("EKF diverged"), "{plain}");
     let _ = std::fs::remove_dir_all(&dir);
 }
