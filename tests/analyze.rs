@@ -1055,7 +1055,7 @@ fn a_plain_sim_log_without_estimates_is_analysed() {
         "--out",
         log.to_str().unwrap(),
     ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    support::assert_success(&o, "shoal sim");
     let out = dir.join("report");
     let (stdout, stderr, ok) = analyze_cli(&log, &out);
     assert!(ok, "{stdout}\n{stderr}");

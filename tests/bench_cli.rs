@@ -19,11 +19,7 @@ fn a_small_bench_writes_every_documented_field() {
         .arg(dir.join("logs"))
         .output()
         .expect("run shoal bench");
-    assert!(
-        o.status.success(),
-        "shoal bench failed:\n{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    support::assert_success(&o, "shoal bench");
     let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
     let num = |k: &str| {
         v[k].as_f64()

@@ -23,11 +23,7 @@ fn demo(out: &Path) -> PathBuf {
         .arg(out)
         .output()
         .expect("run shoal demo");
-    assert!(
-        o.status.success(),
-        "shoal demo failed:\n{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    support::assert_success(&o, "shoal demo");
     support::demo_run_dir(out)
 }
 

@@ -409,11 +409,7 @@ async fn estimator_process_tracks_agents_and_survives_malformed_input() {
         .arg(&log_path)
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    support::assert_success(&out, "decode_log.py");
     let py: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(py["messages"].as_u64().unwrap(), log.records.len() as u64);
     assert_eq!(py["errors"].as_u64().unwrap(), 0, "{py}");

@@ -5,6 +5,8 @@
 //! The synthetic-data test with exact recovery lives with the identifier
 //! (`estimator/src/ident/tests.rs`): it needs exact accelerations, which no sensor gives.
 
+mod support;
+
 use std::collections::BTreeMap;
 
 use nalgebra::{SVector, Vector2};
@@ -1355,11 +1357,7 @@ fn offline_identify_writes_a_fragment_that_parses_as_hydrodynamics() {
         .arg(&frag2)
         .output()
         .unwrap();
-    assert!(
-        st.status.success(),
-        "{}",
-        String::from_utf8_lossy(&st.stderr)
-    );
+    support::assert_success(&st, "shoal identify --noise-correction given-residual");
     assert_ne!(std::fs::read_to_string(&frag2).unwrap(), text);
     let bad = std::process::Command::new(exe)
         .arg("identify")

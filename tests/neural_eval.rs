@@ -22,11 +22,7 @@ fn shoal(args: &[&str]) -> String {
         .args(args)
         .output()
         .expect("run shoal");
-    assert!(
-        out.status.success(),
-        "shoal {args:?} failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    support::assert_success(&out, &format!("shoal {args:?}"));
     String::from_utf8(out.stdout).expect("utf-8")
 }
 

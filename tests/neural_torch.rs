@@ -43,11 +43,7 @@ fn run_python(mode: &str, path: &std::path::Path, case: &Value, dir: &std::path:
         .arg(&case_path)
         .output()
         .expect("start python");
-    assert!(
-        out.status.success(),
-        "neural_torch.py {mode} failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    support::assert_success(&out, &format!("neural_torch.py {mode}"));
     serde_json::from_slice(&out.stdout).expect("json from neural_torch.py")
 }
 

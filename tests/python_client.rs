@@ -96,11 +96,7 @@ async fn python_eclipse_zenoh_client_exchanges_imu_samples() {
         }
     }
     let output = output.await.unwrap().unwrap();
-    assert!(
-        output.status.success(),
-        "python client failed: {}",
-        String::from_utf8_lossy(&output.stderr)
-    );
+    support::assert_success(&output, "python client");
 
     // What Python sent, decoded by us: the values the example hard-codes.
     let Some(Telemetry::Imu(theirs)) = theirs else {

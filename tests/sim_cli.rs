@@ -37,11 +37,7 @@ fn same_seed_same_bytes_and_python_reads_every_message() {
     let (a, b, c) = (dir.join("a.mcap"), dir.join("b.mcap"), dir.join("c.mcap"));
     for (path, seed) in [(&a, 7), (&b, 7), (&c, 8)] {
         let out = sim(path, seed, &fleet);
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        support::assert_success(&out, &format!("shoal sim --seed {seed}"));
     }
     let (a_bytes, b_bytes, c_bytes) = (
         std::fs::read(&a).unwrap(),
@@ -148,11 +144,7 @@ fn the_random_course_lasts_the_whole_duration() {
     let dir = support::temp_dir("sim-random-duration");
     let out = dir.join("random.mcap");
     let run = sim_for(400, &out, 1, &["--course", "random"]);
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
+    support::assert_success(&run, "shoal sim --course random");
     // Surge speed in the first and in the last 80 s: a random course keeps changing it,
     // a vehicle holding station sits at zero.
     let (mut early, mut late) = (Vec::new(), Vec::new());

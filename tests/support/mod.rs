@@ -2,7 +2,7 @@
 #![allow(dead_code)] // each test binary uses a different subset
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Command, Output, Stdio};
 
 /// The run directory `shoal demo --out out` created (`out/<time>/`).
 pub fn demo_run_dir(out: &Path) -> PathBuf {
@@ -196,4 +196,15 @@ pub fn estimates(
         }
     }
     out
+}
+
+/// Panics with the exit status and stderr of the command `what` unless it succeeded.
+#[track_caller]
+pub fn assert_success(output: &Output, what: &str) {
+    assert!(
+        output.status.success(),
+        "{what} failed ({}):\n{}",
+        output.status,
+        String::from_utf8_lossy(&output.stderr)
+    );
 }
