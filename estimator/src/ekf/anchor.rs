@@ -32,7 +32,8 @@ pub(crate) struct Unconfirmed {
 struct Candidate {
     fix_ne_m: Vector2<f64>,
     fix_cov_m2: Matrix2<f64>,
-    /// The filter's horizontal position at the candidate's stamp, before any update.
+    /// The filter's horizontal position at the candidate's stamp, after its update (a fix
+    /// taken for an outlier still moves the filter a little).
     filter_ne_m: Vector2<f64>,
 }
 
@@ -47,6 +48,8 @@ pub(crate) struct FixVote {
     /// The filter's north, east (m) and their covariance (m^2) before the update.
     pub prior_ne_m: Vector2<f64>,
     pub prior_cov_m2: Matrix2<f64>,
+    /// The filter's north, east (m) after the update (the prior if the fix was gated).
+    pub posterior_ne_m: Vector2<f64>,
 }
 
 /// What a vote decides.
@@ -68,7 +71,8 @@ impl Unconfirmed {
             return Decision::Confirmed;
         }
         if let Some(c) = &self.candidate {
-            // Where the candidate is now: moved by the filter's own displacement. The
+            // Where the candidate is now: moved by the filter's own displacement since it
+            // (from its update there to the prediction here). The
             // covariance adds both fixes' and the filter's position covariance (which bounds
             // that of the displacement since the candidate).
             let e = (v.fix_ne_m - c.fix_ne_m) - (v.prior_ne_m - c.filter_ne_m);
@@ -83,7 +87,7 @@ impl Unconfirmed {
         self.candidate = Some(Candidate {
             fix_ne_m: v.fix_ne_m,
             fix_cov_m2: v.fix_cov_m2,
-            filter_ne_m: v.prior_ne_m,
+            filter_ne_m: v.posterior_ne_m,
         });
         Decision::Pending
     }
@@ -102,6 +106,7 @@ mod tests {
             fix_cov_m2: Matrix2::identity(),
             prior_ne_m: Vector2::new(prior.0, prior.1),
             prior_cov_m2: Matrix2::identity(),
+            posterior_ne_m: Vector2::new(prior.0, prior.1),
         }
     }
 
@@ -155,6 +160,29 @@ mod tests {
             u.vote(&vote(false, (-12.5, 0.5), (10.0, 0.0)), GATE),
             Decision::Reanchor
         );
+    }
+
+    #[test]
+    fn the_displacement_starts_after_the_candidates_update() {
+        // The candidate was taken for an outlier but still moved the filter from 10 m to
+        // 4 m north; the filter does not move after that. The next fix agrees with it.
+        let small = Matrix2::identity() * 0.25;
+        let mut u = Unconfirmed::default();
+        let candidate = FixVote {
+            agrees: false,
+            fix_ne_m: Vector2::zeros(),
+            fix_cov_m2: small,
+            prior_ne_m: Vector2::new(10.0, 0.0),
+            prior_cov_m2: small,
+            posterior_ne_m: Vector2::new(4.0, 0.0),
+        };
+        assert_eq!(u.vote(&candidate, GATE), Decision::Pending);
+        let next = FixVote {
+            prior_ne_m: Vector2::new(4.0, 0.0),
+            posterior_ne_m: Vector2::new(4.0, 0.0),
+            ..candidate
+        };
+        assert_eq!(u.vote(&next, GATE), Decision::Reanchor);
     }
 
     #[test]

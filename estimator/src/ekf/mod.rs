@@ -774,6 +774,7 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
                 fix_cov_m2: covariance_m2.fixed_view::<2, 2>(0, 0).into_owned(),
                 prior_ne_m,
                 prior_cov_m2,
+                posterior_ne_m: self.x.fixed_rows::<2>(IX_NORTH).into_owned(),
             };
             match unconfirmed.vote(&vote, self.config.gating.position_2d) {
                 Decision::Confirmed => self.unconfirmed = None,
