@@ -759,7 +759,7 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
             self.x = x;
             self.p = p;
         }
-        // Only first verdicts count (`count`): a late re-run re-applies old fixes.
+        // The vote of a fix on an unconfirmed filter (first verdicts only, as `vote_prior`).
         if let Some((prior_ne_m, prior_cov_m2)) = vote_prior
             && let Measurement::Position {
                 ned_m,
@@ -785,6 +785,7 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
                 }
             }
         }
+        // Only first verdicts count (`count`): a late re-run re-applies old fixes.
         if count && m.kind() == MeasurementKind::Position {
             self.gated_fix_streak = match verdict {
                 Verdict::Gated => self.gated_fix_streak + 1,
@@ -836,11 +837,9 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
             self.p.row_mut(ix).fill(0.0);
             self.p.column_mut(ix).fill(0.0);
         }
-        let c = (vote.fix_cov_m2 + vote.fix_cov_m2.transpose()) * 0.5;
-        self.p[(IX_NORTH, IX_NORTH)] = c[(0, 0)];
-        self.p[(IX_NORTH, IX_EAST)] = c[(0, 1)];
-        self.p[(IX_EAST, IX_NORTH)] = c[(1, 0)];
-        self.p[(IX_EAST, IX_EAST)] = c[(1, 1)];
+        self.p
+            .fixed_view_mut::<2, 2>(IX_NORTH, IX_NORTH)
+            .copy_from(&((vote.fix_cov_m2 + vote.fix_cov_m2.transpose()) * 0.5));
         self.x[IX_NORTH] = vote.fix_ne_m.x;
         self.x[IX_EAST] = vote.fix_ne_m.y;
         self.unconfirmed = None;
