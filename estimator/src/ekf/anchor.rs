@@ -121,7 +121,7 @@ mod tests {
 
     #[test]
     fn two_disagreeing_fixes_that_agree_with_each_other_re_anchor() {
-        // The filter started 10 m north of the truth and moves 5 m east between the fixes;
+        // The filter started 10 m north of the truth and moves 8 m east between the fixes;
         // both fixes see the truth.
         let mut u = Unconfirmed::default();
         assert_eq!(

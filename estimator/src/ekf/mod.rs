@@ -15,7 +15,7 @@ mod update;
 #[cfg(test)]
 mod tests;
 
-use nalgebra::{Matrix2, Matrix3, SMatrix, SVector, Vector2, Vector3, Vector6};
+use nalgebra::{Matrix3, SMatrix, SVector, Vector3, Vector6};
 use shoal_protocol::Telemetry;
 
 pub use batch::{BatchProcessModel, BatchScratch};
@@ -702,10 +702,25 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
             .fix_outliers
             .as_ref()
             .filter(|_| self.config.robust_fixes);
-        // The prior of a fix that votes on an unconfirmed filter (`anchor.rs`).
-        let vote_prior =
-            (count && self.unconfirmed.is_some() && matches!(m, Measurement::Position { .. }))
-                .then(|| horizontal(&self.x, &self.p));
+        // The vote of a fix on an unconfirmed filter (`anchor.rs`; first verdicts only):
+        // the fix and the filter's prior here, completed once the verdict is known.
+        let mut vote = match *m {
+            Measurement::Position {
+                ned_m,
+                covariance_m2,
+            } if count && self.unconfirmed.is_some() => {
+                let prior_ne_m = self.x.fixed_rows::<2>(IX_NORTH).into_owned();
+                Some(FixVote {
+                    agrees: false,
+                    fix_ne_m: ned_m.xy(),
+                    fix_cov_m2: covariance_m2.fixed_view::<2, 2>(0, 0).into_owned(),
+                    prior_ne_m,
+                    prior_cov_m2: self.p.fixed_view::<2, 2>(IX_NORTH, IX_NORTH).into_owned(),
+                    posterior_ne_m: prior_ne_m,
+                })
+            }
+            _ => None,
+        };
         let raw = apply_measurement(
             &self.x,
             &self.p,
@@ -716,13 +731,10 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
         );
         // A fix agrees with an unconfirmed filter when it is accepted and not taken for an
         // outlier (the weighing of `outliers.rs` gives it less than half the weight).
-        let agrees = vote_prior.is_some()
-            && match &raw {
-                RawOutcome::Accepted(_, _, innovation) => {
-                    outliers.is_none_or(|o| o.outlier_probability_of(innovation) < 0.5)
-                }
-                _ => false,
-            };
+        if let Some(v) = vote.as_mut() {
+            v.agrees = matches!(&raw, RawOutcome::Accepted(_, _, innovation)
+                if outliers.is_none_or(|o| o.outlier_probability_of(innovation) < 0.5));
+        }
         let (out, verdict) = match raw {
             RawOutcome::Accepted(..) => (UpdateOutcome::Accepted, Verdict::Accepted),
             RawOutcome::Gated(_) => (UpdateOutcome::Gated, Verdict::Gated),
@@ -759,23 +771,11 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
             self.x = x;
             self.p = p;
         }
-        // The vote of a fix on an unconfirmed filter (first verdicts only, as `vote_prior`).
-        if let Some((prior_ne_m, prior_cov_m2)) = vote_prior
-            && let Measurement::Position {
-                ned_m,
-                covariance_m2,
-            } = *m
+        if let Some(mut vote) = vote
             && verdict != Verdict::Invalid
             && let Some(unconfirmed) = self.unconfirmed.as_mut()
         {
-            let vote = FixVote {
-                agrees,
-                fix_ne_m: ned_m.xy(),
-                fix_cov_m2: covariance_m2.fixed_view::<2, 2>(0, 0).into_owned(),
-                prior_ne_m,
-                prior_cov_m2,
-                posterior_ne_m: self.x.fixed_rows::<2>(IX_NORTH).into_owned(),
-            };
+            vote.posterior_ne_m = self.x.fixed_rows::<2>(IX_NORTH).into_owned();
             match unconfirmed.vote(&vote, self.config.gating.position_2d) {
                 Decision::Confirmed => self.unconfirmed = None,
                 Decision::Pending => {}
@@ -867,17 +867,6 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
         self.counters.resets += 1;
         self.history.clear();
     }
-}
-
-/// North, east and their covariance.
-fn horizontal<const N: usize>(
-    x: &SVector<f64, N>,
-    p: &SMatrix<f64, N, N>,
-) -> (Vector2<f64>, Matrix2<f64>) {
-    (
-        x.fixed_rows::<2>(IX_NORTH).into_owned(),
-        p.fixed_view::<2, 2>(IX_NORTH, IX_NORTH).into_owned(),
-    )
 }
 
 /// First verdict of a measurement, for the counters.
