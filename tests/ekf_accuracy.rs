@@ -14,9 +14,9 @@ use nalgebra::{DMatrix, DVector, Matrix2, SVector, Vector2, Vector3};
 use shoal_agents::{CourseSpec, FleetConfig, FleetSim, SensorPreset, SimEvent, layout_fleet};
 use shoal_estimator::{
     DynamicConfig, DynamicGmModel, DynamicModel, Ekf, EkfConfig, FixOutliers, IX_ACCEL_ERROR,
-    IX_BIAS_X, IX_DOWN, IX_EAST, IX_GYRO_BIAS_Z, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW,
-    KinematicBiasModel, KinematicConfig, KinematicModel, ProcessModel, generalized_thrust,
-    wrap_angle,
+    IX_BIAS_X, IX_DOWN, IX_EAST, IX_GYRO_BIAS_X, IX_GYRO_BIAS_Y, IX_GYRO_BIAS_Z, IX_NORTH, IX_R,
+    IX_ROLL_INS, IX_U, IX_V, IX_W, IX_YAW, InsModel, KinematicBiasModel, KinematicConfig,
+    KinematicModel, ProcessModel, generalized_thrust, wrap_angle,
 };
 use shoal_protocol::{GroundTruth, Telemetry, VehicleDescription};
 
@@ -79,16 +79,17 @@ fn spread(v: &[f64]) -> String {
 struct Truth {
     base: [f64; 8],
     pitch_rad: f64,
-    gyro_bias_z_radps: f64,
+    roll_rad: f64,
+    gyro_bias_radps: Vector3<f64>,
     accel_bias_mps2: Vector3<f64>,
 }
 
 impl Truth {
     fn new(t: &GroundTruth, biases: (Vector3<f64>, Vector3<f64>)) -> Self {
         let q = &t.ned_from_body;
-        let (_, pitch, yaw) = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
-            q.w, q.x, q.y, q.z,
-        ))
+        let (roll, pitch, yaw) = nalgebra::UnitQuaternion::from_quaternion(
+            nalgebra::Quaternion::new(q.w, q.x, q.y, q.z),
+        )
         .euler_angles();
         let v = &t.velocity_body_mps;
         let mut base = [0.0; 8];
@@ -103,7 +104,8 @@ impl Truth {
         Self {
             base,
             pitch_rad: pitch,
-            gyro_bias_z_radps: biases.1.z,
+            roll_rad: roll,
+            gyro_bias_radps: biases.1,
             accel_bias_mps2: biases.0,
         }
     }
@@ -149,20 +151,29 @@ impl<M: ProcessModel<N>, const N: usize> Filter for Ekf<M, N> {
         let mut t = SVector::<f64, N>::zeros();
         t.fixed_rows_mut::<8>(0).copy_from_slice(&truth.base);
         if self.model().gyro_bias_index() == Some(IX_GYRO_BIAS_Z) {
-            t[IX_GYRO_BIAS_Z] = truth.gyro_bias_z_radps;
+            t[IX_GYRO_BIAS_Z] = truth.gyro_bias_radps.z;
         }
         if let Some(ip) = self.model().pitch_index() {
             t[ip] = truth.pitch_rad;
         }
-        // The accelerometer biases, in the kinematic-bias model only.
+        // The accelerometer biases, in the kinematic-bias and INS models; roll and the
+        // gyro x, y biases in the INS.
         let name = self.model().name();
-        if name == "kinematic-bias" {
+        if name == "kinematic-bias" || name == "kinematic-ins" {
             for k in 0..3 {
                 t[IX_BIAS_X + k] = truth.accel_bias_mps2[k];
             }
         }
+        if name == "kinematic-ins" {
+            t[IX_ROLL_INS] = truth.roll_rad;
+            t[IX_GYRO_BIAS_X] = truth.gyro_bias_radps.x;
+            t[IX_GYRO_BIAS_Y] = truth.gyro_bias_radps.y;
+        }
         let mut e = self.state() - t;
         e[IX_YAW] = wrap_angle(e[IX_YAW]);
+        if name == "kinematic-ins" {
+            e[IX_ROLL_INS] = wrap_angle(e[IX_ROLL_INS]);
+        }
         let p = self.covariance();
         // The acceleration errors have no truth: the other states are compared, against
         // their marginal covariance.
@@ -193,6 +204,9 @@ impl<M: ProcessModel<N>, const N: usize> Filter for Ekf<M, N> {
 enum Model {
     Kinematic,
     KinematicBias,
+    /// The strapdown INS (`InsModel`): full attitude from the gyro, noise from the IMU's
+    /// figures.
+    KinematicIns,
     Dynamic,
     /// The dynamic model on the nominal description (`rexrov-nominal`: the coefficients a
     /// user starts from, tens of percent off), the condition its model-error density is
@@ -207,9 +221,10 @@ enum Model {
 
 impl Model {
     /// Every model, in the order of the tables.
-    const ALL: [Self; 6] = [
+    const ALL: [Self; 7] = [
         Self::Kinematic,
         Self::KinematicBias,
+        Self::KinematicIns,
         Self::Dynamic,
         Self::DynamicNominal,
         Self::DynamicGm,
@@ -220,6 +235,7 @@ impl Model {
         match self {
             Self::Kinematic => "kinematic",
             Self::KinematicBias => "kinematic-bias",
+            Self::KinematicIns => "kinematic-ins",
             Self::Dynamic => "dynamic",
             Self::DynamicNominal => "dynamic-nominal",
             Self::DynamicGm => "dynamic-gm",
@@ -288,6 +304,13 @@ impl Variant {
             Model::KinematicBias => Box::new(
                 Ekf::new(
                     KinematicBiasModel::new(imu, &KinematicConfig::default()).unwrap(),
+                    cfg,
+                )
+                .unwrap(),
+            ),
+            Model::KinematicIns => Box::new(
+                Ekf::new(
+                    InsModel::new(imu, &KinematicConfig::default()).unwrap(),
                     cfg,
                 )
                 .unwrap(),
@@ -422,8 +445,10 @@ fn scenario_name(s: SensorPreset) -> &'static str {
 /// their defaults.
 fn campaign_variants() -> Vec<Variant> {
     let mut v = Vec::new();
-    // The dynamic model on the nominal description, and with coloured model error.
+    // The INS (its gyro updates are always on), the dynamic model on the nominal
+    // description, and with coloured model error.
     for model in [
+        Model::KinematicIns,
         Model::DynamicNominal,
         Model::DynamicGm,
         Model::DynamicGmNominal,
@@ -889,6 +914,24 @@ fn nees_on_nominal_runs() {
     assert!(
         (band.0..=band.1).contains(&g),
         "dynamic-gm-nominal: full NEES {g} outside {band:?}"
+    );
+    // The INS, whose every density is an IMU figure: the full-state NEES is inside its band
+    // at (about) the 95 % of instants a consistent filter gives (measured 96.7 % here and
+    // 95.0 % on the held-out seeds 200-204, docs/accuracy.md).
+    let k = variants
+        .iter()
+        .position(|v| v.model == Model::KinematicIns)
+        .expect("the INS is run");
+    let full: Vec<&[f64]> = runs.iter().map(|r| r[k].nees_full.as_slice()).collect();
+    let (mean_f, _, inside_f, band_f) = nees_summary(&full, runs[0][k].dim);
+    assert!(
+        (band_f.0..=band_f.1).contains(&mean_f),
+        "kinematic-ins: full NEES {mean_f} outside {band_f:?}"
+    );
+    assert!(
+        inside_f >= 0.85,
+        "kinematic-ins: only {:.1} % of full NEES inside the band",
+        100.0 * inside_f
     );
 }
 

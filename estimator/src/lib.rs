@@ -61,7 +61,8 @@ pub use model::{
 };
 pub use models::{
     DynamicConfig, DynamicCurrentModel, DynamicGmModel, DynamicModel, GaussMarkovConfig, GyroBias,
-    IX_ACCEL_ERROR, IX_BIAS_X, IX_BIAS_Y, IX_BIAS_Z, IX_CURRENT_E, IX_CURRENT_N, IX_PITCH_DYNAMIC,
-    IX_PITCH_DYNAMIC_CURRENT, IX_PITCH_DYNAMIC_GM, IX_PITCH_KINEMATIC, KinematicBiasModel,
-    KinematicConfig, KinematicModel, ModelError, generalized_thrust, pose_kinematics,
+    IX_ACCEL_ERROR, IX_BIAS_X, IX_BIAS_Y, IX_BIAS_Z, IX_CURRENT_E, IX_CURRENT_N, IX_GYRO_BIAS_X,
+    IX_GYRO_BIAS_Y, IX_PITCH_DYNAMIC, IX_PITCH_DYNAMIC_CURRENT, IX_PITCH_DYNAMIC_GM, IX_PITCH_INS,
+    IX_PITCH_KINEMATIC, IX_ROLL_INS, InsConfig, InsModel, KinematicBiasModel, KinematicConfig,
+    KinematicModel, ModelError, generalized_thrust, pose_kinematics,
 };

@@ -94,4 +94,12 @@ pub trait ProcessModel<const N: usize>: Send {
     fn pitch_index(&self) -> Option<usize> {
         None
     }
+
+    /// `Some(sigma)` when the model's attitude is driven by the gyro (the INS model): its
+    /// filter then applies every gyro z sample as a measurement of r (+ b_gz) with this
+    /// one-sigma noise, rad/s, whatever `EkfConfig::gyro_updates` and `gyro_sigma_radps`
+    /// say. Default `None`: the filter's configuration decides.
+    fn gyro_measurement_sigma(&self) -> Option<f64> {
+        None
+    }
 }

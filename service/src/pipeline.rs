@@ -13,8 +13,8 @@ use shoal_estimator::{
     BatchScratch, ConfigError, Counters, DynamicConfig, DynamicCurrentModel, DynamicGmModel,
     DynamicModel, Ekf, EkfConfig, FixOutliers, IX_CURRENT_E, IX_CURRENT_N, IX_DOWN, IX_EAST,
     IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW, IdentConfig, IdentError, Identifier, InnovationEvent,
-    KinematicBiasModel, KinematicConfig, KinematicModel, MeasurementKind, ModelError, ProcessModel,
-    UpdateOutcome, generalized_thrust,
+    InsModel, KinematicBiasModel, KinematicConfig, KinematicModel, MeasurementKind, ModelError,
+    ProcessModel, UpdateOutcome, generalized_thrust,
 };
 use shoal_neural::NeuralModel;
 use shoal_protocol::{
@@ -31,6 +31,9 @@ pub enum ModelKind {
     Kinematic,
     /// IMU-driven kinematic filter without bias states (the thesis' baseline).
     KinematicNobias,
+    /// Strapdown INS: full attitude from the gyro, every noise density from the IMU's
+    /// figures; the consistent kinematic filter.
+    KinematicIns,
     /// Fossen 4-DOF dynamic model driven by the reported rotor commands.
     Dynamic,
     /// The dynamic model with water-current states.
@@ -45,9 +48,10 @@ pub enum ModelKind {
 
 impl ModelKind {
     /// Every model, in the order of the docs.
-    pub const ALL: [Self; 6] = [
+    pub const ALL: [Self; 7] = [
         Self::Kinematic,
         Self::KinematicNobias,
+        Self::KinematicIns,
         Self::Dynamic,
         Self::DynamicCurrent,
         Self::DynamicGm,
@@ -59,6 +63,7 @@ impl ModelKind {
         match self {
             Self::Kinematic => "kinematic",
             Self::KinematicNobias => "kinematic-nobias",
+            Self::KinematicIns => "kinematic-ins",
             Self::Dynamic => "dynamic",
             Self::DynamicCurrent => "dynamic-current",
             Self::DynamicGm => "dynamic-gm",
@@ -188,6 +193,7 @@ trait Hydro {
 
 impl Hydro for KinematicModel {}
 impl Hydro for KinematicBiasModel {}
+impl Hydro for InsModel {}
 impl Hydro for NeuralModel {}
 impl Hydro for DynamicModel {
     fn set_hydro(&mut self, hydro: &HydroCoefficients) -> Result<bool, ModelError> {
@@ -756,6 +762,14 @@ fn build_filter(
         ModelKind::KinematicNobias => finish(
             Ekf::new(
                 KinematicModel::new(imu, &config.kinematic).map_err(model_err)?,
+                config.filter.clone(),
+            )?,
+            None,
+            outliers,
+        ),
+        ModelKind::KinematicIns => finish(
+            Ekf::new(
+                InsModel::new(imu, &config.kinematic).map_err(model_err)?,
                 config.filter.clone(),
             )?,
             None,

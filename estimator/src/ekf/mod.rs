@@ -205,6 +205,13 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
     pub fn new(model: M, config: EkfConfig) -> Result<Self, ConfigError> {
         assert!(N >= BASE_STATES, "an EKF needs at least the 8 base states");
         config.validate()?;
+        // A model whose attitude comes from the gyro always takes its z sample, at the
+        // IMU's own noise (the INS model); `config()` reports what is in effect.
+        let mut config = config;
+        if let Some(sigma_radps) = model.gyro_measurement_sigma() {
+            config.gyro_updates = true;
+            config.gyro_sigma_radps = sigma_radps;
+        }
         let b = &config.divergence;
         let var_bound = SVector::from_fn(|i, _| match i {
             IX_NORTH | IX_EAST | IX_DOWN => b.max_position_var_m2,

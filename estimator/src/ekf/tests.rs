@@ -1326,3 +1326,38 @@ fn a_confirmed_filter_is_never_re_anchored() {
     assert_eq!(out, [Initialised, Accepted, Gated, Gated]);
     assert_eq!(ekf.counters().reanchors, 0);
 }
+
+#[test]
+fn a_model_driven_by_the_gyro_always_takes_its_z_sample() {
+    // The INS model's attitude comes from the gyro: its filter applies the gyro z as a
+    // measurement of r + b_gz at the IMU's own per-sample noise, with gyro updates off in
+    // the configuration.
+    let imu = shoal_protocol::ImuConfig::default();
+    let model = crate::InsModel::new(&imu, &crate::KinematicConfig::default()).unwrap();
+    let cfg = EkfConfig::default();
+    assert!(!cfg.gyro_updates, "the default");
+    let mut ekf = Ekf::new(model, cfg).unwrap();
+    assert!(ekf.config().gyro_updates);
+    let sigma = ekf.config().gyro_sigma_radps;
+    assert!(
+        (sigma - 0.000_339_4 * 50f64.sqrt()).abs() < 1e-15,
+        "{sigma}"
+    );
+    ekf.initialise(SVector::zeros(), SVector::from_element(0.1), 0);
+    for k in 1..=10u64 {
+        let out = ekf.set_imu(
+            k * 20 * MS,
+            Vector3::new(0.0, 0.0, -9.81),
+            Vector3::new(0.0, 0.0, 0.01),
+        );
+        assert_eq!(out, UpdateOutcome::Accepted);
+    }
+    assert_eq!(ekf.counters().yaw_rate.accepted, 10);
+    // The others keep what the configuration says.
+    let plain = Ekf::new(
+        crate::KinematicBiasModel::new(&imu, &crate::KinematicConfig::default()).unwrap(),
+        EkfConfig::default(),
+    )
+    .unwrap();
+    assert!(!plain.config().gyro_updates);
+}

@@ -62,6 +62,7 @@ use nalgebra::{SMatrix, SVector};
 use serde::{Deserialize, Serialize};
 use shoal_protocol::ImuConfig;
 
+use super::ins::InsConfig;
 use super::{GyroBias, ModelError, check_pitch, check_psd, pose_kinematics};
 use crate::model::{
     BASE_STATES, IX_DOWN, IX_EAST, IX_GYRO_BIAS_Z, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW,
@@ -105,6 +106,9 @@ pub struct KinematicConfig {
     pub pitch_psd: f64,
     /// Initial sigma of the trim pitch, rad. Default 0.035 (2 deg).
     pub initial_pitch_sigma_rad: f64,
+    /// The strapdown INS model's own settings (`[kinematic.ins]`); the fields above that it
+    /// reads are `gravity_mps2`, `yaw_accel_psd` and `bias_correlation_time_s`.
+    pub ins: InsConfig,
 }
 
 impl Default for KinematicConfig {
@@ -118,6 +122,7 @@ impl Default for KinematicConfig {
             bias_correlation_time_s: None,
             pitch_psd: 1e-6,
             initial_pitch_sigma_rad: 0.035,
+            ins: InsConfig::default(),
         }
     }
 }

@@ -28,6 +28,7 @@
 //! `psd = sigma^2` in (m/s^2)^2/Hz = m^2/s^3.
 
 mod dynamic;
+mod ins;
 mod kinematic;
 mod thrust;
 
@@ -39,6 +40,7 @@ pub use dynamic::{
     IX_ACCEL_ERROR, IX_CURRENT_E, IX_CURRENT_N, IX_PITCH_DYNAMIC, IX_PITCH_DYNAMIC_CURRENT,
     IX_PITCH_DYNAMIC_GM,
 };
+pub use ins::{IX_GYRO_BIAS_X, IX_GYRO_BIAS_Y, IX_PITCH_INS, IX_ROLL_INS, InsConfig, InsModel};
 pub use kinematic::{
     IX_BIAS_X, IX_BIAS_Y, IX_BIAS_Z, IX_PITCH_KINEMATIC, KinematicBiasModel, KinematicConfig,
     KinematicModel,

@@ -601,3 +601,127 @@ fn configs_reject_unknown_fields_and_fill_defaults() {
         assert!(err.to_string().contains(field), "{err}");
     }
 }
+
+#[test]
+fn ins_jacobians_match_central_differences() {
+    let imu = ImuConfig::default();
+    let model = InsModel::new(&imu, &KinematicConfig::default()).unwrap();
+    check_all_jacobians(&model, 4);
+    // With roll and pitch rates too (the shared inputs drive the gyro z only), and an
+    // accelerometer-bias Gauss-Markov model.
+    let gm = InsModel::new(
+        &imu,
+        &KinematicConfig {
+            bias_correlation_time_s: Some(300.0),
+            ..KinematicConfig::default()
+        },
+    )
+    .unwrap();
+    let mut rng = Lcg(5);
+    for trial in 0..25 {
+        let x = random_state::<16>(&mut rng);
+        let mut inputs = random_inputs(&mut rng);
+        inputs.angular_rate_body_radps.x = rng.uniform(-0.2, 0.2);
+        inputs.angular_rate_body_radps.y = rng.uniform(-0.2, 0.2);
+        inputs.imu_valid = trial % 5 != 4;
+        check_jacobian(&gm, &x, &inputs);
+    }
+}
+
+#[test]
+fn ins_derivative_matches_hand_computation() {
+    let imu = ImuConfig::default();
+    let model = InsModel::new(&imu, &KinematicConfig::default()).unwrap();
+    let g = 9.81;
+    // At rest, rolled and pitched, with biases: the accelerometer reads -R^T g + b, and
+    // the model sees no acceleration and no attitude change.
+    let (phi, theta) = (0.05f64, -0.03f64);
+    let b = Vector3::new(0.02, -0.01, 0.03);
+    let mut x = SVector::<f64, 16>::zeros();
+    x[IX_ROLL_INS] = phi;
+    x[IX_PITCH_INS] = theta;
+    x[IX_BIAS_X] = b.x;
+    x[IX_BIAS_Y] = b.y;
+    x[IX_BIAS_Z] = b.z;
+    x[IX_GYRO_BIAS_X] = 0.001;
+    x[IX_GYRO_BIAS_Y] = -0.002;
+    let gravity_body = Vector3::new(
+        -g * theta.sin(),
+        g * theta.cos() * phi.sin(),
+        g * theta.cos() * phi.cos(),
+    );
+    let at_rest = Inputs {
+        specific_force_body_mps2: -gravity_body + b,
+        angular_rate_body_radps: Vector3::new(0.001, -0.002, 0.0),
+        imu_valid: true,
+        ..Inputs::default()
+    };
+    let (f, _) = model.derivative(&x, &at_rest);
+    assert!(f.norm() < 1e-12, "{f:?}");
+
+    // Level, surging at 1 m/s and pitched nose up by theta: the vehicle climbs at
+    // sin(theta) and moves north at cos(theta); a pure roll rate p rolls it at p.
+    let mut x = SVector::<f64, 16>::zeros();
+    x[IX_U] = 1.0;
+    x[IX_PITCH_INS] = 0.1;
+    let inputs = Inputs {
+        angular_rate_body_radps: Vector3::new(0.02, 0.0, 0.0),
+        ..at_rest
+    };
+    let (f, _) = model.derivative(&x, &inputs);
+    assert!((f[IX_NORTH] - 0.1f64.cos()).abs() < 1e-12);
+    assert!((f[IX_DOWN] + 0.1f64.sin()).abs() < 1e-12);
+    assert!((f[IX_ROLL_INS] - 0.02).abs() < 1e-12);
+    assert_eq!(f[IX_PITCH_INS], 0.0);
+    // A yaw rate while pitched: yaw turns at r / cos(theta), and pitch does not move.
+    x[IX_R] = 0.1;
+    let (f, _) = model.derivative(&x, &Inputs::default());
+    assert!((f[IX_YAW] - 0.1 / 0.1f64.cos()).abs() < 1e-12);
+    assert_eq!(f[IX_PITCH_INS], 0.0);
+}
+
+#[test]
+fn ins_noise_is_the_imus() {
+    let imu = ImuConfig::default();
+    let config = KinematicConfig::default();
+    let model = InsModel::new(&imu, &config).unwrap();
+    let q = model.process_noise();
+    // Velocities: the accelerometer's density alone; roll and pitch: the gyro's.
+    for i in [IX_U, IX_V, IX_W] {
+        assert_eq!(q[(i, i)], 0.004f64.powi(2));
+    }
+    for i in [IX_ROLL_INS, IX_PITCH_INS] {
+        assert_eq!(q[(i, i)], 0.000_339_4f64.powi(2));
+    }
+    for i in [crate::IX_GYRO_BIAS_Z, IX_GYRO_BIAS_X, IX_GYRO_BIAS_Y] {
+        assert_eq!(q[(i, i)], 3.8785e-5f64.powi(2));
+    }
+    assert_eq!(q[(IX_BIAS_Y, IX_BIAS_Y)], 0.006f64.powi(2));
+    for i in [IX_NORTH, IX_EAST, IX_DOWN, IX_YAW] {
+        assert_eq!(q[(i, i)], 0.0);
+    }
+    assert_eq!(q, SMatrix::from_diagonal(&q.diagonal()));
+    // The gyro z is its measurement at the IMU's per-sample noise.
+    let sigma = model.gyro_measurement_sigma().unwrap();
+    assert!((sigma - 0.000_339_4 * 50f64.sqrt()).abs() < 1e-15);
+    assert_eq!(model.pitch_index(), Some(IX_PITCH_INS));
+    let s0 = model.initial_extra_sigma();
+    assert_eq!(s0[IX_ROLL_INS], 0.035);
+    assert!(s0[IX_GYRO_BIAS_X] > 0.0087 && s0[IX_BIAS_Z] > 0.196);
+    assert_eq!(s0[IX_U], 0.0);
+
+    // Its own settings, under `ins`, name the bad key.
+    let parsed: KinematicConfig = toml::from_str("[ins]\nposition_psd = 1e-6").unwrap();
+    assert_eq!(parsed.ins.position_psd, 1e-6);
+    assert_eq!(parsed.ins.initial_tilt_sigma_rad, 0.035);
+    assert!(toml::from_str::<KinematicConfig>("[ins]\nposition = 1e-6").is_err());
+    let bad = KinematicConfig {
+        ins: InsConfig {
+            yaw_psd: -1.0,
+            ..InsConfig::default()
+        },
+        ..config
+    };
+    let err = InsModel::new(&imu, &bad).unwrap_err();
+    assert!(err.to_string().contains("ins.yaw_psd"), "{err}");
+}
