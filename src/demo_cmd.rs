@@ -46,8 +46,8 @@ pub struct DemoArgs {
     #[arg(long, default_value = "runs")]
     out: PathBuf,
 
-    /// Models, comma separated: kinematic, kinematic-nobias, dynamic, dynamic-current,
-    /// dynamic-gm, neural (needs --neural-model).
+    /// Models, comma separated: kinematic, kinematic-nobias, kinematic-ins, dynamic,
+    /// dynamic-current, dynamic-gm, neural (needs --neural-model).
     #[arg(long, value_delimiter = ',', default_value = "kinematic,dynamic")]
     models: Vec<ModelKind>,
 

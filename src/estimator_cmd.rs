@@ -26,7 +26,7 @@ pub struct EstimatorArgs {
     instance: Option<String>,
 
     /// Models, comma separated (overrides `estimates.models`): kinematic, kinematic-nobias,
-    /// dynamic, dynamic-current, dynamic-gm, neural (needs --neural-model).
+    /// kinematic-ins, dynamic, dynamic-current, dynamic-gm, neural (needs --neural-model).
     #[arg(long, value_delimiter = ',')]
     models: Vec<ModelKind>,
 

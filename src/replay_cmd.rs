@@ -30,7 +30,7 @@ pub struct ReplayArgs {
     config: Option<PathBuf>,
 
     /// Models, comma separated (overrides `estimates.models`): kinematic, kinematic-nobias,
-    /// dynamic, dynamic-current, dynamic-gm, neural (needs --neural-model).
+    /// kinematic-ins, dynamic, dynamic-current, dynamic-gm, neural (needs --neural-model).
     #[arg(long, value_delimiter = ',')]
     models: Vec<ModelKind>,
 

@@ -208,7 +208,7 @@ fn replay_with_other_models_is_analyzable() {
         &[
             "--quiet",
             "--models",
-            "kinematic-nobias,dynamic-current,dynamic-gm",
+            "kinematic-nobias,kinematic-ins,dynamic-current,dynamic-gm",
             "--vehicle-config",
             "rexrov-nominal",
         ],
@@ -220,7 +220,12 @@ fn replay_with_other_models_is_analyzable() {
         let models: Vec<&str> = v.models.iter().map(|m| m.model.as_str()).collect();
         assert_eq!(
             models,
-            ["dynamic-current", "dynamic-gm", "kinematic-nobias"],
+            [
+                "dynamic-current",
+                "dynamic-gm",
+                "kinematic-ins",
+                "kinematic-nobias"
+            ],
             "{}",
             v.vehicle
         );
