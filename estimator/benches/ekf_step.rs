@@ -12,7 +12,7 @@ use std::hint::black_box;
 use criterion::{BatchSize, Criterion, Throughput, criterion_group, criterion_main};
 use nalgebra::{SVector, Vector3};
 use shoal_estimator::{
-    DynamicConfig, DynamicGmModel, DynamicModel, Ekf, EkfConfig, KinematicBiasModel,
+    DynamicConfig, DynamicGmModel, DynamicModel, Ekf, EkfConfig, InsModel, KinematicBiasModel,
     KinematicConfig, ProcessModel, UpdateOutcome, generalized_thrust,
 };
 use shoal_protocol::{
@@ -143,12 +143,14 @@ fn bench(c: &mut Criterion) {
     let imu = desc.sensors.imu.clone();
     let new_kinematic =
         || initialised(KinematicBiasModel::new(&imu, &KinematicConfig::default()).unwrap());
+    let new_ins = || initialised(InsModel::new(&imu, &KinematicConfig::default()).unwrap());
 
     let mut group = c.benchmark_group("predict_20ms_plus_dvl_update");
     group.throughput(Throughput::Elements(STEPS));
     group.bench_function("dynamic", bench_steps(&new_dynamic));
     group.bench_function("dynamic_gm", bench_steps(&new_dynamic_gm));
     group.bench_function("kinematic_bias", bench_steps(&new_kinematic));
+    group.bench_function("kinematic_ins", bench_steps(&new_ins));
     group.finish();
     // Every measured step really updated the filter.
     assert!(
@@ -166,6 +168,11 @@ fn bench(c: &mut Criterion) {
             .iter()
             .all(|o| *o == UpdateOutcome::Accepted)
     );
+    assert!(
+        dvl_steps(&mut new_ins())
+            .iter()
+            .all(|o| *o == UpdateOutcome::Accepted)
+    );
 
     // On a shared machine the wall-clock figures above include time the thread waited for a
     // core; the thread's own on-CPU time is the figure that does not depend on the load.
@@ -173,6 +180,7 @@ fn bench(c: &mut Criterion) {
         ("dynamic", cpu_ns_per_step(&new_dynamic)),
         ("dynamic_gm", cpu_ns_per_step(&new_dynamic_gm)),
         ("kinematic_bias", cpu_ns_per_step(&new_kinematic)),
+        ("kinematic_ins", cpu_ns_per_step(&new_ins)),
     ] {
         if let Some(ns) = per_step {
             println!("predict_20ms_plus_dvl_update/{name}: {ns:.0} ns on-CPU per step");
