@@ -4,6 +4,9 @@
 //!
 //! - [`KinematicModel`] / [`KinematicBiasModel`]: IMU specific force drives the velocity
 //!   (with accelerometer-bias states in the second, the fair baseline);
+//! - [`InsModel`]: a strapdown INS, roll and pitch integrated from the gyro and gravity
+//!   removed through them, every noise density an IMU figure ([`InsConfig`]): the kinematic
+//!   filter whose covariance is consistent (docs/accuracy.md);
 //! - [`DynamicModel`] / [`DynamicCurrentModel`]: Fossen 4-DOF driven by the thrust computed
 //!   from reported rotor commands ([`generalized_thrust`]), coefficients replaceable at run
 //!   time for online identification;

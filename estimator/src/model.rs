@@ -1,7 +1,8 @@
 //! The process-model interface every EKF process model implements (kinematic, dynamic,
 //! later neural), and the inputs they are driven by.
 //!
-//! State layout shared by all models (NED world, SNAME body, roll taken as zero):
+//! State layout shared by all models (NED world, SNAME body, roll taken as zero except in
+//! the INS model, which carries it):
 //! index 0..8 = north_m, east_m, down_m, yaw_rad, u_mps, v_mps, w_mps, r_radps. Models may
 //! append states after index 7; a model that carries the gyro z bias has it at index 8
 //! ([`IX_GYRO_BIAS_Z`]), then its own states (accelerometer biases, water current), and a

@@ -1,6 +1,7 @@
 //! EKF process models: the IMU-driven kinematic model (with and without accelerometer
-//! biases) and the Fossen 4-DOF dynamic model (still water, or with a water current), all
-//! implementing [`ProcessModel`](crate::ProcessModel) with analytic Jacobians.
+//! biases), the strapdown INS (full attitude from the gyro, `ins.rs`) and the Fossen 4-DOF
+//! dynamic model (still water, or with a water current), all implementing
+//! [`ProcessModel`](crate::ProcessModel) with analytic Jacobians.
 //!
 //! # Shared kinematics
 //!
@@ -14,7 +15,8 @@
 //! yaw_dot   = r
 //! ```
 //!
-//! The bias-carrying kinematic model and both dynamic models add a trim-pitch state theta
+//! (The INS has its own full-attitude kinematics, see [`InsModel`].) The bias-carrying
+//! kinematic model and the dynamic models add a trim-pitch state theta
 //! (a random walk, their last state) and rotate the body velocity through it (roll still 0;
 //! see `pose_kinematics`): a cruising ROV holds about a degree of trim, which the level form
 //! reads as a climb. The unmodelled roll enters as a small white "model error" on position
