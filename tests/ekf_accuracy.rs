@@ -1022,3 +1022,50 @@ fn an_outlier_first_fix_is_outvoted_by_the_next_two() {
         assert!(rmse(&on.all) < 0.8 * rmse(&off.all));
     }
 }
+
+/// The `random` course (random body-velocity set points every second, the identification
+/// course) rolls and pitches the vehicle far more than BE1-BE3. The level kinematic models
+/// read the gravity that leaks through that tilt as acceleration; the INS removes it
+/// through the attitude it integrates from the gyro.
+#[test]
+fn the_ins_holds_the_random_course() {
+    let variants = [
+        Variant::default_of(Model::KinematicBias),
+        Variant::default_of(Model::KinematicIns),
+        Variant::default_of(Model::Dynamic),
+    ];
+    let runs: Vec<Vec<Errors>> = std::thread::scope(|s| {
+        let handles: Vec<_> = SEEDS
+            .iter()
+            .map(|&seed| {
+                let variants = &variants;
+                s.spawn(move || {
+                    run(
+                        &CourseSpec::Random,
+                        SensorPreset::Nominal,
+                        seed,
+                        RUN_S,
+                        variants,
+                    )
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    println!("random course, nominal, seeds {SEEDS:?}: horizontal RMSE (m), resets");
+    for (k, v) in variants.iter().enumerate() {
+        let rmses: Vec<f64> = runs.iter().map(|r| rmse(&r[k].all)).collect();
+        let resets: u64 = runs.iter().map(|r| r[k].resets).sum();
+        println!("{:<15} {} {resets}", v.model.name(), spread(&rmses));
+    }
+    for (seed, r) in SEEDS.iter().zip(&runs) {
+        let (bias, ins) = (&r[0], &r[1]);
+        let (bias_rmse, ins_rmse) = (rmse(&bias.all), rmse(&ins.all));
+        assert_eq!(ins.resets, 0, "seed {seed}");
+        assert!(ins_rmse < 1.0, "seed {seed}: INS {ins_rmse} m");
+        assert!(
+            ins_rmse < bias_rmse,
+            "seed {seed}: INS {ins_rmse} m vs kinematic-bias {bias_rmse} m"
+        );
+    }
+}
