@@ -96,6 +96,12 @@ pub trait ProcessModel<const N: usize>: Send {
         None
     }
 
+    /// Index of the roll state (rad, starboard down positive), if the model carries one
+    /// (the INS model); estimates then report it. Default `None` (roll taken as zero).
+    fn roll_index(&self) -> Option<usize> {
+        None
+    }
+
     /// `Some(sigma)` when the model's attitude is driven by the gyro (the INS model): its
     /// filter then applies every gyro z sample as a measurement of r (+ b_gz) with this
     /// one-sigma noise, rad/s, whatever `EkfConfig::gyro_updates` and `gyro_sigma_radps`

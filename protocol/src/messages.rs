@@ -133,6 +133,20 @@ impl Quaternion {
         }
     }
 
+    /// `Rz(yaw) Ry(pitch) Rx(roll)` (ZYX Euler convention): the attitude of a filter that
+    /// estimates roll too (the INS model).
+    pub fn from_euler_zyx(roll_rad: f64, pitch_rad: f64, yaw_rad: f64) -> Self {
+        let (sr, cr) = (0.5 * roll_rad).sin_cos();
+        let (sp, cp) = (0.5 * pitch_rad).sin_cos();
+        let (sy, cy) = (0.5 * yaw_rad).sin_cos();
+        Self {
+            x: sr * cp * cy - cr * sp * sy,
+            y: cr * sp * cy + sr * cp * sy,
+            z: cr * cp * sy - sr * sp * cy,
+            w: cr * cp * cy + sr * sp * sy,
+        }
+    }
+
     /// Yaw of this rotation (ZYX Euler convention), radians in (-pi, pi].
     pub fn yaw_rad(&self) -> f64 {
         let Self { x, y, z, w } = *self;

@@ -644,4 +644,21 @@ proptest! {
         prop_assert!((q.yaw_rad() - yaw).abs() < 1e-9);
         prop_assert_eq!(Quaternion::from_yaw_pitch(yaw, 0.0), Quaternion::from_yaw(yaw));
     }
+
+    /// `from_euler_zyx` is nalgebra's ZYX Euler rotation.
+    #[test]
+    fn euler_quaternion_matches_nalgebra(
+        roll in -3.1..3.1f64,
+        pitch in -1.5..1.5f64,
+        yaw in -3.1..3.1f64,
+    ) {
+        let q = Quaternion::from_euler_zyx(roll, pitch, yaw);
+        let r = nalgebra::UnitQuaternion::from_euler_angles(roll, pitch, yaw);
+        let same = (q.w - r.w).abs() < 1e-12
+            && (q.x - r.i).abs() < 1e-12
+            && (q.y - r.j).abs() < 1e-12
+            && (q.z - r.k).abs() < 1e-12;
+        prop_assert!(same, "{q:?} vs {r:?}");
+        prop_assert!((q.yaw_rad() - yaw).abs() < 1e-9);
+    }
 }

@@ -268,7 +268,8 @@ impl<M: ProcessModel<N> + Hydro + 'static, const N: usize> VehicleFilter for Ekf
 }
 
 /// Pose covariance order (x, y, z, roll, pitch, yaw) and twist order (u, v, w, p, q, r) as
-/// state indices; `None` = not estimated. Pitch is filled in for models with the state.
+/// state indices; `None` = not estimated. Roll and pitch are filled in for models with the
+/// states.
 const POSE_IX: [Option<usize>; 6] = [
     Some(IX_NORTH),
     Some(IX_EAST),
@@ -277,6 +278,7 @@ const POSE_IX: [Option<usize>; 6] = [
     None,
     Some(IX_YAW),
 ];
+const POSE_ROLL: usize = 3;
 const POSE_PITCH: usize = 4;
 const TWIST_IX: [Option<usize>; 6] = [Some(IX_U), Some(IX_V), Some(IX_W), None, None, Some(IX_R)];
 
@@ -307,10 +309,17 @@ fn estimate_from<M: ProcessModel<N>, const N: usize>(
 ) -> Estimate {
     let x: &SVector<f64, N> = ekf.state();
     let p = ekf.covariance();
-    let pitch_ix = ekf.model().pitch_index();
+    let (roll_ix, pitch_ix) = (ekf.model().roll_index(), ekf.model().pitch_index());
     let mut pose_ix = POSE_IX;
+    pose_ix[POSE_ROLL] = roll_ix;
     pose_ix[POSE_PITCH] = pitch_ix;
     let pitch_rad = pitch_ix.map_or(0.0, |i| x[i]);
+    // Only a model with a roll state takes the three-angle form (the others keep the exact
+    // bits of the two-angle one).
+    let orientation = match roll_ix {
+        Some(i) => Quaternion::from_euler_zyx(x[i], pitch_rad, x[IX_YAW]),
+        None => Quaternion::from_yaw_pitch(x[IX_YAW], pitch_rad),
+    };
     let stamp = Time::from_ns(ekf.stamp_ns());
     let (current_north_mps, current_east_mps) = if has_current {
         (x[IX_CURRENT_N], x[IX_CURRENT_E])
@@ -333,7 +342,7 @@ fn estimate_from<M: ProcessModel<N>, const N: usize>(
                         y: x[IX_EAST],
                         z: x[IX_DOWN],
                     },
-                    orientation: Quaternion::from_yaw_pitch(x[IX_YAW], pitch_rad),
+                    orientation,
                 },
                 covariance: covariance6(p, &pose_ix),
             },
@@ -849,6 +858,81 @@ mod tests {
     /// vehicles (kinematic and a two-member neural ensemble) get the same messages in the
     /// same order, one with `predict_neural_batch` over each batch's first message per
     /// vehicle; their outputs and estimates are the same, bit for bit.
+    #[test]
+    fn the_ins_estimate_reports_its_roll() {
+        use shoal_protocol::{Dvl, Heading, Imu, PositionFix};
+        let config = PipelineConfig {
+            models: vec![ModelKind::Kinematic, ModelKind::KinematicIns],
+            ..PipelineConfig::default()
+        };
+        let desc = Arc::new(VehicleDescription::builtin_or_file("rexrov").unwrap());
+        let mut pipeline = VehiclePipeline::new(Id::new("auv1").unwrap(), desc, &config).unwrap();
+        // At rest, rolled 0.05 rad to starboard: the accelerometer reads -R^T g.
+        let (roll, g) = (0.05_f64, 9.81);
+        let v3 = |x, y, z| Vector3 { x, y, z };
+        let mut out = Vec::new();
+        for k in 0..3000_u64 {
+            let t = 1_000_000_000 + k * 20_000_000; // 60 s at 50 Hz
+            let header = MsgHeader::new(t, k as u32);
+            let msg = match k % 5 {
+                _ if k.is_multiple_of(500) => Telemetry::Fix(PositionFix {
+                    header,
+                    source: 0,
+                    position_ned_m: Point {
+                        x: 0.0,
+                        y: 0.0,
+                        z: 20.0,
+                    },
+                    covariance_ned_m2: [0.5, 0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0, 0.5],
+                }),
+                1 => Telemetry::Dvl(Dvl {
+                    header,
+                    velocity_body_mps: v3(0.0, 0.0, 0.0),
+                    bottom_lock: true,
+                    velocity_sigma_mps: 0.015,
+                }),
+                2 => Telemetry::Heading(Heading {
+                    header,
+                    yaw_rad: 0.0,
+                    yaw_sigma_rad: 0.02,
+                }),
+                _ => Telemetry::Imu(Imu {
+                    header,
+                    specific_force_body_mps2: v3(0.0, -g * roll.sin(), -g * roll.cos()),
+                    angular_rate_body_radps: v3(0.0, 0.0, 0.0),
+                    has_orientation: false,
+                    ned_from_body: Quaternion::default(),
+                }),
+            };
+            pipeline.handle(&msg, &mut out);
+        }
+        let estimates = pipeline.current_estimates();
+        let by_model = |m: &str| estimates.iter().find(|e| e.model == m).unwrap();
+        let roll_of = |e: &Estimate| {
+            let q = &e.odometry.pose.pose.orientation;
+            nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q.w, q.x, q.y, q.z))
+                .euler_angles()
+                .0
+        };
+        let ins = by_model("kinematic-ins");
+        let ins_roll_var = ins.odometry.pose.covariance.0[3 * 6 + 3];
+        assert!(
+            (roll_of(ins) - roll).abs() < 3.0 * ins_roll_var.sqrt() + 1e-3,
+            "INS roll {} +- {}",
+            roll_of(ins),
+            ins_roll_var.sqrt()
+        );
+        // At rest roll trades against the sway accelerometer bias (g sin(roll) + b_y), so
+        // it is only partly resolved: the tilt splits by the priors (2 deg against the
+        // 0.196 m/s^2 turn-on bias: about 3/4 to roll; measured 0.036 +- 0.019 rad).
+        assert!(roll_of(ins) > 0.5 * roll, "INS roll {}", roll_of(ins));
+        assert!(ins_roll_var > 0.0 && ins_roll_var < 0.035f64.powi(2));
+        // The level model reports no roll, and marks it not estimated.
+        let level = by_model("kinematic");
+        assert_eq!(roll_of(level), 0.0);
+        assert_eq!(level.odometry.pose.covariance.0[3 * 6 + 3], -1.0);
+    }
+
     #[test]
     fn neural_batches_change_nothing() {
         use shoal_neural::{Network, NetworkSpec, NeuralConfig, Normalisation};

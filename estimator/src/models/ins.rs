@@ -326,6 +326,10 @@ impl ProcessModel<16> for InsModel {
         Some(IX_PITCH_INS)
     }
 
+    fn roll_index(&self) -> Option<usize> {
+        Some(IX_ROLL_INS)
+    }
+
     fn gyro_measurement_sigma(&self) -> Option<f64> {
         Some(self.gyro_sigma_radps)
     }
