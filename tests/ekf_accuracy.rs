@@ -421,6 +421,22 @@ fn run(
     errors
 }
 
+/// [`run`] of [`RUN_S`] per seed, one thread per seed; the results in seed order.
+fn run_seeds(
+    course: &CourseSpec,
+    scenario: SensorPreset,
+    seeds: &[u64],
+    variants: &[Variant],
+) -> Vec<Vec<Errors>> {
+    std::thread::scope(|s| {
+        let handles: Vec<_> = seeds
+            .iter()
+            .map(|&seed| s.spawn(move || run(course, scenario, seed, RUN_S, variants)))
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap()).collect()
+    })
+}
+
 type Key = (String, &'static str, u64, Variant);
 
 /// Results of the whole campaign, keyed by (course, scenario, seed, variant).
@@ -816,24 +832,12 @@ fn nees_on_nominal_runs() {
             ..Variant::default_of(model)
         });
     }
-    let runs: Vec<Vec<Errors>> = std::thread::scope(|s| {
-        let handles: Vec<_> = NEES_SEEDS
-            .iter()
-            .map(|&seed| {
-                let variants = &variants;
-                s.spawn(move || {
-                    run(
-                        &CourseSpec::Be2,
-                        SensorPreset::Nominal,
-                        seed,
-                        RUN_S,
-                        variants,
-                    )
-                })
-            })
-            .collect();
-        handles.into_iter().map(|h| h.join().unwrap()).collect()
-    });
+    let runs = run_seeds(
+        &CourseSpec::Be2,
+        SensorPreset::Nominal,
+        &NEES_SEEDS,
+        &variants,
+    );
     println!(
         "BE2 nominal, seeds {NEES_SEEDS:?}: NEES of the {}-run average from t = 30 s",
         NEES_SEEDS.len()
@@ -1034,24 +1038,12 @@ fn the_ins_holds_the_random_course() {
         Variant::default_of(Model::KinematicIns),
         Variant::default_of(Model::Dynamic),
     ];
-    let runs: Vec<Vec<Errors>> = std::thread::scope(|s| {
-        let handles: Vec<_> = SEEDS
-            .iter()
-            .map(|&seed| {
-                let variants = &variants;
-                s.spawn(move || {
-                    run(
-                        &CourseSpec::Random,
-                        SensorPreset::Nominal,
-                        seed,
-                        RUN_S,
-                        variants,
-                    )
-                })
-            })
-            .collect();
-        handles.into_iter().map(|h| h.join().unwrap()).collect()
-    });
+    let runs = run_seeds(
+        &CourseSpec::Random,
+        SensorPreset::Nominal,
+        &SEEDS,
+        &variants,
+    );
     println!("random course, nominal, seeds {SEEDS:?}: horizontal RMSE (m), resets");
     for (k, v) in variants.iter().enumerate() {
         let rmses: Vec<f64> = runs.iter().map(|r| rmse(&r[k].all)).collect();

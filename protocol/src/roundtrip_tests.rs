@@ -629,6 +629,14 @@ fn mutated_buffers_never_panic() {
     );
 }
 
+/// Whether our quaternion and nalgebra's agree component by component to 1e-12.
+fn same_quaternion(q: &Quaternion, r: &nalgebra::UnitQuaternion<f64>) -> bool {
+    (q.w - r.w).abs() < 1e-12
+        && (q.x - r.i).abs() < 1e-12
+        && (q.y - r.j).abs() < 1e-12
+        && (q.z - r.k).abs() < 1e-12
+}
+
 proptest! {
     /// `from_yaw_pitch` is nalgebra's ZYX Euler rotation with zero roll, and `yaw_rad`
     /// reads the yaw back.
@@ -636,11 +644,7 @@ proptest! {
     fn yaw_pitch_quaternion_matches_nalgebra(yaw in -3.1..3.1f64, pitch in -1.5..1.5f64) {
         let q = Quaternion::from_yaw_pitch(yaw, pitch);
         let r = nalgebra::UnitQuaternion::from_euler_angles(0.0, pitch, yaw);
-        let same = (q.w - r.w).abs() < 1e-12
-            && (q.x - r.i).abs() < 1e-12
-            && (q.y - r.j).abs() < 1e-12
-            && (q.z - r.k).abs() < 1e-12;
-        prop_assert!(same, "{q:?} vs {r:?}");
+        prop_assert!(same_quaternion(&q, &r), "{q:?} vs {r:?}");
         prop_assert!((q.yaw_rad() - yaw).abs() < 1e-9);
         prop_assert_eq!(Quaternion::from_yaw_pitch(yaw, 0.0), Quaternion::from_yaw(yaw));
     }
@@ -654,11 +658,7 @@ proptest! {
     ) {
         let q = Quaternion::from_euler_zyx(roll, pitch, yaw);
         let r = nalgebra::UnitQuaternion::from_euler_angles(roll, pitch, yaw);
-        let same = (q.w - r.w).abs() < 1e-12
-            && (q.x - r.i).abs() < 1e-12
-            && (q.y - r.j).abs() < 1e-12
-            && (q.z - r.k).abs() < 1e-12;
-        prop_assert!(same, "{q:?} vs {r:?}");
+        prop_assert!(same_quaternion(&q, &r), "{q:?} vs {r:?}");
         prop_assert!((q.yaw_rad() - yaw).abs() < 1e-9);
     }
 }

@@ -63,7 +63,7 @@ use serde::{Deserialize, Serialize};
 use shoal_protocol::ImuConfig;
 
 use super::kinematic::{IX_BIAS_X, IX_BIAS_Y, IX_BIAS_Z};
-use super::{GyroBias, KinematicConfig, KinematicModel, ModelError, check_psd};
+use super::{GyroBias, KinematicConfig, ModelError, bias_figures, check_psd};
 use crate::model::{
     IX_DOWN, IX_EAST, IX_GYRO_BIAS_Z, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW, Inputs,
     ProcessModel,
@@ -124,17 +124,28 @@ impl InsModel {
     /// other kinematic models (gravity, yaw-rate density, accelerometer-bias model) and its
     /// own (`kinematic.ins`).
     pub fn new(imu: &ImuConfig, kinematic: &KinematicConfig) -> Result<Self, ModelError> {
-        // The shared settings are checked where they are defined.
-        KinematicModel::new(imu, kinematic)?;
+        kinematic.validate()?;
         let config = &kinematic.ins;
         check_psd("ins.model_error_accel_psd", config.model_error_accel_psd)?;
         check_psd("ins.position_psd", config.position_psd)?;
         check_psd("ins.yaw_psd", config.yaw_psd)?;
         check_psd("ins.initial_tilt_sigma_rad", config.initial_tilt_sigma_rad)?;
-        check_psd(
-            "imu.gyro_noise_density_radps_per_sqrt_hz",
-            imu.gyro_noise_density_radps_per_sqrt_hz,
-        )?;
+        for (field, value) in [
+            (
+                "imu.gyro_noise_density_radps_per_sqrt_hz",
+                imu.gyro_noise_density_radps_per_sqrt_hz,
+            ),
+            (
+                "imu.accel_noise_density_mps2_per_sqrt_hz",
+                imu.accel_noise_density_mps2_per_sqrt_hz,
+            ),
+            (
+                "imu.accel_bias_random_walk_mps3_per_sqrt_hz",
+                imu.accel_bias_random_walk_mps3_per_sqrt_hz,
+            ),
+        ] {
+            check_psd(field, value)?;
+        }
         if !(imu.rate_hz.is_finite() && imu.rate_hz > 0.0) {
             return Err(ModelError::InvalidConfig {
                 field: "imu.rate_hz",
@@ -142,14 +153,11 @@ impl InsModel {
             });
         }
         let gyro_bias = GyroBias::new(imu)?;
-        let accel_bias_q = imu.accel_bias_random_walk_mps3_per_sqrt_hz.powi(2);
-        let tau_a = imu.accel_bias_correlation_time_s;
-        let accel_gm_var = if tau_a.is_finite() && tau_a > 0.0 {
-            accel_bias_q * tau_a / 2.0
-        } else {
-            0.0
-        };
-        let accel_bias_sigma0 = (imu.accel_turn_on_bias_sigma_mps2.powi(2) + accel_gm_var).sqrt();
+        let (accel_bias_q, accel_bias_sigma0) = bias_figures(
+            imu.accel_bias_random_walk_mps3_per_sqrt_hz,
+            imu.accel_bias_correlation_time_s,
+            imu.accel_turn_on_bias_sigma_mps2,
+        );
         let accel_q =
             imu.accel_noise_density_mps2_per_sqrt_hz.powi(2) + config.model_error_accel_psd;
         let tilt_q = imu.gyro_noise_density_radps_per_sqrt_hz.powi(2);

@@ -63,7 +63,7 @@ use serde::{Deserialize, Serialize};
 use shoal_protocol::ImuConfig;
 
 use super::ins::InsConfig;
-use super::{GyroBias, ModelError, check_pitch, check_psd, pose_kinematics};
+use super::{GyroBias, ModelError, bias_figures, check_pitch, check_psd, pose_kinematics};
 use crate::model::{
     BASE_STATES, IX_DOWN, IX_EAST, IX_GYRO_BIAS_Z, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW,
     Inputs, ProcessModel,
@@ -128,7 +128,8 @@ impl Default for KinematicConfig {
 }
 
 impl KinematicConfig {
-    fn validate(&self) -> Result<(), ModelError> {
+    /// Checks the shared settings (the INS model reads some of them too).
+    pub(super) fn validate(&self) -> Result<(), ModelError> {
         if !(self.gravity_mps2.is_finite() && self.gravity_mps2 > 0.0) {
             return Err(ModelError::InvalidConfig {
                 field: "gravity_mps2",
@@ -192,15 +193,11 @@ impl KinematicCore {
         q_base[IX_V] = accel;
         q_base[IX_W] = accel;
         q_base[IX_R] = config.yaw_accel_psd;
-        let q_bias = imu.accel_bias_random_walk_mps3_per_sqrt_hz.powi(2);
-        // Turn-on bias plus the stationary part of the simulator's Gauss-Markov bias.
-        let tau_imu = imu.accel_bias_correlation_time_s;
-        let gm_var = if tau_imu.is_finite() && tau_imu > 0.0 {
-            q_bias * tau_imu / 2.0
-        } else {
-            0.0
-        };
-        let bias_sigma0 = (imu.accel_turn_on_bias_sigma_mps2.powi(2) + gm_var).sqrt();
+        let (q_bias, bias_sigma0) = bias_figures(
+            imu.accel_bias_random_walk_mps3_per_sqrt_hz,
+            imu.accel_bias_correlation_time_s,
+            imu.accel_turn_on_bias_sigma_mps2,
+        );
         let gyro_bias = GyroBias::new(imu)?;
         Ok(Self {
             gyro_bias,

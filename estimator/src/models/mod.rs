@@ -80,18 +80,27 @@ impl GyroBias {
             "imu.gyro_turn_on_bias_sigma_radps",
             imu.gyro_turn_on_bias_sigma_radps,
         )?;
-        let rw = imu.gyro_bias_random_walk_radps2_per_sqrt_hz;
-        let tau = imu.gyro_bias_correlation_time_s;
-        let gm_var = if tau.is_finite() && tau > 0.0 {
-            rw * rw * tau / 2.0
-        } else {
-            0.0
-        };
-        Ok(Self {
-            psd: rw * rw,
-            sigma0_radps: (imu.gyro_turn_on_bias_sigma_radps.powi(2) + gm_var).sqrt(),
-        })
+        let (psd, sigma0_radps) = bias_figures(
+            imu.gyro_bias_random_walk_radps2_per_sqrt_hz,
+            imu.gyro_bias_correlation_time_s,
+            imu.gyro_turn_on_bias_sigma_radps,
+        );
+        Ok(Self { psd, sigma0_radps })
     }
+}
+
+/// The Qc entry and initial sigma of a bias state from an IMU's figures for it: its random
+/// walk, the correlation time of its Gauss-Markov part (infinite or <= 0: none) and its
+/// turn-on sigma. The initial sigma covers the turn-on bias plus the stationary part of the
+/// Gauss-Markov bias.
+pub(crate) fn bias_figures(random_walk: f64, tau_s: f64, turn_on_sigma: f64) -> (f64, f64) {
+    let psd = random_walk * random_walk;
+    let gm_var = if tau_s.is_finite() && tau_s > 0.0 {
+        psd * tau_s / 2.0
+    } else {
+        0.0
+    };
+    (psd, (turn_on_sigma.powi(2) + gm_var).sqrt())
 }
 
 /// Why a process model could not be built or its coefficients replaced.
