@@ -44,6 +44,8 @@ struct Errors {
     resets: u64,
     /// Re-anchorings on an outlier first fix during the run.
     reanchors: u64,
+    /// Fixes at which the copy kept for an ambiguous fix replaced the filter.
+    fix_switches: u64,
     /// State dimension.
     dim: usize,
 }
@@ -126,6 +128,7 @@ trait Filter {
     fn full_error(&self, truth: &Truth) -> Option<(DVector<f64>, DMatrix<f64>)>;
     fn resets(&self) -> u64;
     fn reanchors(&self) -> u64;
+    fn fix_switches(&self) -> u64;
     fn dim(&self) -> usize;
     fn set_fix_outliers(&mut self, outliers: Option<FixOutliers>);
 }
@@ -189,6 +192,9 @@ impl<M: ProcessModel<N>, const N: usize> Filter for Ekf<M, N> {
     }
     fn reanchors(&self) -> u64 {
         self.counters().reanchors
+    }
+    fn fix_switches(&self) -> u64 {
+        self.counters().fix_switches
     }
     fn dim(&self) -> usize {
         (0..N)
@@ -263,6 +269,8 @@ struct Variant {
     robust_fixes: bool,
     /// `EkfConfig::confirm_initial_fix` (re-anchoring on an outlier first fix).
     confirm_initial_fix: bool,
+    /// `EkfConfig::fix_hypotheses` (an ambiguous fix decided by the next one).
+    fix_hypotheses: bool,
 }
 
 impl Variant {
@@ -274,6 +282,7 @@ impl Variant {
             fixes: Fixes::AtStamp,
             robust_fixes: EkfConfig::default().robust_fixes,
             confirm_initial_fix: EkfConfig::default().confirm_initial_fix,
+            fix_hypotheses: EkfConfig::default().fix_hypotheses,
         }
     }
 
@@ -291,6 +300,7 @@ impl Variant {
             gyro_updates: self.gyro_updates,
             robust_fixes: self.robust_fixes,
             confirm_initial_fix: self.confirm_initial_fix,
+            fix_hypotheses: self.fix_hypotheses,
             ..EkfConfig::default()
         };
         match self.model {
@@ -416,6 +426,7 @@ fn run(
         for (f, errs) in filters.iter().zip(errors.iter_mut()) {
             errs.resets = f.resets();
             errs.reanchors = f.reanchors();
+            errs.fix_switches = f.fix_switches();
         }
     }
     errors
@@ -973,6 +984,73 @@ fn an_outlier_fix_in_the_outage_is_weighed_not_trusted() {
     assert_eq!(w.resets, 0);
     assert!(w_out < 0.3 * p_out, "{w_out} vs {p_out}");
     assert_eq!(d.resets, 0);
+}
+
+/// Fixes decided by the next fix (`EkfConfig::fix_hypotheses`) on held-out seeds 40-44 of
+/// the three courses in `dvl-outage`, where outliers in the outage moved the kinematic
+/// filters (docs/accuracy.md, "Outlier fixes, weighed"): outage RMSE per course with it on
+/// and off, and the switches it made. Prints the table of docs/accuracy.md, "An outlier in
+/// the outage, decided by the next fix".
+#[test]
+fn an_ambiguous_fix_is_decided_by_the_next_one() {
+    let seeds = [40, 41, 42, 43, 44];
+    let mut variants = Vec::new();
+    for model in [Model::KinematicBias, Model::KinematicIns, Model::Dynamic] {
+        let on = Variant::default_of(model);
+        assert!(on.fix_hypotheses, "the default");
+        variants.push(on);
+        variants.push(Variant {
+            fix_hypotheses: false,
+            ..on
+        });
+    }
+    println!("dvl-outage, seeds {seeds:?}: outage RMSE (m) on / off, resets on / off, switches");
+    for course in [CourseSpec::Be1, CourseSpec::Be2, CourseSpec::Be3] {
+        let runs = run_seeds(&course, SensorPreset::DvlOutage, &seeds, &variants);
+        for (k, pair) in variants.chunks(2).enumerate() {
+            let outage = |j: usize| {
+                let per_seed: Vec<f64> = runs.iter().map(|r| rmse(&r[2 * k + j].outage)).collect();
+                (mean(&per_seed), per_seed)
+            };
+            let ((on, on_seeds), (off, off_seeds)) = (outage(0), outage(1));
+            let count = |j: usize, f: fn(&Errors) -> u64| {
+                runs.iter().map(|r| f(&r[2 * k + j])).sum::<u64>()
+            };
+            let switches = count(0, |e| e.fix_switches);
+            println!(
+                "{course:?} {:<15} {on:7.3} / {off:7.3}   resets {} / {}   switches {switches}   per seed on {:?} off {:?}",
+                pair[0].model.name(),
+                count(0, |e| e.resets),
+                count(1, |e| e.resets),
+                on_seeds
+                    .iter()
+                    .map(|v| (v * 100.0).round() / 100.0)
+                    .collect::<Vec<_>>(),
+                off_seeds
+                    .iter()
+                    .map(|v| (v * 100.0).round() / 100.0)
+                    .collect::<Vec<_>>(),
+            );
+            assert_eq!(count(1, |e| e.fix_switches), 0, "off means off");
+            let name = pair[0].model.name();
+            // Never worse by more than 1 % on a course's mean; the dynamic filter, whose
+            // fixes are never ambiguous here, is not moved at all.
+            assert!(on <= 1.01 * off, "{course:?} {name}: {on} vs {off}");
+            if pair[0].model == Model::Dynamic {
+                assert_eq!(on_seeds, off_seeds, "{course:?} dynamic");
+            }
+            // BE2 seed 42: the outlier that the weighing alone lets through (docs).
+            if course == CourseSpec::Be2 && pair[0].model != Model::Dynamic {
+                assert!(
+                    on_seeds[2] < 0.4 * off_seeds[2],
+                    "BE2 seed 42 {name}: {} vs {}",
+                    on_seeds[2],
+                    off_seeds[2]
+                );
+                assert_eq!(runs[2][2 * k].resets, 0, "BE2 seed 42 {name}");
+            }
+        }
+    }
 }
 
 /// An outlier as the first fix (BE1 `dvl-outage`, seed 46, found by scanning seeds 1-120

@@ -487,6 +487,7 @@ fn acceleration_errors(course: CourseSpec, desc: &VehicleDescription, models: &[
 /// added, four random walks on (u, v, w, r) with `NeuralConfig`'s default figures: the
 /// evaluation reports the dynamic filter with them too, so that the neural filter's bias
 /// states are not an advantage the comparison hides.
+#[derive(Clone)]
 struct WithAccelBias<M> {
     inner: M,
     psd: [f64; 4],

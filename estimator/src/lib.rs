@@ -50,8 +50,8 @@ mod models;
 pub use ekf::{
     BatchProcessModel, BatchScratch, CHI2_999_1, CHI2_999_2, CHI2_999_3, ConfigError, Counters,
     DivergenceBounds, Ekf, EkfConfig, FixOutliers, GateConfig, InitialSigmas, Innovation,
-    InnovationEvent, KindCounters, LinearModel, Measurement, MeasurementKind, ResetReason,
-    ThrustFn, UpdateOutcome, discretise, substep_plan, wrap_angle,
+    InnovationEvent, KindCounters, LinearModel, MIN_FORK_PROBABILITY, Measurement, MeasurementKind,
+    ResetReason, ThrustFn, UpdateOutcome, discretise, substep_plan, wrap_angle,
 };
 pub use ident::{
     AccelerationSource, CoefficientEstimate, Decision, IX_ADDED_MASS_UV, IX_ADDED_MASS_VR,

@@ -52,7 +52,7 @@ pub struct Inputs {
 }
 
 /// A continuous-time process model x_dot = f(x, inputs) with its exact Jacobian.
-pub trait ProcessModel<const N: usize>: Send {
+pub trait ProcessModel<const N: usize>: Send + Clone {
     /// Model name as it appears in keys and logs (`kinematic`, `dynamic`, ...).
     fn name(&self) -> &str;
 

@@ -337,7 +337,9 @@ impl ServiceConfig {
     /// - `[neural] precision` (2026-12-21): absent means f64;
     /// - `[filter] robust_fixes` (2026-12-21): absent means false (fixes not weighed);
     /// - `[filter] confirm_initial_fix` (2026-12-21): absent means false (no
-    ///   re-anchoring of an unconfirmed filter).
+    ///   re-anchoring of an unconfirmed filter);
+    /// - `[filter] fix_hypotheses` (2026-12-21, later): absent means false (an ambiguous
+    ///   fix is not decided by the next one).
     pub fn from_logged_toml(text: &str, origin: &str) -> Result<Self, ConfigError> {
         let mut config = Self::from_toml_str(text, origin)?;
         let table = toml::from_str::<toml::Table>(text).ok();
@@ -356,6 +358,9 @@ impl ServiceConfig {
         }
         if !logged("filter", "confirm_initial_fix") {
             config.filter.confirm_initial_fix = false;
+        }
+        if !logged("filter", "fix_hypotheses") {
+            config.filter.fix_hypotheses = false;
         }
         Ok(config)
     }
@@ -702,6 +707,21 @@ mod tests {
         let old = logged.replace("confirm_initial_fix = true", "");
         let c = ServiceConfig::from_logged_toml(&old, "x").unwrap();
         assert!(!c.filter.confirm_initial_fix && c.filter.robust_fixes);
+    }
+
+    #[test]
+    fn fix_hypotheses_default_on_and_off_for_logs_from_before_the_key() {
+        assert!(ServiceConfig::default().filter.fix_hypotheses);
+        let c = ServiceConfig::from_toml_str("[filter]\nfix_hypotheses = false", "x").unwrap();
+        assert!(!c.filter.fix_hypotheses);
+        let logged = toml::to_string(&ServiceConfig::default()).unwrap();
+        assert!(logged.contains("fix_hypotheses = true"), "{logged}");
+        let c = ServiceConfig::from_logged_toml(&logged, "x").unwrap();
+        assert!(c.filter.fix_hypotheses && c.filter.confirm_initial_fix);
+        // A log from before the key: the other two settings as logged, no hypotheses.
+        let old = logged.replace("fix_hypotheses = true", "");
+        let c = ServiceConfig::from_logged_toml(&old, "x").unwrap();
+        assert!(!c.filter.fix_hypotheses && c.filter.confirm_initial_fix);
     }
 
     #[test]

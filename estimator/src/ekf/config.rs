@@ -48,6 +48,13 @@ pub struct EkfConfig {
     /// a filter is caught only by `divergence.max_consecutive_gated_fixes`, three gated
     /// fixes later.
     pub confirm_initial_fix: bool,
+    /// Whether, after a fix whose outlier probability is not negligible (at least
+    /// [`MIN_FORK_PROBABILITY`](crate::MIN_FORK_PROBABILITY)), the filter also keeps a copy
+    /// of itself without that fix, and the next fix decides which of the two goes on (the
+    /// one that explains it better, weighed by their prior odds; `hypotheses.rs`). Needs
+    /// `robust_fixes` and the vehicle's outlier figures. Default true. It costs up to a
+    /// second filter while a copy is held, only after ambiguous fixes (in a DVL outage).
+    pub fix_hypotheses: bool,
 }
 
 impl Default for EkfConfig {
@@ -63,6 +70,7 @@ impl Default for EkfConfig {
             fix_updates_down: true,
             robust_fixes: true,
             confirm_initial_fix: true,
+            fix_hypotheses: true,
         }
     }
 }

@@ -8,6 +8,7 @@ mod batch;
 mod config;
 mod fast;
 mod history;
+mod hypotheses;
 mod linear;
 mod outliers;
 mod update;
@@ -23,6 +24,7 @@ pub use config::{
     CHI2_999_1, CHI2_999_2, CHI2_999_3, ConfigError, DivergenceBounds, EkfConfig, GateConfig,
     InitialSigmas,
 };
+pub use hypotheses::MIN_FORK_PROBABILITY;
 pub use linear::LinearModel;
 pub use outliers::FixOutliers;
 pub use update::{Measurement, MeasurementKind, discretise, substep_plan, wrap_angle};
@@ -30,6 +32,7 @@ pub use update::{Measurement, MeasurementKind, discretise, substep_plan, wrap_an
 use anchor::{Decision, FixVote, Unconfirmed};
 use fast::{Pattern, all_finite, propagate_covariance, propagate_mean};
 use history::{Event, History};
+use hypotheses::{Alternative, FixVerdict};
 pub use update::Innovation;
 use update::{RawOutcome, apply_measurement};
 
@@ -121,6 +124,11 @@ pub struct Counters {
     pub reanchors: u64,
     /// Divergence resets.
     pub resets: u64,
+    /// Ambiguous fixes after which a copy of the filter without the fix was kept
+    /// ([`EkfConfig::fix_hypotheses`]).
+    pub fix_forks: u64,
+    /// Fixes at which that copy explained the new fix better and replaced the filter.
+    pub fix_switches: u64,
 }
 
 impl Counters {
@@ -180,6 +188,13 @@ pub struct Ekf<M: ProcessModel<N>, const N: usize> {
     innovations: Vec<InnovationEvent>,
     /// The vehicle's fix outlier figures ([`Ekf::set_fix_outliers`]).
     fix_outliers: Option<FixOutliers>,
+    /// The filter without the last ambiguous fix and with it in full, until the next fix
+    /// decides (`hypotheses.rs`).
+    alternative: Option<Box<Alternative<M, N>>>,
+    /// The first verdict of the position fix being processed (`hypotheses.rs`).
+    last_fix: Option<FixVerdict>,
+    /// This filter is such a copy: it keeps no copy of its own and logs nothing.
+    is_alternative: bool,
 }
 
 /// One measurement update as it happened (first verdict only; late re-runs do not repeat
@@ -246,6 +261,9 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
             fix_outliers: None,
             thrust_fn: None,
             rotor_commands: Vec::new(),
+            alternative: None,
+            last_fix: None,
+            is_alternative: false,
         })
     }
 
@@ -256,6 +274,7 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
     /// good one.
     pub fn set_fix_outliers(&mut self, outliers: Option<FixOutliers>) {
         self.fix_outliers = outliers;
+        self.alternative = None;
     }
 
     /// Installs the rotor-command-to-thrust map used for `ThrusterState` telemetry.
@@ -265,8 +284,10 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
 
     /// The process model, mutably: e.g. to hand identified coefficients to a dynamic model
     /// (`DynamicModel::set_hydrodynamics`). History re-runs after the change use the new
-    /// model.
+    /// model. Drops the copy kept for an ambiguous fix (`hypotheses.rs`), which would
+    /// keep the old model.
     pub fn model_mut(&mut self) -> &mut M {
+        self.alternative = None;
         &mut self.model
     }
 
@@ -350,6 +371,7 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
         self.stamp_ns = stamp_ns;
         self.initialised = true;
         self.unconfirmed = None;
+        self.alternative = None;
         self.counters.initialisations += 1;
         self.history.clear();
         self.record(stamp_ns, Event::Anchor);
@@ -376,6 +398,10 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
     /// (the time is set at initialisation). Not recorded in the history: a late
     /// measurement's re-run integrates between recorded events only.
     pub fn predict_to(&mut self, stamp_ns: u64) {
+        if let Some(alt) = self.alternative.as_mut() {
+            alt.outlier.predict_to(stamp_ns);
+            alt.good.predict_to(stamp_ns);
+        }
         if self.initialised {
             self.predict_internal(stamp_ns);
             self.history.trim(self.stamp_ns);
@@ -532,10 +558,20 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
     // internals
     // -----------------------------------------------------------------------------------
 
+    /// One event, for the filter and the copy it keeps for an ambiguous fix
+    /// (`hypotheses.rs`).
+    fn process(&mut self, stamp_ns: u64, event: Event) -> UpdateOutcome {
+        if matches!(event, Event::Meas(Measurement::Position { .. })) {
+            self.process_fix(stamp_ns, event)
+        } else {
+            self.process_with_alternative(stamp_ns, event)
+        }
+    }
+
     /// One event, then the history dropped if the event re-anchored the filter: a later
     /// roll-back to before the re-anchoring would re-run the fix that caused it without
     /// its vote (first verdicts only) and undo it.
-    fn process(&mut self, stamp_ns: u64, event: Event) -> UpdateOutcome {
+    fn process_one(&mut self, stamp_ns: u64, event: Event) -> UpdateOutcome {
         let out = self.process_event(stamp_ns, event);
         if std::mem::take(&mut self.reanchored) && self.initialised {
             self.history.clear();
@@ -748,6 +784,15 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
             RawOutcome::Invalid => (UpdateOutcome::Invalid, Verdict::Invalid),
         };
         if count
+            && m.kind() == MeasurementKind::Position
+            && let RawOutcome::Accepted(_, _, innovation) | RawOutcome::Gated(innovation) = &raw
+        {
+            self.last_fix = Some(FixVerdict {
+                innovation: *innovation,
+                accepted: matches!(raw, RawOutcome::Accepted(..)),
+            });
+        }
+        if count
             && self.record_innovations
             && let RawOutcome::Accepted(_, _, innovation) | RawOutcome::Gated(innovation) = &raw
         {
@@ -834,12 +879,14 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
     /// Moves the horizontal position to the fix of `vote` with the fix's covariance and no
     /// correlation with the other states, which keep their estimates.
     fn reanchor(&mut self, stamp_ns: u64, vote: &FixVote) {
-        tracing::warn!(
-            model = self.model.name(),
-            stamp_ns,
-            offset_m = (vote.fix_ne_m - self.x.fixed_rows::<2>(IX_NORTH)).norm(),
-            "EKF re-anchored on two fixes that agree: the fix it was initialised from was an outlier"
-        );
+        if !self.is_alternative {
+            tracing::warn!(
+                model = self.model.name(),
+                stamp_ns,
+                offset_m = (vote.fix_ne_m - self.x.fixed_rows::<2>(IX_NORTH)).norm(),
+                "EKF re-anchored on two fixes that agree: the fix it was initialised from was an outlier"
+            );
+        }
         for ix in [IX_NORTH, IX_EAST] {
             self.p.row_mut(ix).fill(0.0);
             self.p.column_mut(ix).fill(0.0);
@@ -857,12 +904,16 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
 
     /// Marks the filter uninitialised (until the next fix), keeping a finite state.
     fn reset(&mut self, reason: ResetReason) {
-        tracing::warn!(
-            model = self.model.name(),
-            ?reason,
-            stamp_ns = self.stamp_ns,
-            "EKF diverged: reset, waiting for the next position fix"
-        );
+        // A copy kept for an ambiguous fix is a hypothesis, not the published filter: its
+        // reset only drops it (`hypotheses.rs`).
+        if !self.is_alternative {
+            tracing::warn!(
+                model = self.model.name(),
+                ?reason,
+                stamp_ns = self.stamp_ns,
+                "EKF diverged: reset, waiting for the next position fix"
+            );
+        }
         if !(all_finite(self.x.as_slice()) && all_finite(self.p.as_slice())) {
             self.x = SVector::zeros();
             self.p = SMatrix::identity();
@@ -873,6 +924,7 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
         self.last_reset = Some(reason);
         self.counters.resets += 1;
         self.history.clear();
+        self.alternative = None;
     }
 }
 

@@ -71,30 +71,38 @@ impl FixOutliers {
         nu: &SVector<f64, M>,
         s: &SMatrix<f64, M, M>,
     ) -> f64 {
-        if !self.is_usable() {
-            return 0.0;
-        }
-        let Some(chol) = s.cholesky() else {
+        let Some((log_l0, Some(log_l1))) = self.log_densities(nu, s) else {
             return 0.0;
         };
-        let d2 = nu.dot(&chol.solve(nu));
-        let log_det: f64 = chol.l().diagonal().iter().map(|l| 2.0 * l.ln()).sum();
-        let log_l0 = -0.5 * d2 - 0.5 * (M as f64 * LN_2PI + log_det);
-
-        let var_h = 0.5 * (s[(0, 0)] + s[(1, 1)]);
-        let rho = nu[0].hypot(nu[1]);
-        let Some(ring) = ring_density(rho, var_h, self.min_m, self.max_m) else {
-            return 0.0;
-        };
-        let mut log_l1 = ring.ln();
-        if M == 3 {
-            // The vertical innovation is that of a good fix: outliers are horizontal.
-            let var_z = s[(2, 2)];
-            log_l1 += -0.5 * nu[2] * nu[2] / var_z - 0.5 * (LN_2PI + var_z.ln());
-        }
         let odds = (self.probability.ln() + log_l1) - ((1.0 - self.probability).ln() + log_l0);
         let beta = 1.0 / (1.0 + (-odds).exp());
         if beta.is_finite() { beta } else { 0.0 }
+    }
+
+    /// `ln L0` (a good fix) and, when the figures are usable, `ln L1` (an outlier) of a fix
+    /// with innovation `nu` and innovation covariance `s`; `None` when `s` is not positive
+    /// definite.
+    fn log_densities<const M: usize>(
+        &self,
+        nu: &SVector<f64, M>,
+        s: &SMatrix<f64, M, M>,
+    ) -> Option<(f64, Option<f64>)> {
+        let log_l0 = gaussian_log_density(nu, s)?;
+        if !self.is_usable() {
+            return Some((log_l0, None));
+        }
+        let var_h = 0.5 * (s[(0, 0)] + s[(1, 1)]);
+        let rho = nu[0].hypot(nu[1]);
+        let log_l1 = ring_density(rho, var_h, self.min_m, self.max_m).map(|ring| {
+            let mut l = ring.ln();
+            if M == 3 {
+                // The vertical innovation is that of a good fix: outliers are horizontal.
+                let var_z = s[(2, 2)];
+                l += -0.5 * nu[2] * nu[2] / var_z - 0.5 * (LN_2PI + var_z.ln());
+            }
+            l
+        });
+        Some((log_l0, log_l1))
     }
 
     /// [`Self::outlier_probability`] of a position fix's innovation (2 or 3 dof; 0 for
@@ -106,6 +114,37 @@ impl FixOutliers {
             _ => 0.0,
         }
     }
+
+    /// The log-likelihood of a position fix's innovation under these figures: the mixture
+    /// `(1 - p) L0 + p L1` of a good fix and an outlier. `None` for a kind other than a fix
+    /// or an innovation covariance that is not positive definite.
+    pub(crate) fn log_likelihood_of(&self, innovation: &Innovation) -> Option<f64> {
+        let (log_l0, log_l1) = match innovation.dim {
+            2 => self.log_densities(&innovation.vector::<2>(), &innovation.matrix::<2>()),
+            3 => self.log_densities(&innovation.vector::<3>(), &innovation.matrix::<3>()),
+            _ => None,
+        }?;
+        let good = (1.0 - self.probability).ln() + log_l0;
+        Some(match log_l1 {
+            Some(l1) => {
+                let outlier = self.probability.ln() + l1;
+                let top = good.max(outlier);
+                top + ((good - top).exp() + (outlier - top).exp()).ln()
+            }
+            None => log_l0,
+        })
+    }
+}
+
+/// `ln N(nu; 0, s)`; `None` when `s` is not positive definite.
+fn gaussian_log_density<const M: usize>(
+    nu: &SVector<f64, M>,
+    s: &SMatrix<f64, M, M>,
+) -> Option<f64> {
+    let chol = s.cholesky()?;
+    let d2 = nu.dot(&chol.solve(nu));
+    let log_det: f64 = chol.l().diagonal().iter().map(|l| 2.0 * l.ln()).sum();
+    Some(-0.5 * d2 - 0.5 * (M as f64 * LN_2PI + log_det))
 }
 
 const LN_2PI: f64 = 1.837_877_066_409_345_5;

@@ -230,6 +230,121 @@ fn fixes_are_weighed_by_their_outlier_probability() {
     assert!((plain.state() - weighed.state()).abs().max() < 1e-3);
 }
 
+/// An uncertain filter (sigma 6 m) and the outlier figures of `fixes_are_weighed_...`.
+fn uncertain(cfg: EkfConfig) -> Ekf<LinearModel<8>, 8> {
+    let mut ekf = Ekf::new(cv_model(), cfg).unwrap();
+    let sigma = V8::from_column_slice(&[6.0, 6.0, 1.0, 0.2, 0.3, 0.3, 0.1, 0.05]);
+    ekf.initialise(x0(), sigma, S);
+    ekf.set_fix_outliers(Some(crate::FixOutliers {
+        probability: 0.02,
+        min_m: 5.0,
+        max_m: 20.0,
+    }));
+    ekf
+}
+
+/// A far fix to an uncertain filter (outlier probability about a quarter) leaves a copy
+/// of the filter without it; when the next fix agrees with the copy, the copy goes on,
+/// exactly the filter that never saw the far fix, with the counters of the filter. Off,
+/// the far fix stays in.
+#[test]
+fn an_ambiguous_fix_is_decided_by_the_next_one() {
+    let cov = Matrix3::identity();
+    let far = Vector3::new(x0()[0] + 16.0, x0()[1] + 12.0, x0()[2]);
+    let mut never = uncertain(EkfConfig::default());
+    never.predict_to(11 * S);
+    let good = never.state().fixed_rows::<3>(IX_NORTH).into_owned() + Vector3::new(0.3, -0.2, 0.0);
+
+    let mut on = uncertain(EkfConfig::default());
+    assert!(on.config().fix_hypotheses, "the default");
+    assert_eq!(on.update_position(S, far, cov), UpdateOutcome::Accepted);
+    assert!(on.holds_alternative());
+    assert_eq!(on.counters().fix_forks, 1);
+    // Events between the fixes reach both hypotheses.
+    on.update_depth(6 * S, x0()[IX_DOWN], 0.1);
+    assert_eq!(
+        on.update_position(11 * S, good, cov),
+        UpdateOutcome::Accepted
+    );
+    assert_eq!(on.counters().fix_switches, 1);
+
+    let mut off = uncertain(EkfConfig {
+        fix_hypotheses: false,
+        ..EkfConfig::default()
+    });
+    off.update_position(S, far, cov);
+    assert!(!off.holds_alternative());
+    off.update_depth(6 * S, x0()[IX_DOWN], 0.1);
+    off.update_position(11 * S, good, cov);
+    assert_eq!(off.counters().fix_switches, 0);
+
+    // The reference saw the depth too.
+    let mut reference = uncertain(EkfConfig::default());
+    reference.update_depth(6 * S, x0()[IX_DOWN], 0.1);
+    reference.update_position(11 * S, good, cov);
+    assert_eq!(on.state(), reference.state());
+    assert_eq!(on.covariance(), reference.covariance());
+    // Without hypotheses the far fix leaves its trace (the weighed filter's wide
+    // covariance lets the good fix pull most of it back, here 0.3 m).
+    let err = (off.state() - reference.state()).fixed_rows::<2>(0).norm();
+    assert!(err > 0.1, "{err}");
+    // Counted once each, by the filter: two fixes, one depth.
+    assert_eq!(on.counters().position.accepted, 2);
+    assert_eq!(on.counters().depth.accepted, 1);
+    assert_eq!(on.counters().position, off.counters().position);
+}
+
+/// When the next fix agrees with the far one instead, the filter goes on (no switch), and
+/// a confident filter never keeps a copy.
+#[test]
+fn a_far_fix_confirmed_by_the_next_one_stays() {
+    let cov = Matrix3::identity();
+    let far = Vector3::new(x0()[0] + 16.0, x0()[1] + 12.0, x0()[2]);
+    let mut on = uncertain(EkfConfig::default());
+    let mut off = uncertain(EkfConfig {
+        fix_hypotheses: false,
+        ..EkfConfig::default()
+    });
+    for ekf in [&mut on, &mut off] {
+        ekf.update_position(S, far, cov);
+        ekf.predict_to(11 * S);
+    }
+    let next = on.state().fixed_rows::<3>(IX_NORTH).into_owned();
+    on.update_position(11 * S, next, cov);
+    off.update_position(11 * S, next, cov);
+    assert_eq!(on.counters().fix_switches, 0);
+    assert_eq!(on.state(), off.state());
+    assert_eq!(on.covariance(), off.covariance());
+
+    let mut confident = filter(EkfConfig::default());
+    confident.set_fix_outliers(uncertain(EkfConfig::default()).fix_outliers);
+    let near = Vector3::new(x0()[0] + 1.0, x0()[1] - 0.5, x0()[2]);
+    confident.update_position(S, near, cov);
+    assert!(!confident.holds_alternative());
+    assert_eq!(confident.counters().fix_forks, 0);
+}
+
+/// The copy goes with a re-initialisation, a model change and new outlier figures.
+#[test]
+fn the_copy_is_dropped_when_the_filter_changes() {
+    let far = Vector3::new(x0()[0] + 16.0, x0()[1] + 12.0, x0()[2]);
+    let forked = || {
+        let mut ekf = uncertain(EkfConfig::default());
+        ekf.update_position(S, far, Matrix3::identity());
+        assert!(ekf.holds_alternative());
+        ekf
+    };
+    let mut a = forked();
+    a.initialise(x0(), V8::from_element(1.0), 2 * S);
+    assert!(!a.holds_alternative());
+    let mut b = forked();
+    let _ = b.model_mut();
+    assert!(!b.holds_alternative());
+    let mut c = forked();
+    c.set_fix_outliers(None);
+    assert!(!c.holds_alternative());
+}
+
 #[test]
 fn heading_innovation_wraps_across_pi() {
     let mut ekf = filter(EkfConfig::default());
@@ -387,6 +502,7 @@ fn older_than_history_is_dropped() {
 }
 
 /// A linear model that produces NaN when the thrust X input exceeds 1e9.
+#[derive(Clone)]
 struct Poisoned(LinearModel<8>);
 impl ProcessModel<8> for Poisoned {
     fn name(&self) -> &str {
@@ -611,6 +727,7 @@ fn config_rejects_bad_values() {
 }
 
 /// The linear model plus a thrust input: u_dot += tau_X / 100, r_dot += tau_N / 100.
+#[derive(Clone)]
 struct Driven(LinearModel<8>);
 impl ProcessModel<8> for Driven {
     fn name(&self) -> &str {
@@ -662,6 +779,7 @@ fn late_input_change_is_replayed_at_its_stamp() {
 }
 
 /// `Driven` declaring that it does not read the IMU (as the Fossen and neural models).
+#[derive(Clone)]
 struct ThrustOnly(Driven);
 impl ProcessModel<8> for ThrustOnly {
     fn name(&self) -> &str {
@@ -873,6 +991,7 @@ fn health_check_flags_each_kind_of_divergence() {
 }
 
 /// The linear test model with a gyro z-bias state at index 8 (a random walk).
+#[derive(Clone)]
 struct GyroBiased(LinearModel<9>);
 impl ProcessModel<9> for GyroBiased {
     fn name(&self) -> &str {
@@ -1025,6 +1144,7 @@ fn innovations_are_recorded_once_per_update_with_their_verdict() {
 
 /// `Driven`, poisoned (NaN) above 1e9 of thrust X, batchable: filters with the same
 /// `group` share a derivative; `calls` counts the batch calls and the states they held.
+#[derive(Clone)]
 struct Lockstep {
     model: Driven,
     group: u8,
