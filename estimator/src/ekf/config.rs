@@ -49,11 +49,12 @@ pub struct EkfConfig {
     /// fixes later.
     pub confirm_initial_fix: bool,
     /// Whether, after a fix whose outlier probability is not negligible (at least
-    /// [`MIN_FORK_PROBABILITY`](crate::MIN_FORK_PROBABILITY)), the filter also keeps a copy
-    /// of itself without that fix, and the next fix decides which of the two goes on (the
-    /// one that explains it better, weighed by their prior odds; `hypotheses.rs`). Needs
-    /// `robust_fixes` and the vehicle's outlier figures. Default true. It costs up to a
-    /// second filter while a copy is held, only after ambiguous fixes (in a DVL outage).
+    /// [`MIN_FORK_PROBABILITY`](crate::MIN_FORK_PROBABILITY)), the filter also keeps two
+    /// copies of itself from before that fix, one that never applies it and one that applies
+    /// it in full; the next fix decides, and the first replaces the filter when it explains
+    /// that fix better, weighed by the prior odds (`hypotheses.rs`). Needs `robust_fixes`
+    /// and the vehicle's outlier figures. Default true. It costs up to two more filters
+    /// while the copies are held, only after ambiguous fixes (in a DVL outage).
     pub fix_hypotheses: bool,
 }
 

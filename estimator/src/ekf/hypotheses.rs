@@ -56,7 +56,7 @@ pub(super) struct FixVerdict {
 }
 
 impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
-    /// Whether a fix handed to this filter now may leave a copy behind.
+    /// Whether a fix handed to this filter now may leave the two hypotheses behind.
     fn keeps_hypotheses(&self) -> bool {
         self.config.fix_hypotheses
             && self.config.robust_fixes

@@ -124,10 +124,11 @@ pub struct Counters {
     pub reanchors: u64,
     /// Divergence resets.
     pub resets: u64,
-    /// Ambiguous fixes after which a copy of the filter without the fix was kept
-    /// ([`EkfConfig::fix_hypotheses`]).
+    /// Ambiguous fixes after which the two hypotheses about them (fix never applied /
+    /// applied in full) were kept ([`EkfConfig::fix_hypotheses`]).
     pub fix_forks: u64,
-    /// Fixes at which that copy explained the new fix better and replaced the filter.
+    /// Fixes at which the never-applied hypothesis explained the new fix better and
+    /// replaced the filter.
     pub fix_switches: u64,
 }
 
@@ -193,7 +194,7 @@ pub struct Ekf<M: ProcessModel<N>, const N: usize> {
     alternative: Option<Box<Alternative<M, N>>>,
     /// The first verdict of the position fix being processed (`hypotheses.rs`).
     last_fix: Option<FixVerdict>,
-    /// This filter is such a copy: it keeps no copy of its own and logs nothing.
+    /// This filter is one of those copies: it keeps none of its own and logs nothing.
     is_alternative: bool,
 }
 
@@ -284,7 +285,7 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
 
     /// The process model, mutably: e.g. to hand identified coefficients to a dynamic model
     /// (`DynamicModel::set_hydrodynamics`). History re-runs after the change use the new
-    /// model. Drops the copy kept for an ambiguous fix (`hypotheses.rs`), which would
+    /// model. Drops the copies kept for an ambiguous fix (`hypotheses.rs`), which would
     /// keep the old model.
     pub fn model_mut(&mut self) -> &mut M {
         self.alternative = None;
@@ -558,7 +559,7 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
     // internals
     // -----------------------------------------------------------------------------------
 
-    /// One event, for the filter and the copy it keeps for an ambiguous fix
+    /// One event, for the filter and the copies it keeps for an ambiguous fix
     /// (`hypotheses.rs`).
     fn process(&mut self, stamp_ns: u64, event: Event) -> UpdateOutcome {
         if matches!(event, Event::Meas(Measurement::Position { .. })) {
@@ -784,24 +785,23 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
             RawOutcome::Invalid => (UpdateOutcome::Invalid, Verdict::Invalid),
         };
         if count
-            && m.kind() == MeasurementKind::Position
             && let RawOutcome::Accepted(_, _, innovation) | RawOutcome::Gated(innovation) = &raw
         {
-            self.last_fix = Some(FixVerdict {
-                innovation: *innovation,
-                accepted: matches!(raw, RawOutcome::Accepted(..)),
-            });
-        }
-        if count
-            && self.record_innovations
-            && let RawOutcome::Accepted(_, _, innovation) | RawOutcome::Gated(innovation) = &raw
-        {
-            self.innovations.push(InnovationEvent {
-                stamp_ns,
-                kind: m.kind(),
-                innovation: *innovation,
-                gated: matches!(raw, RawOutcome::Gated(_)),
-            });
+            let gated = matches!(raw, RawOutcome::Gated(_));
+            if m.kind() == MeasurementKind::Position {
+                self.last_fix = Some(FixVerdict {
+                    innovation: *innovation,
+                    accepted: !gated,
+                });
+            }
+            if self.record_innovations {
+                self.innovations.push(InnovationEvent {
+                    stamp_ns,
+                    kind: m.kind(),
+                    innovation: *innovation,
+                    gated,
+                });
+            }
         }
         if count {
             let c = self.counters.kind_mut(m.kind());
