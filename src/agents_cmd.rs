@@ -3,7 +3,7 @@
 
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result, anyhow};
+use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use shoal_agents::FleetSim;
 use tracing::info;
@@ -22,7 +22,7 @@ pub struct AgentsArgs {
     zenoh: ZenohArgs,
 
     /// Simulated duration, seconds.
-    #[arg(long, default_value_t = 300.0)]
+    #[arg(long, default_value_t = 300.0, allow_negative_numbers = true)]
     duration: f64,
 
     /// Simulated seconds per wall-clock second (1 = real time); 0 = as fast as possible.
@@ -127,7 +127,7 @@ async fn run_async(args: &AgentsArgs) -> Result<()> {
     session
         .close()
         .await
-        .map_err(|e| anyhow!("{e}"))
+        .map_err(crate::zenoh_args::zenoh_error)
         .context("closing the session")?;
     Ok(())
 }

@@ -31,8 +31,8 @@ use zenoh::qos::CongestionControl;
 /// Arguments of `shoal bench`.
 #[derive(clap::Args, Debug)]
 pub struct BenchArgs {
-    /// Synthetic vehicles.
-    #[arg(long, default_value_t = 1000)]
+    /// Synthetic vehicles, at least 1.
+    #[arg(long, default_value_t = 1000, value_parser = crate::sim_args::vehicle_count)]
     vehicles: usize,
 
     /// Seconds of the realistic phase (after a warm-up of 3 s that is not measured).
@@ -269,6 +269,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     {
         bail!("--vehicles, --duration and --saturation-duration must be positive");
     }
+    crate::outputs::check_file(&args.out, "--out")?;
     tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -368,7 +369,7 @@ async fn run_async(args: &BenchArgs) -> Result<()> {
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let session = zenoh::open(session_config(&endpoint)?)
         .await
-        .map_err(|e| anyhow!("{e}"))?;
+        .map_err(crate::zenoh_args::zenoh_error)?;
     let service =
         EstimatorService::start(session.clone(), realistic_config.clone(), Arc::new(OwnAll))
             .await?;
@@ -418,14 +419,17 @@ async fn run_async(args: &BenchArgs) -> Result<()> {
     let by_thread = cpu_us_per_message(&threads0, &threads1, recv1.min(received) - recv0);
     let report = service.shutdown().await?;
     let lost = published.saturating_sub(report.stats.received);
-    session.close().await.map_err(|e| anyhow!("{e}"))?;
+    session
+        .close()
+        .await
+        .map_err(crate::zenoh_args::zenoh_error)?;
 
     // ---- phase 2a: saturation against a bare subscriber ----
     let port = free_port()?;
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let session = zenoh::open(session_config(&endpoint)?)
         .await
-        .map_err(|e| anyhow!("{e}"))?;
+        .map_err(crate::zenoh_args::zenoh_error)?;
     let count = Arc::new(AtomicU64::new(0));
     let c = count.clone();
     let sub = session
@@ -436,7 +440,7 @@ async fn run_async(args: &BenchArgs) -> Result<()> {
             c.fetch_add(1, Ordering::Relaxed);
         })
         .await
-        .map_err(|e| anyhow!("{e}"))?;
+        .map_err(crate::zenoh_args::zenoh_error)?;
     info!("saturation phase: bare subscriber");
     let load = spawn_load(&endpoint, args.vehicles, args.saturation_duration, true)?;
     let c = count.clone();
@@ -444,8 +448,13 @@ async fn run_async(args: &BenchArgs) -> Result<()> {
     let (bare_published, bare_s) = (bare.published, bare.seconds);
     tokio::time::sleep(Duration::from_millis(500)).await;
     let bare_received = count.load(Ordering::Relaxed);
-    sub.undeclare().await.map_err(|e| anyhow!("{e}"))?;
-    session.close().await.map_err(|e| anyhow!("{e}"))?;
+    sub.undeclare()
+        .await
+        .map_err(crate::zenoh_args::zenoh_error)?;
+    session
+        .close()
+        .await
+        .map_err(crate::zenoh_args::zenoh_error)?;
     let bare_rate = bare_received as f64 / bare_s;
 
     // ---- phase 2b: saturation against the estimator ----
@@ -453,7 +462,7 @@ async fn run_async(args: &BenchArgs) -> Result<()> {
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let session = zenoh::open(session_config(&endpoint)?)
         .await
-        .map_err(|e| anyhow!("{e}"))?;
+        .map_err(crate::zenoh_args::zenoh_error)?;
     let service = EstimatorService::start(
         session.clone(),
         service_config(args, "saturation")?,
@@ -468,7 +477,10 @@ async fn run_async(args: &BenchArgs) -> Result<()> {
     let sat_steal = steal_percent(sat_jiffies0, machine_jiffies());
     let sat_received = wait_received(&service, sat_published).await;
     let sat_report = service.shutdown().await?;
-    session.close().await.map_err(|e| anyhow!("{e}"))?;
+    session
+        .close()
+        .await
+        .map_err(crate::zenoh_args::zenoh_error)?;
     let sat_rate = sat_received as f64 / sat_s;
 
     let steady_ratio = sat
@@ -648,8 +660,10 @@ async fn load_async(args: &LoadArgs) -> Result<()> {
     let mut config = settings.zenoh_config()?;
     config
         .insert_json5("listen/endpoints", "[]")
-        .map_err(|e| anyhow!("{e}"))?;
-    let session = zenoh::open(config).await.map_err(|e| anyhow!("{e}"))?;
+        .map_err(crate::zenoh_args::zenoh_error)?;
+    let session = zenoh::open(config)
+        .await
+        .map_err(crate::zenoh_args::zenoh_error)?;
     let fleet = Id::new(args.fleet.as_str())?;
     let mut vehicles = Vec::with_capacity(args.vehicles);
     for i in 0..args.vehicles {
@@ -660,13 +674,13 @@ async fn load_async(args: &LoadArgs) -> Result<()> {
             let key = session
                 .declare_keyexpr(keys::telemetry(&fleet, &id, kind))
                 .await
-                .map_err(|e| anyhow!("{e}"))?;
+                .map_err(crate::zenoh_args::zenoh_error)?;
             pubs.push(
                 session
                     .declare_publisher(key)
                     .congestion_control(CongestionControl::Block)
                     .await
-                    .map_err(|e| anyhow!("{e}"))?,
+                    .map_err(crate::zenoh_args::zenoh_error)?,
             );
         }
         vehicles.push(Synthetic {
@@ -718,7 +732,10 @@ async fn load_async(args: &LoadArgs) -> Result<()> {
     let t1_ns = wall_clock_ns();
     // Give the last messages time to leave before closing the session.
     tokio::time::sleep(Duration::from_millis(500)).await;
-    session.close().await.map_err(|e| anyhow!("{e}"))?;
+    session
+        .close()
+        .await
+        .map_err(crate::zenoh_args::zenoh_error)?;
     println!(
         "{}",
         json!({

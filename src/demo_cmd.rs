@@ -21,8 +21,8 @@ use crate::fleet_publish::FleetPublishers;
 /// Arguments of `shoal demo`.
 #[derive(clap::Args, Debug)]
 pub struct DemoArgs {
-    /// Number of simulated vehicles.
-    #[arg(long, default_value_t = 6)]
+    /// Number of simulated vehicles, at least 1.
+    #[arg(long, default_value_t = 6, value_parser = crate::sim_args::vehicle_count)]
     vehicles: usize,
 
     /// Courses, comma separated, assigned to vehicles in turn (be1, be2, be3, random, or a
@@ -35,7 +35,7 @@ pub struct DemoArgs {
     scenario: SensorPreset,
 
     /// Simulated seconds.
-    #[arg(long, default_value_t = 300.0)]
+    #[arg(long, default_value_t = 300.0, allow_negative_numbers = true)]
     duration: f64,
 
     /// Run seed: same seed, same simulation and the same estimates.
@@ -159,10 +159,10 @@ async fn run_async(args: &DemoArgs, dir: &Path) -> Result<()> {
     let mut zconfig = zenoh.zenoh_config()?;
     zconfig
         .insert_json5("listen/endpoints", "[]")
-        .map_err(|e| anyhow!("{e}"))?;
+        .map_err(crate::zenoh_args::zenoh_error)?;
     let session = zenoh::open(zconfig)
         .await
-        .map_err(|e| anyhow!("{e}"))
+        .map_err(crate::zenoh_args::zenoh_error)
         .context("opening the Zenoh session")?;
 
     let mut config = ServiceConfig {
@@ -206,7 +206,12 @@ async fn run_async(args: &DemoArgs, dir: &Path) -> Result<()> {
     let start = Instant::now();
     publishers.publish_references().await?;
     let mut out = Vec::new();
+    let stop = crate::signals::stop_flag();
     while sim.now_ns() < end_ns {
+        if stop.load(std::sync::atomic::Ordering::Relaxed) {
+            // The log, the analysis and summary.json cover the part simulated.
+            break;
+        }
         out.clear();
         sim.step(&mut out);
         for e in &out {
@@ -240,7 +245,10 @@ async fn run_async(args: &DemoArgs, dir: &Path) -> Result<()> {
     }
     let report = service.shutdown().await?;
     progress.finish_and_clear();
-    session.close().await.map_err(|e| anyhow!("{e}"))?;
+    session
+        .close()
+        .await
+        .map_err(crate::zenoh_args::zenoh_error)?;
     let wall_s = start.elapsed().as_secs_f64();
     let log_path = report
         .log

@@ -3,10 +3,10 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use anyhow::{Context, Result, anyhow};
+use anyhow::{Context, Result};
 use shoal_neural::Precision;
 use shoal_service::{EstimatorService, ModelKind, OwnAll, ServiceConfig};
-use tracing::info;
+use tracing::{info, warn};
 
 use crate::zenoh_args::ZenohArgs;
 
@@ -114,14 +114,12 @@ pub fn run(args: &EstimatorArgs) -> Result<()> {
         .block_on(async move {
             let session = zenoh::open(config.zenoh.zenoh_config()?)
                 .await
-                .map_err(|e| anyhow!("{e}"))
+                .map_err(crate::zenoh_args::zenoh_error)
                 .context("opening the Zenoh session")?;
             let service =
                 EstimatorService::start(session.clone(), config, Arc::new(OwnAll)).await?;
-            tokio::signal::ctrl_c()
-                .await
-                .context("waiting for Ctrl-C")?;
-            info!("Ctrl-C: stopping, finishing the log");
+            let signal = watch(&service).await?;
+            info!("{signal}: stopping, finishing the log");
             let report = service.shutdown().await?;
             let s = &report.stats;
             info!(
@@ -133,7 +131,74 @@ pub fn run(args: &EstimatorArgs) -> Result<()> {
                 files = ?report.log.as_ref().map(|l| &l.files),
                 "estimator stopped"
             );
-            session.close().await.map_err(|e| anyhow!("{e}"))?;
+            session
+                .close()
+                .await
+                .map_err(crate::zenoh_args::zenoh_error)?;
             Ok(())
         })
+}
+
+/// Seconds between two status lines on a terminal.
+const STATUS_PERIOD_S: u64 = 5;
+/// Seconds without telemetry after which the estimator says what it listens on.
+const SILENCE_WARNING_S: u64 = 10;
+
+/// Runs until SIGINT or SIGTERM (returned): a one-line status every few seconds when
+/// stderr is a terminal, and a warning, naming the fleet and key, while no telemetry comes.
+async fn watch(service: &EstimatorService) -> Result<&'static str> {
+    use std::io::IsTerminal;
+    let terminal = std::io::stderr().is_terminal();
+    let fleet = shoal_protocol::Id::new(service.config().fleet.as_str())?;
+    let key = shoal_protocol::keys::select::fleet_telemetry(&fleet);
+    let signal = crate::signals::shutdown();
+    tokio::pin!(signal);
+    let mut tick = tokio::time::interval(std::time::Duration::from_secs(STATUS_PERIOD_S));
+    tick.tick().await;
+    let started = std::time::Instant::now();
+    let (mut last_received, mut last_tick, mut warned_silent) = (0u64, started, false);
+    loop {
+        tokio::select! {
+            s = &mut signal => return s.context("waiting for a shutdown signal"),
+            _ = tick.tick() => {}
+        }
+        let s = service.stats();
+        let now = std::time::Instant::now();
+        let rate = (s.received - last_received) as f64 / (now - last_tick).as_secs_f64();
+        if s.received == 0 && !warned_silent && started.elapsed().as_secs() >= SILENCE_WARNING_S {
+            warned_silent = true;
+            warn!(
+                "no telemetry in {} s: listening for fleet {fleet} on {key} (check --fleet and the Zenoh endpoints)",
+                started.elapsed().as_secs()
+            );
+        }
+        if terminal {
+            let log_mib = service
+                .log_file()
+                .and_then(|f| f.parent().map(std::path::Path::to_path_buf))
+                .map_or(0.0, |dir| dir_size_bytes(&dir) as f64 / (1 << 20) as f64);
+            eprintln!(
+                "vehicles {} | {:.0} msg/s | rejected {} | dropped {} | queue {} | estimates {} | log {:.1} MiB",
+                s.vehicles,
+                rate,
+                s.rejected() + s.rejected_stamp,
+                s.dropped_overflow + s.dropped_duplicate + s.dropped_refused,
+                s.queue_depth,
+                s.estimates,
+                log_mib,
+            );
+        }
+        (last_received, last_tick) = (s.received, now);
+    }
+}
+
+/// Bytes of the files directly in `dir` (the log directory).
+fn dir_size_bytes(dir: &std::path::Path) -> u64 {
+    std::fs::read_dir(dir).map_or(0, |entries| {
+        entries
+            .filter_map(|e| e.ok()?.metadata().ok())
+            .filter(std::fs::Metadata::is_file)
+            .map(|m| m.len())
+            .sum()
+    })
 }

@@ -75,7 +75,7 @@ impl FleetPublishers {
             self.reference[*i]
                 .put(bytes.clone())
                 .await
-                .map_err(|e| anyhow!("{e}"))?;
+                .map_err(crate::zenoh_args::zenoh_error)?;
         }
         Ok(())
     }
@@ -88,7 +88,7 @@ impl FleetPublishers {
                 self.telemetry[e.vehicle][msg.kind().index()]
                     .put(self.buf.clone())
                     .await
-                    .map_err(|e| anyhow!("{e}"))?;
+                    .map_err(crate::zenoh_args::zenoh_error)?;
                 self.telemetry_published += 1;
             }
             SimEvent::Truth(t) if with_truth => {
@@ -96,7 +96,7 @@ impl FleetPublishers {
                 self.truth[e.vehicle]
                     .put(self.buf.clone())
                     .await
-                    .map_err(|e| anyhow!("{e}"))?;
+                    .map_err(crate::zenoh_args::zenoh_error)?;
                 self.truth_published += 1;
             }
             SimEvent::Truth(_) => {}

@@ -54,6 +54,7 @@ impl From<NoiseCorrectionArg> for NoiseCorrection {
 }
 
 pub fn run(args: &IdentifyArgs) -> Result<()> {
+    crate::outputs::check_file(&args.out, "--out")?;
     let prior = VehicleDescription::builtin_or_file(&args.prior)
         .with_context(|| format!("prior {}", args.prior))?;
     let log =

@@ -21,8 +21,11 @@ mod demo_cmd;
 mod estimator_cmd;
 mod fleet_publish;
 mod identify_cmd;
+mod log_cmd;
+mod outputs;
 mod replay_cmd;
 mod schema_cmd;
+mod signals;
 mod sim_args;
 mod sim_cmd;
 mod train_cmd;
@@ -77,6 +80,9 @@ enum Command {
     /// Re-run the estimator on a logged MCAP with any models, coefficients or filter
     /// settings, as fast as possible; writes a new log that `shoal analyze` reads.
     Replay(replay_cmd::ReplayArgs),
+    /// Tools for MCAP logs: `shoal log recover in.mcap out.mcap` rewrites a log whose
+    /// writer did not finish as a complete, indexed file.
+    Log(log_cmd::LogArgs),
     /// The load generator of `shoal bench` (internal).
     #[command(hide = true)]
     BenchLoad(bench_cmd::LoadArgs),
@@ -91,9 +97,12 @@ fn init_tracing(filter: Option<&str>) {
             EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info,zenoh=warn"))
         }
     };
+    use std::io::IsTerminal;
     tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
+        // Colour codes only for a person at a terminal, not in a redirected log.
+        .with_ansi(std::io::stderr().is_terminal())
         .init();
 }
 
@@ -111,13 +120,31 @@ fn main() -> ExitCode {
         Command::Bench(args) => bench_cmd::run(&args),
         Command::Identify(args) => identify_cmd::run(&args),
         Command::Replay(args) => replay_cmd::run(&args),
+        Command::Log(args) => log_cmd::run(&args),
         Command::BenchLoad(args) => bench_cmd::run_load(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {
-            eprintln!("error: {err:#}");
+            eprintln!("error: {}", error_line(&err));
             ExitCode::FAILURE
         }
     }
+}
+
+/// The error and its causes on one line, each cause once: an error whose message already
+/// quotes its source (`cannot read x: No such file or directory`) does not repeat it.
+fn error_line(err: &anyhow::Error) -> String {
+    let mut line = String::new();
+    for cause in err.chain() {
+        let text = cause.to_string();
+        if line.contains(text.as_str()) {
+            continue;
+        }
+        if !line.is_empty() {
+            line.push_str(": ");
+        }
+        line.push_str(&text);
+    }
+    line
 }

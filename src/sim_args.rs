@@ -17,12 +17,12 @@ pub struct FleetArgs {
     #[arg(long, default_value = "nominal")]
     pub scenario: SensorPreset,
 
-    /// Number of vehicles (laid out on a 250 m grid).
-    #[arg(long, default_value_t = 1)]
+    /// Number of vehicles (laid out on a 250 m grid), at least 1.
+    #[arg(long, default_value_t = 1, value_parser = crate::sim_args::vehicle_count)]
     pub vehicles: usize,
 
-    /// Fleet id (key segment).
-    #[arg(long, default_value = "sim")]
+    /// Fleet id (key segment); `demo` is also the estimator's default.
+    #[arg(long, default_value = "demo")]
     pub fleet: Id,
 
     /// Vehicle ids are this prefix plus 1, 2, ...
@@ -43,7 +43,7 @@ pub struct FleetArgs {
     pub random_period: f64,
 
     /// Mean water current north,east in m/s (default still water).
-    #[arg(long, value_delimiter = ',', num_args = 2, value_names = ["NORTH", "EAST"])]
+    #[arg(long, value_delimiter = ',', num_args = 2, value_names = ["NORTH", "EAST"], allow_negative_numbers = true)]
     pub current: Option<Vec<f64>>,
 }
 
@@ -74,5 +74,14 @@ impl FleetArgs {
     /// Course names as given.
     pub fn course_names(&self) -> Vec<String> {
         self.course.iter().cloned().map(String::from).collect()
+    }
+}
+
+/// `--vehicles`: a whole number of at least 1.
+pub fn vehicle_count(text: &str) -> Result<usize, String> {
+    match text.parse::<usize>() {
+        Ok(0) => Err("must be at least 1".into()),
+        Ok(n) => Ok(n),
+        Err(e) => Err(format!("{text:?} is not a whole number: {e}")),
     }
 }

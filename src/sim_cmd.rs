@@ -17,7 +17,7 @@ pub struct SimArgs {
     fleet: FleetArgs,
 
     /// Simulated duration, seconds.
-    #[arg(long, default_value_t = 300.0)]
+    #[arg(long, default_value_t = 300.0, allow_negative_numbers = true)]
     duration: f64,
 
     /// Output MCAP file.
@@ -82,7 +82,11 @@ pub fn run(args: &SimArgs) -> Result<()> {
     let mut error = None;
     let mut last_second = 0;
     let mut out = Vec::new();
+    let stop = crate::signals::stop_flag();
     while sim.now_ns() < end_ns && error.is_none() {
+        if stop.load(std::sync::atomic::Ordering::Relaxed) {
+            break;
+        }
         out.clear();
         sim.step(&mut out);
         for e in &out {

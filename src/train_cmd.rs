@@ -130,6 +130,9 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     if !(0.0..1.0).contains(&args.val_fraction) || args.val_fraction == 0.0 {
         bail!("--val-fraction must be in (0, 1)");
     }
+    if !args.sweep {
+        crate::outputs::check_file(&args.out, "--out")?;
+    }
     let fallback = VehicleDescription::builtin_or_file(&args.vehicle)
         .with_context(|| format!("vehicle description {}", args.vehicle))?;
     if !(args.window.is_finite() && args.window > 0.0) {

@@ -53,7 +53,12 @@ impl ZenohArgs {
         let config = self.settings().zenoh_config()?;
         zenoh::open(config)
             .await
-            .map_err(|e| anyhow!("{e}"))
+            .map_err(crate::zenoh_args::zenoh_error)
             .context("opening the Zenoh session")
     }
+}
+
+/// A Zenoh error as one readable line (no source locations, no debug structs).
+pub fn zenoh_error(e: zenoh::Error) -> anyhow::Error {
+    anyhow!(shoal_service::readable_zenoh_error(&e.to_string()))
 }

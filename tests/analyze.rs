@@ -251,6 +251,7 @@ fn write_tiny_log(path: &Path) {
         late_applied: 2,
         latency_p50_ms: 1.5,
         latency_p99_ms: 4.0,
+        ..Default::default()
     };
     log.write(&keys::vehicle_stats(&f, &v), 10 * S, 10 * S, &stats)
         .unwrap();
@@ -1067,7 +1068,7 @@ fn a_plain_sim_log_without_estimates_is_analysed() {
             .iter()
             .all(|v| v.models.is_empty() && v.cross_track.is_some())
     );
-    assert!(out.join("plots/sim/rov1_trajectory.png").exists());
+    assert!(out.join("plots/demo/rov1_trajectory.png").exists());
 }
 
 #[test]

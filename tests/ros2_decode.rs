@@ -251,6 +251,9 @@ fn samples() -> Vec<Encoded> {
                 late_applied: 6,
                 latency_p50_ms: r.pos(),
                 latency_p99_ms: r.pos(),
+                rejected_stamp: 7,
+                duplicates: 8,
+                clock_resets: 9,
             })
             .collect(),
     ));
@@ -271,6 +274,11 @@ fn samples() -> Vec<Encoded> {
                 dropped_overflow: 19,
                 dropped_late: u64::MAX - u64::from(i),
                 queue_depth: 20,
+                rejected_stamp: 21,
+                dropped_duplicate: 22,
+                clock_resets: 23,
+                dropped_refused: 24,
+                log_errors: 25,
             })
             .collect(),
     ));

@@ -56,7 +56,7 @@ fn same_seed_same_bytes_and_python_reads_every_message() {
     let counts = &report["counts"];
     for v in ["rov1", "rov2"] {
         let n = |stream: &str| {
-            counts[format!("shoal/sim/vehicles/{v}/{stream}")]
+            counts[format!("shoal/demo/vehicles/{v}/{stream}")]
                 .as_u64()
                 .unwrap_or(0)
         };
@@ -74,23 +74,23 @@ fn same_seed_same_bytes_and_python_reads_every_message() {
         assert_eq!(n("truth"), 601, "{v}");
     }
     assert_eq!(
-        counts["shoal/sim/vehicles/rov1/reference"], 1,
+        counts["shoal/demo/vehicles/rov1/reference"], 1,
         "be1 has a path"
     );
     assert!(
-        counts.get("shoal/sim/vehicles/rov2/reference").is_none(),
+        counts.get("shoal/demo/vehicles/rov2/reference").is_none(),
         "random has none"
     );
     // Acoustic fixes are logged at arrival, about 1 s after their stamp; the rest on time.
     let delay = &report["max_delay_ns"];
-    let fix_delay = delay["shoal/sim/vehicles/rov1/telemetry/fix"]
+    let fix_delay = delay["shoal/demo/vehicles/rov1/telemetry/fix"]
         .as_u64()
         .unwrap();
     assert!(
         (1_000_000_000..1_100_000_000).contains(&fix_delay),
         "{fix_delay}"
     );
-    assert_eq!(delay["shoal/sim/vehicles/rov1/telemetry/imu"], 0);
+    assert_eq!(delay["shoal/demo/vehicles/rov1/telemetry/imu"], 0);
     // Specific force of a nearly level vehicle: about -g on the body z axis.
     let z = report["mean_imu_z"].as_f64().unwrap();
     assert!((z + 9.81).abs() < 0.5, "mean IMU z {z}");

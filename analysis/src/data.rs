@@ -26,7 +26,8 @@ pub struct TruthPoint {
 pub struct EstimatePoint {
     /// The time the state refers to (ns).
     pub stamp_ns: u64,
-    /// When it was logged (ns): tells a-priori estimates from later ones.
+    /// When it was logged, on the measurement clock (ns): tells a-priori estimates from
+    /// later ones.
     pub log_time_ns: u64,
     /// North (m).
     pub north_m: f64,
@@ -43,7 +44,7 @@ pub struct EstimatePoint {
 pub struct FixPoint {
     /// Time of the fix (ns).
     pub stamp_ns: u64,
-    /// Arrival (MCAP log time, ns): the earliest the fix can correct an estimate.
+    /// Arrival on the measurement clock (ns): the earliest the fix can correct an estimate.
     pub arrival_ns: u64,
     /// North (m).
     pub north_m: f64,
@@ -136,13 +137,43 @@ fn truth_point(t: &GroundTruth) -> TruthPoint {
     }
 }
 
-/// Splits a log by (fleet, vehicle), sorted by fleet then vehicle id.
+/// Log times within this distance of a record's stamp are on the measurement clock (a
+/// simulation's arrival times, or a live vehicle stamping on the wall clock); farther ones
+/// (a simulated clock from zero, received on the wall clock) are not.
+const SAME_CLOCK_WINDOW_NS: u64 = 86_400_000_000_000;
+
+/// When a record reached the estimator, on the vehicle's measurement clock: its log time
+/// when that is on the measurement clock, else the newest telemetry stamp of the vehicle
+/// logged before it (what the vehicle's clock read when the record arrived).
+fn arrival_on_stamp_clock(log_time_ns: u64, stamp_ns: u64, vehicle_clock_ns: u64) -> u64 {
+    if log_time_ns.abs_diff(stamp_ns) < SAME_CLOCK_WINDOW_NS {
+        log_time_ns
+    } else {
+        vehicle_clock_ns.max(stamp_ns)
+    }
+}
+
+/// Splits a log by (fleet, vehicle), sorted by fleet then vehicle id. Arrival times
+/// (fixes, estimates) are on the measurement clock ([`arrival_on_stamp_clock`]), the clock
+/// of every stamp, so that a live log whose log times are the wall clock compares them
+/// with stamps correctly.
 pub fn split_by_vehicle(log: &RunLog) -> Vec<VehicleLog> {
     let mut by: BTreeMap<(String, String), VehicleLog> = BTreeMap::new();
+    // Newest telemetry stamp per vehicle so far, in log order.
+    let mut clocks: BTreeMap<(String, String), u64> = BTreeMap::new();
     for r in &log.records {
         let Some(vehicle) = r.entry.vehicle() else {
             continue;
         };
+        let clock = clocks
+            .entry((r.fleet.to_string(), vehicle.to_string()))
+            .or_default();
+        if let LogEntry::Telemetry { telemetry, .. } = &r.entry
+            && !matches!(telemetry, Telemetry::Fix(_))
+        {
+            *clock = (*clock).max(telemetry.stamp_ns());
+        }
+        let clock = *clock;
         let v = by
             .entry((r.fleet.to_string(), vehicle.to_string()))
             .or_insert_with(|| VehicleLog {
@@ -162,7 +193,11 @@ pub fn split_by_vehicle(log: &RunLog) -> Vec<VehicleLog> {
                         let c = &f.covariance_ned_m2;
                         v.fixes.push(FixPoint {
                             stamp_ns: f.header.stamp_ns(),
-                            arrival_ns: r.log_time_ns,
+                            arrival_ns: arrival_on_stamp_clock(
+                                r.log_time_ns,
+                                f.header.stamp_ns(),
+                                clock,
+                            ),
                             north_m: f.position_ned_m.x,
                             east_m: f.position_ned_m.y,
                             cov_ne_m2: [c[0], c[1], c[3], c[4]],
@@ -179,7 +214,10 @@ pub fn split_by_vehicle(log: &RunLog) -> Vec<VehicleLog> {
                 .estimates
                 .entry(model.to_string())
                 .or_default()
-                .push(estimate_point(r.log_time_ns, estimate)),
+                .push(estimate_point(
+                    arrival_on_stamp_clock(r.log_time_ns, estimate.header.stamp.as_ns(), clock),
+                    estimate,
+                )),
             LogEntry::Innovation {
                 model, innovation, ..
             } => v
@@ -242,5 +280,43 @@ mod tests {
         ];
         dedup_keep_last(&mut v, |x| x.0);
         assert_eq!(v, vec![(1, 'b'), (2, 'c'), (3, 'f')]);
+    }
+
+    /// A live or demo log: stamps on a simulated clock from zero, log times on the wall
+    /// clock. Arrivals come out on the stamp clock: a fix 1 s late arrives when the
+    /// vehicle's clock read its stamp + 1 s.
+    #[test]
+    fn arrivals_of_a_wall_clock_log_are_on_the_stamp_clock() {
+        use shoal_protocol::{Id, Imu, LogRecord, MsgHeader, PositionFix};
+        const S: u64 = 1_000_000_000;
+        let wall = 1_800_000_000 * S;
+        let (fleet, vehicle) = (Id::new("f").unwrap(), Id::new("a").unwrap());
+        let record = |log_time_ns: u64, telemetry: Telemetry| LogRecord {
+            log_time_ns,
+            publish_time_ns: telemetry.stamp_ns(),
+            fleet: fleet.clone(),
+            entry: LogEntry::Telemetry {
+                vehicle: vehicle.clone(),
+                telemetry,
+            },
+        };
+        let imu = |t: u64| {
+            Telemetry::Imu(Imu {
+                header: MsgHeader::new(t, 0),
+                ..Imu::default()
+            })
+        };
+        let fix = Telemetry::Fix(PositionFix {
+            header: MsgHeader::new(10 * S, 0),
+            ..PositionFix::default()
+        });
+        let mut log = RunLog::default();
+        log.records.push(record(wall + 3 * S, imu(11 * S)));
+        log.records.push(record(wall + 3 * S + 1, fix.clone()));
+        // A sim log: log times are the arrival on the stamp clock already.
+        log.records.push(record(11 * S + 5, fix));
+        let v = split_by_vehicle(&log);
+        assert_eq!(v[0].fixes[0].arrival_ns, 11 * S);
+        assert_eq!(v[0].fixes[1].arrival_ns, 11 * S + 5);
     }
 }

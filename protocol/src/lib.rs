@@ -29,6 +29,8 @@ pub mod keys;
 mod mcap_log;
 #[cfg(feature = "mcap")]
 mod mcap_read;
+#[cfg(feature = "mcap")]
+mod mcap_recover;
 mod messages;
 mod schema;
 mod telemetry;
@@ -45,6 +47,8 @@ pub use mcap_log::{LogError, LogOptions, McapLog};
 pub use mcap_read::{
     LogEntry, LogRecord, LogSummary, ReadError, RunLog, decode_entry, read_log, read_log_bytes,
 };
+#[cfg(feature = "mcap")]
+pub use mcap_recover::{RecoverError, RecoverReport, recover};
 pub use messages::{
     CoefficientStatus, Coefficients, Covariance6, Depth, Dvl, Estimate, EstimatorStatistics,
     FixSource, GroundTruth, Header, Heading, Imu, Innovation, InnovationKind, MAX_COEFFICIENTS,

@@ -640,6 +640,9 @@ pub struct VehicleStatistics {
     pub late_applied: u64,
     pub latency_p50_ms: f64,
     pub latency_p99_ms: f64,
+    pub rejected_stamp: u64,
+    pub duplicates: u64,
+    pub clock_resets: u64,
 }
 
 /// `shoal_msgs/msg/EstimatorStatistics`: counters of one estimator instance.
@@ -660,6 +663,11 @@ pub struct EstimatorStatistics {
     pub dropped_overflow: u64,
     pub dropped_late: u64,
     pub queue_depth: u32,
+    pub rejected_stamp: u64,
+    pub dropped_duplicate: u64,
+    pub clock_resets: u64,
+    pub dropped_refused: u64,
+    pub log_errors: u64,
 }
 
 // ---------------------------------------------------------------------------------------------

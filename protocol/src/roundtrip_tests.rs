@@ -219,7 +219,7 @@ fn coefficients() -> impl Strategy<Value = Coefficients> {
 }
 
 fn vehicle_stats() -> impl Strategy<Value = VehicleStatistics> {
-    (header(), any::<[u64; 6]>(), sigma(), sigma()).prop_map(|(header, c, p50, p99)| {
+    (header(), any::<[u64; 9]>(), sigma(), sigma()).prop_map(|(header, c, p50, p99)| {
         VehicleStatistics {
             header,
             messages: c[0],
@@ -230,6 +230,9 @@ fn vehicle_stats() -> impl Strategy<Value = VehicleStatistics> {
             late_applied: c[5],
             latency_p50_ms: p50,
             latency_p99_ms: p99,
+            rejected_stamp: c[6],
+            duplicates: c[7],
+            clock_resets: c[8],
         }
     })
 }
@@ -239,7 +242,7 @@ fn estimator_stats() -> impl Strategy<Value = EstimatorStatistics> {
         header(),
         text(),
         any::<u32>(),
-        any::<[u64; 10]>(),
+        any::<[u64; 15]>(),
         any::<u32>(),
     )
         .prop_map(
@@ -258,6 +261,11 @@ fn estimator_stats() -> impl Strategy<Value = EstimatorStatistics> {
                 dropped_overflow: c[8],
                 dropped_late: c[9],
                 queue_depth,
+                rejected_stamp: c[10],
+                dropped_duplicate: c[11],
+                clock_resets: c[12],
+                dropped_refused: c[13],
+                log_errors: c[14],
             },
         )
 }

@@ -12,6 +12,7 @@ use shoal_neural::{NeuralConfig, Precision};
 use shoal_protocol::{Id, VehicleDescription};
 
 use crate::pipeline::ModelKind;
+use crate::screen::StampSettings;
 
 /// Why a configuration is unusable.
 #[derive(Debug, thiserror::Error)]
@@ -72,6 +73,11 @@ pub struct ServiceConfig {
     pub overflow: OverflowPolicy,
     /// Seconds without a message after which a vehicle's filters are forgotten. Default 300.
     pub idle_timeout_s: f64,
+    /// Most vehicles held at once; a new vehicle beyond it is refused (its messages dropped
+    /// and counted in `dropped_refused`) until others leave. 0 = sized for the machine: a
+    /// quarter of its memory at [`VEHICLE_MEMORY_BYTES`] per vehicle, at most 100 000.
+    /// Default 0.
+    pub max_vehicles: u64,
     /// Period of the statistics publications (instance and per vehicle), seconds. Default 1.
     pub stats_period_s: f64,
     /// Zenoh session settings.
@@ -93,6 +99,8 @@ pub struct ServiceConfig {
     pub identification: IdentConfig,
     /// MCAP logging.
     pub log: LogSettings,
+    /// Stamp sanity and duplicate screening per vehicle.
+    pub stamps: StampSettings,
 }
 
 /// The `neural` model's settings.
@@ -127,6 +135,7 @@ impl Default for ServiceConfig {
             queue_capacity: 65_536,
             overflow: OverflowPolicy::Block,
             idle_timeout_s: 300.0,
+            max_vehicles: 0,
             stats_period_s: 1.0,
             zenoh: ZenohSettings::default(),
             estimates: EstimateSettings::default(),
@@ -140,6 +149,7 @@ impl Default for ServiceConfig {
                 ..IdentConfig::default()
             },
             log: LogSettings::default(),
+            stamps: StampSettings::default(),
         }
     }
 }
@@ -166,6 +176,10 @@ pub struct ZenohSettings {
     pub listen: Vec<String>,
     /// Multicast scouting (LAN discovery). Default true.
     pub multicast_scouting: bool,
+    /// Key expressions the estimator declares over its life (each takes one of Zenoh's
+    /// never-reused u16 expression ids; keys beyond it are used undeclared, slower to route).
+    /// Default and maximum 60000.
+    pub max_key_declarations: u64,
 }
 
 impl Default for ZenohSettings {
@@ -175,6 +189,7 @@ impl Default for ZenohSettings {
             connect: Vec::new(),
             listen: Vec::new(),
             multicast_scouting: true,
+            max_key_declarations: crate::routes::MAX_KEY_DECLARATIONS,
         }
     }
 }
@@ -188,7 +203,7 @@ impl ZenohSettings {
                 .insert_json5(key, &value)
                 .map_err(|e| ConfigError::Invalid {
                     key: format!("zenoh.{key}"),
-                    reason: format!("{value}: {e}"),
+                    reason: format!("{value}: {}", readable_zenoh_error(&e.to_string())),
                 })
         };
         if !matches!(self.mode.as_str(), "peer" | "client") {
@@ -390,7 +405,9 @@ impl ServiceConfig {
         toml::to_string(self).unwrap_or_else(|e| format!("# not serialisable: {e}"))
     }
 
-    /// Checks ranges and ids.
+    /// Checks ranges and ids: every numeric setting against its documented range (the
+    /// error names the key and the range), so that nothing in a configuration can panic,
+    /// hang or allocate without bound.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let invalid = |key: &str, reason: String| ConfigError::Invalid {
             key: key.into(),
@@ -398,19 +415,102 @@ impl ServiceConfig {
         };
         Id::new(self.fleet.as_str()).map_err(|e| invalid("fleet", e.to_string()))?;
         Id::new(self.instance.as_str()).map_err(|e| invalid("instance", e.to_string()))?;
-        if self.queue_capacity == 0 {
-            return Err(invalid("queue_capacity", "must be at least 1".into()));
+        let log = &self.log;
+        let f = &self.filter;
+        let st = &self.stamps;
+        let id = &self.identification;
+        for (key, v, lo, hi) in [
+            ("idle_timeout_s", self.idle_timeout_s, 0.1, 604_800.0),
+            ("stats_period_s", self.stats_period_s, 0.05, 3600.0),
+            ("estimates.rate_hz", self.estimates.rate_hz, 0.01, 1000.0),
+            ("log.flush_interval_s", log.flush_interval_s, 0.01, 2.0),
+            ("filter.max_substep_s", f.max_substep_s, 1e-3, 1.0),
+            ("filter.history_s", f.history_s, 0.0, 60.0),
+            ("stamps.max_future_s", st.max_future_s, 0.1, 86_400.0),
+            ("stamps.max_past_s", st.max_past_s, 0.1, 86_400.0),
+            ("stamps.max_clock_rate", st.max_clock_rate, 1.0, 1e6),
+            ("identification.window_s", id.window_s, 1.0, 3600.0),
+            (
+                "identification.refit_period_s",
+                id.refit_period_s,
+                0.1,
+                3600.0,
+            ),
+            ("identification.row_period_s", id.row_period_s, 0.01, 60.0),
+        ] {
+            in_range(key, v, lo, hi)?;
         }
-        let positive = |key: &str, v: f64| {
-            if v.is_finite() && v > 0.0 {
-                Ok(())
-            } else {
-                Err(invalid(key, format!("must be a positive number, not {v}")))
+        if log.rotate_interval_s != 0.0 {
+            in_range(
+                "log.rotate_interval_s",
+                log.rotate_interval_s,
+                1.0,
+                31_622_400.0,
+            )
+            .map_err(|_| {
+                invalid(
+                    "log.rotate_interval_s",
+                    format!(
+                        "must be 0 (off) or in 1..=31622400 s, not {}",
+                        log.rotate_interval_s
+                    ),
+                )
+            })?;
+        }
+        for (key, v, lo, hi) in [
+            ("workers", self.workers as u64, 0, 256),
+            ("queue_capacity", self.queue_capacity as u64, 1, 1 << 20),
+            ("max_vehicles", self.max_vehicles, 0, 1_000_000),
+            (
+                "zenoh.max_key_declarations",
+                self.zenoh.max_key_declarations,
+                0,
+                crate::routes::MAX_KEY_DECLARATIONS,
+            ),
+            ("log.rotate_size_mib", log.rotate_size_mib, 0, 1 << 20),
+            (
+                "log.chunk_size_kib",
+                log.chunk_size_kib,
+                1,
+                MAX_CHUNK_SIZE_KIB,
+            ),
+            ("log.zstd_level", u64::from(log.zstd_level), 1, 19),
+            ("log.queue_capacity", log.queue_capacity as u64, 1, 1 << 22),
+            (
+                "stamps.clock_reset_after",
+                u64::from(st.clock_reset_after),
+                2,
+                10_000,
+            ),
+        ] {
+            if !(lo..=hi).contains(&v) {
+                return Err(invalid(key, format!("must be in {lo}..={hi}, not {v}")));
             }
-        };
-        positive("idle_timeout_s", self.idle_timeout_s)?;
-        positive("stats_period_s", self.stats_period_s)?;
-        positive("estimates.rate_hz", self.estimates.rate_hz)?;
+        }
+        // Each worker preallocates its queue's slots (about 170 bytes each).
+        let slots = self.worker_count() as u64 * self.queue_capacity as u64;
+        if slots > MAX_QUEUED_SLOTS {
+            return Err(invalid(
+                "queue_capacity",
+                format!(
+                    "must be in 1..={MAX_QUEUED_SLOTS} counted over all workers, not {} x {} = {slots} (each slot is preallocated): lower queue_capacity or workers",
+                    self.worker_count(),
+                    self.queue_capacity
+                ),
+            ));
+        }
+        // The log stays inside its directory: a plain file name.
+        let name = &log.file_name;
+        if !name.ends_with(".mcap")
+            || name.len() <= ".mcap".len()
+            || name.starts_with('.')
+            || name.contains(['/', '\\'])
+        {
+            return Err(invalid(
+                "log.file_name",
+                format!("{name:?}: must be a plain file name ending in .mcap (no directories)"),
+            ));
+        }
         if self.estimates.models.contains(&ModelKind::Neural) && self.neural.model.is_none() {
             return Err(invalid(
                 "neural.model",
@@ -435,38 +535,10 @@ impl ServiceConfig {
         self.filter
             .validate()
             .map_err(|e| invalid("filter", e.to_string()))?;
-        let log = &self.log;
-        positive("log.flush_interval_s", log.flush_interval_s)?;
-        if log.flush_interval_s > 2.0 {
-            return Err(invalid(
-                "log.flush_interval_s",
-                format!(
-                    "{} s is more than the 2 s a crash may lose",
-                    log.flush_interval_s
-                ),
-            ));
-        }
-        if !(log.rotate_interval_s.is_finite() && log.rotate_interval_s >= 0.0) {
-            return Err(invalid(
-                "log.rotate_interval_s",
-                "must be 0 (off) or positive".into(),
-            ));
-        }
-        if !(1..=19).contains(&log.zstd_level) {
-            return Err(invalid("log.zstd_level", "must be 1..=19".into()));
-        }
-        if log.queue_capacity == 0 {
-            return Err(invalid("log.queue_capacity", "must be at least 1".into()));
-        }
-        // The open chunk is held in memory until it is compressed and written.
-        if !(1..=MAX_CHUNK_SIZE_KIB).contains(&log.chunk_size_kib) {
-            return Err(invalid(
-                "log.chunk_size_kib",
-                format!("must be 1..={MAX_CHUNK_SIZE_KIB} (64 MiB)"),
-            ));
-        }
-        if !log.file_name.ends_with(".mcap") {
-            return Err(invalid("log.file_name", "must end in .mcap".into()));
+        if self.identification.enabled {
+            self.identification
+                .validate()
+                .map_err(|e| invalid("identification", e.to_string()))?;
         }
         for (i, p) in self.vehicles.patterns.iter().enumerate() {
             if p.pattern.is_empty() {
@@ -477,6 +549,41 @@ impl ServiceConfig {
             }
         }
         Ok(())
+    }
+
+    /// Loads every vehicle description the `[vehicles]` rules name, so that a missing or
+    /// invalid file is a startup error naming its key, not a vehicle ignored at run time.
+    pub fn check_descriptions(&self) -> Result<(), ConfigError> {
+        let v = &self.vehicles;
+        let rules = std::iter::once(("vehicles.default".to_string(), &v.default))
+            .chain(
+                v.by_id
+                    .iter()
+                    .map(|(id, n)| (format!("vehicles.by_id.{id}"), n)),
+            )
+            .chain(
+                v.patterns
+                    .iter()
+                    .enumerate()
+                    .map(|(i, p)| (format!("vehicles.patterns[{i}]"), &p.description)),
+            );
+        for (key, name) in rules {
+            VehicleDescription::builtin_or_file(name).map_err(|source| ConfigError::Vehicle {
+                key,
+                name: name.clone(),
+                source: Box::new(source),
+            })?;
+        }
+        Ok(())
+    }
+
+    /// Most vehicles held at once (resolves `max_vehicles = 0` for this machine).
+    pub fn max_vehicles(&self) -> u64 {
+        if self.max_vehicles > 0 {
+            return self.max_vehicles;
+        }
+        let quarter = physical_memory_bytes().map_or(10_000, |b| b / 4 / VEHICLE_MEMORY_BYTES);
+        quarter.clamp(100, 100_000)
     }
 
     /// Number of workers to start (resolves 0 to the core count).
@@ -518,6 +625,61 @@ impl VehicleSettings {
         }
         ("vehicles.default".into(), &self.default)
     }
+}
+
+/// Zenoh's error text as one readable line: without the source locations it appends
+/// (` at /path/to/registry/.../file.rs:62.`) and, for a configuration value, the message
+/// inside its JSON5 error's debug form.
+pub fn readable_zenoh_error(text: &str) -> String {
+    let mut text = text.to_owned();
+    if let Some(start) = text.find("msg: \"") {
+        let rest = &text[start + 6..];
+        if let Some(end) = rest.find("\", location") {
+            text = rest[..end].replace("\\\"", "\"");
+        }
+    }
+    // Drop every " at <path>.rs:<line>." location.
+    while let Some(at) = text.find(" at /") {
+        let tail = &text[at..];
+        let Some(rs) = tail.find(".rs:") else { break };
+        let digits = tail[rs + 4..]
+            .find(|c: char| !c.is_ascii_digit())
+            .unwrap_or(tail.len() - rs - 4);
+        let mut end = at + rs + 4 + digits;
+        if text[end..].starts_with('.') {
+            end += 1;
+        }
+        text.replace_range(at..end, "");
+    }
+    text.trim_end_matches('.').trim().to_owned()
+}
+
+/// `Err` naming `key` and the range unless `lo <= v <= hi` (NaN is outside every range).
+fn in_range(key: &str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
+    if v >= lo && v <= hi {
+        Ok(())
+    } else {
+        Err(ConfigError::Invalid {
+            key: key.into(),
+            reason: format!("must be in {lo}..={hi}, not {v}"),
+        })
+    }
+}
+
+/// Most worker queue slots in all (`workers` x `queue_capacity`): each is preallocated.
+pub const MAX_QUEUED_SLOTS: u64 = 1 << 22;
+
+/// Memory one vehicle takes with the default models and logging (measured with
+/// `shoal bench --vehicles`, docs/performance.md), rounded up: for the default
+/// `max_vehicles`.
+pub const VEHICLE_MEMORY_BYTES: u64 = 128 * 1024;
+
+/// The machine's memory (`/proc/meminfo`), where the OS says.
+fn physical_memory_bytes() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemTotal:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
 }
 
 /// Loads each description once and hands out shared copies.
@@ -636,6 +798,96 @@ mod tests {
         }
     }
 
+    /// The values that once panicked, hung or allocated without bound are refused at load,
+    /// each naming its key and range.
+    #[test]
+    fn values_that_could_crash_or_hang_are_refused_with_their_range() {
+        for (text, key) in [
+            ("idle_timeout_s = 1e20", "idle_timeout_s"),
+            ("stats_period_s = 1e20", "stats_period_s"),
+            ("stats_period_s = 1e-9", "stats_period_s"),
+            ("queue_capacity = 1000000000000", "queue_capacity"),
+            ("workers = 100000", "workers"),
+            ("workers = 256\nqueue_capacity = 1048576", "queue_capacity"),
+            ("max_vehicles = 100000000", "max_vehicles"),
+            (
+                "[log]\nqueue_capacity = 1000000000000",
+                "log.queue_capacity",
+            ),
+            (
+                "[log]\nrotate_size_mib = 100000000000000",
+                "log.rotate_size_mib",
+            ),
+            ("[log]\nrotate_interval_s = 1e-6", "log.rotate_interval_s"),
+            ("[filter]\nmax_substep_s = 1e-9", "filter.max_substep_s"),
+            ("[filter]\nhistory_s = 1e12", "filter.history_s"),
+            ("[stamps]\nmax_future_s = -1.0", "stamps.max_future_s"),
+            ("[stamps]\nmax_past_s = nan", "stamps.max_past_s"),
+            (
+                "[stamps]\nclock_reset_after = 1",
+                "stamps.clock_reset_after",
+            ),
+            (
+                "[zenoh]\nmax_key_declarations = 70000",
+                "zenoh.max_key_declarations",
+            ),
+            (
+                "[identification]\nwindow_s = 1e12",
+                "identification.window_s",
+            ),
+        ] {
+            let err = ServiceConfig::from_toml_str(text, "x")
+                .unwrap_err()
+                .to_string();
+            assert!(err.starts_with(&format!("{key}: must be")), "{text}: {err}");
+            assert!(err.contains("..="), "{text}: names the range: {err}");
+        }
+    }
+
+    #[test]
+    fn log_file_names_stay_inside_the_log_directory() {
+        for name in [
+            "../../etc/x.mcap",
+            "/tmp/x.mcap",
+            "a/b.mcap",
+            ".mcap",
+            "x.txt",
+            "..\\x.mcap",
+        ] {
+            let text = format!("[log]\nfile_name = {name:?}");
+            let err = ServiceConfig::from_toml_str(&text, "x")
+                .unwrap_err()
+                .to_string();
+            assert!(err.starts_with("log.file_name:"), "{name}: {err}");
+        }
+        assert!(ServiceConfig::from_toml_str("[log]\nfile_name = \"night-2.mcap\"", "x").is_ok());
+    }
+
+    #[test]
+    fn a_missing_description_file_is_a_startup_error_naming_its_key() {
+        let c =
+            ServiceConfig::from_toml_str("[vehicles]\ndefault = \"/no/such/vehicle.toml\"", "x")
+                .unwrap();
+        let err = c.check_descriptions().unwrap_err().to_string();
+        assert!(err.contains("vehicles.default"), "{err}");
+        let c = ServiceConfig::from_toml_str(
+            "[vehicles]\nby_id = { \"auv-1\" = \"missing.toml\" }",
+            "x",
+        )
+        .unwrap();
+        let err = c.check_descriptions().unwrap_err().to_string();
+        assert!(err.contains("vehicles.by_id.auv-1"), "{err}");
+        ServiceConfig::default().check_descriptions().unwrap();
+    }
+
+    #[test]
+    fn max_vehicles_zero_is_sized_for_the_machine() {
+        let auto = ServiceConfig::default().max_vehicles();
+        assert!((100..=100_000).contains(&auto), "{auto}");
+        let c = ServiceConfig::from_toml_str("max_vehicles = 7", "x").unwrap();
+        assert_eq!(c.max_vehicles(), 7);
+    }
+
     #[test]
     fn the_identifier_noise_correction_parses_by_name() {
         use shoal_estimator::NoiseCorrection;
@@ -746,6 +998,30 @@ mod tests {
         assert!(Arc::ptr_eq(&a, &b), "loaded once");
         let err = cache.get(v, "auv-7").unwrap_err().to_string();
         assert!(err.contains("vehicles.by_id.auv-7"), "{err}");
+    }
+
+    #[test]
+    fn zenoh_errors_read_as_one_line() {
+        let raw = r#"Json5Err(Message { msg: "Endpoints must be of the form <protocol>/<address>: foo at /root/.cargo/registry/src/index.crates.io-1949cf8c6b5b557f/zenoh-protocol-1.10.2/src/core/endpoint.rs:615.", location: Some(Location { line: 1, column: 1 }) }) at /root/.cargo/registry/src/x/zenoh-1.10.2/src/api/config.rs:86."#;
+        assert_eq!(
+            readable_zenoh_error(raw),
+            "Endpoints must be of the form <protocol>/<address>: foo"
+        );
+        let raw = "failed to lookup address information: Name or service not known at /root/.cargo/registry/src/i/zenoh-link-commons-1.10.2/src/lib.rs:62.";
+        assert_eq!(
+            readable_zenoh_error(raw),
+            "failed to lookup address information: Name or service not known"
+        );
+        let err = ServiceConfig::from_toml_str("[zenoh]\nlisten = [\"foo\"]", "x")
+            .unwrap()
+            .zenoh
+            .zenoh_config()
+            .unwrap_err()
+            .to_string();
+        assert!(
+            !err.contains("registry") && !err.contains("Json5Err"),
+            "{err}"
+        );
     }
 
     #[test]

@@ -29,13 +29,16 @@ mod ownership;
 mod pipeline;
 mod replay;
 mod routes;
+mod screen;
+#[cfg(test)]
+mod sequence_tests;
 mod service;
 mod stats;
 
 pub use config::{
     ConfigError, DescriptionCache, EstimateSettings, LogSettings, MAX_CHUNK_SIZE_KIB,
     NeuralSettings, OverflowPolicy, ServiceConfig, VehiclePattern, VehicleSettings, ZenohSettings,
-    glob_match,
+    glob_match, readable_zenoh_error,
 };
 pub use logger::{
     LOG_BATCH_ITEMS, LogBatcher, LogCounters, LogItem, LogReport, LogSender, Logger, LoggerError,
@@ -45,5 +48,8 @@ pub use pipeline::{
     ModelKind, PipelineConfig, PipelineCounters, PipelineError, PipelineOutput, VehiclePipeline,
 };
 pub use replay::{ReplayError, ReplayReport, ReplaySettings, ReplaySource, ReplayTimings, replay};
+pub use screen::{
+    DUPLICATE_WINDOW, ScreenCounters, Screened, StampReject, StampScreen, StampSettings,
+};
 pub use service::{EstimatorService, ServiceError, ServiceReport, pipeline_config, wall_clock_ns};
 pub use stats::{LatencyHistogram, StatsSnapshot};

@@ -25,6 +25,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use shoal_protocol::{LogError, LogOptions, McapLog};
+use tracing::{info, warn};
 
 use crate::config::LogSettings;
 
@@ -52,10 +53,39 @@ pub enum LoggerError {
     /// The logger thread panicked.
     #[error("the logger thread panicked")]
     Panicked,
+    /// Another process holds the log directory's lock.
+    #[error(
+        "another Shoal process is logging to {dir} (it holds {lock}): stop it, or give this one another log directory"
+    )]
+    Locked {
+        /// The log directory.
+        dir: PathBuf,
+        /// The lock file.
+        lock: PathBuf,
+    },
     /// An item named a topic that this logger's registry does not hold (a [`TopicId`]
     /// of another logger).
     #[error("topic id {0} is not registered with this logger")]
     UnknownTopic(u32),
+}
+
+impl LoggerError {
+    /// Whether the error is about one record (it is dropped, the file goes on), not the
+    /// file (which then cannot be written).
+    fn is_about_the_record(&self) -> bool {
+        match self {
+            Self::UnknownTopic(_) => true,
+            Self::Write { source, .. } => matches!(
+                source,
+                LogError::TopicType { .. }
+                    | LogError::UnknownType(_)
+                    | LogError::TooManyChannels
+                    | LogError::Encode(_)
+                    | LogError::UnknownChannel(_)
+            ),
+            _ => false,
+        }
+    }
 }
 
 /// A topic of the log (key and message type) as registered with the logger
@@ -66,15 +96,18 @@ pub enum LoggerError {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct TopicId(u32);
 
-/// The registry behind [`TopicId`]s: append-only, shared by a logger and its producers.
-/// Locked once per registration and once per topic and file by the logger, never per
-/// message.
+/// The registry behind [`TopicId`]s, shared by a logger and its producers. Locked once
+/// per registration and once per topic and file by the logger, never per message. The
+/// topics of a vehicle that left are retired ([`LogBatcher::retire`]) and their ids reused,
+/// so that it holds the topics of the vehicles present, not of every vehicle ever seen.
 #[derive(Debug, Default)]
 struct Topics {
     /// Key to its registrations (one per message type it was registered with).
     ids: HashMap<Arc<str>, Vec<(&'static str, TopicId)>>,
-    /// Id `i` is `entries[i]`.
-    entries: Vec<(Arc<str>, &'static str)>,
+    /// Id `i` is `entries[i]`; `None` once released.
+    entries: Vec<Option<(Arc<str>, &'static str)>>,
+    /// Released ids, for reuse.
+    free: Vec<TopicId>,
 }
 
 impl Topics {
@@ -86,17 +119,64 @@ impl Topics {
         {
             return found.1;
         }
-        // Keys are per vehicle and stream: far below u32::MAX in any run.
-        let id = TopicId(u32::try_from(self.entries.len()).expect("fewer than 2^32 topics"));
         let topic: Arc<str> = topic.into();
-        self.entries.push((topic.clone(), msg_path));
+        let id = match self.free.pop() {
+            Some(id) => {
+                self.entries[id.0 as usize] = Some((topic.clone(), msg_path));
+                id
+            }
+            None => {
+                // Ids are reused: far below u32::MAX in any run.
+                let id =
+                    TopicId(u32::try_from(self.entries.len()).expect("fewer than 2^32 topics"));
+                self.entries.push(Some((topic.clone(), msg_path)));
+                id
+            }
+        };
         self.ids.entry(topic).or_default().push((msg_path, id));
         id
     }
 
-    fn get(&self, id: TopicId) -> Option<(Arc<str>, &'static str)> {
-        self.entries.get(id.0 as usize).cloned()
+    /// Forgets the key of `id` (a later registration of it gets another id); the entry
+    /// stays until the logger has written what was queued with it ([`Topics::release`]).
+    fn retire(&mut self, id: TopicId) {
+        let Some(Some((topic, _))) = self.entries.get(id.0 as usize) else {
+            return;
+        };
+        if let Some(v) = self.ids.get_mut(topic) {
+            v.retain(|(_, i)| *i != id);
+            if v.is_empty() {
+                let topic = topic.clone();
+                self.ids.remove(&topic);
+            }
+        }
     }
+
+    /// Frees a retired id for reuse (the logger, after its last record).
+    fn release(&mut self, id: TopicId) {
+        if let Some(entry) = self.entries.get_mut(id.0 as usize)
+            && entry.take().is_some()
+        {
+            self.free.push(id);
+        }
+    }
+
+    fn get(&self, id: TopicId) -> Option<(Arc<str>, &'static str)> {
+        self.entries.get(id.0 as usize).cloned().flatten()
+    }
+
+    /// Topics registered now.
+    #[cfg(test)]
+    fn len(&self) -> usize {
+        self.entries.iter().flatten().count()
+    }
+}
+
+/// What the logger's queue carries: records, then topics whose last record they were.
+#[derive(Debug, Default)]
+struct LogBatch {
+    items: Vec<LogItem>,
+    retired: Vec<TopicId>,
 }
 
 /// One message to log.
@@ -133,6 +213,9 @@ pub const LOG_BATCH_ITEMS: usize = 64;
 /// producers that find the queue full wait at most this long for room.
 const LOG_POLL_INTERVAL: Duration = Duration::from_millis(1);
 
+/// How often a logger whose writes fail tries a new file.
+const LOG_RETRY_INTERVAL: Duration = Duration::from_secs(1);
+
 /// Empty polls in a row (about this many ms without a record) after which the logger
 /// waits on its queue instead, so that an idle service does not wake a thousand times a
 /// second.
@@ -145,7 +228,7 @@ const LOG_IDLE_POLLS: u32 = 10;
 /// rates (170 000 records/s) was a large share of the logger's CPU.
 #[derive(Debug, Clone)]
 pub struct LogSender {
-    tx: SyncSender<Vec<LogItem>>,
+    tx: SyncSender<LogBatch>,
     counters: Arc<LogCounters>,
     topics: Arc<Mutex<Topics>>,
 }
@@ -170,6 +253,13 @@ impl LogSender {
     /// messages), waiting for room if the queue is full. Returns false only when the
     /// logger has stopped; the batch's items are then counted as lost.
     pub fn send_batch(&self, batch: Vec<LogItem>) -> bool {
+        self.send_log_batch(LogBatch {
+            items: batch,
+            retired: Vec::new(),
+        })
+    }
+
+    fn send_log_batch(&self, batch: LogBatch) -> bool {
         match self.tx.try_send(batch) {
             Ok(()) => true,
             Err(TrySendError::Full(batch)) => {
@@ -181,7 +271,7 @@ impl LogSender {
                     Err(e) => {
                         self.counters
                             .lost
-                            .fetch_add(e.0.len() as u64, Ordering::Relaxed);
+                            .fetch_add(e.0.items.len() as u64, Ordering::Relaxed);
                         false
                     }
                 }
@@ -189,7 +279,7 @@ impl LogSender {
             Err(TrySendError::Disconnected(batch)) => {
                 self.counters
                     .lost
-                    .fetch_add(batch.len() as u64, Ordering::Relaxed);
+                    .fetch_add(batch.items.len() as u64, Ordering::Relaxed);
                 false
             }
         }
@@ -244,6 +334,25 @@ impl LogBatcher {
     pub fn register(&self, topic: &str, msg_path: &'static str) -> TopicId {
         self.sender.register(topic, msg_path)
     }
+
+    /// Retires topics this batcher's owner will not log on again (a vehicle that left):
+    /// queued behind what was collected, after which the logger frees them for reuse. A
+    /// later registration of the same key gets a fresh id at once.
+    pub fn retire(&mut self, ids: impl IntoIterator<Item = TopicId>) {
+        let retired: Vec<TopicId> = ids.into_iter().collect();
+        {
+            let mut topics = self
+                .sender
+                .topics
+                .lock()
+                .expect("never poisoned: no panics while held");
+            for &id in &retired {
+                topics.retire(id);
+            }
+        }
+        let items = std::mem::replace(&mut self.batch, Vec::with_capacity(LOG_BATCH_ITEMS));
+        self.sender.send_log_batch(LogBatch { items, retired });
+    }
 }
 
 impl Drop for LogBatcher {
@@ -267,6 +376,51 @@ pub struct Logger {
     sender: Option<LogSender>,
     thread: Option<JoinHandle<Result<LogReport, LoggerError>>>,
     first_file: PathBuf,
+    /// Held (locked) while the logger runs: one writer per directory.
+    _lock: File,
+}
+
+/// The lock file in a log directory.
+pub const LOCK_FILE_NAME: &str = ".shoal.lock";
+
+/// Takes the directory's lock: a second process logging to it would write the same files.
+fn lock_dir(dir: &Path) -> Result<File, LoggerError> {
+    let lock = dir.join(LOCK_FILE_NAME);
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&lock)
+        .map_err(|source| LoggerError::Dir {
+            path: lock.clone(),
+            source,
+        })?;
+    match file.try_lock() {
+        Ok(()) => Ok(file),
+        Err(std::fs::TryLockError::WouldBlock) => Err(LoggerError::Locked {
+            dir: dir.to_path_buf(),
+            lock,
+        }),
+        Err(std::fs::TryLockError::Error(source)) => Err(LoggerError::Dir { path: lock, source }),
+    }
+}
+
+/// The first file's name for this start: `file_name` unless a file of that name (or of
+/// its rotation) exists, else `<stem>-<n>.mcap` with the first free `n`, so that a restart
+/// never overwrites the log of an earlier run.
+fn fresh_file_name(dir: &Path, file_name: &str) -> String {
+    let stem = file_name.strip_suffix(".mcap").unwrap_or(file_name);
+    let taken = |stem: &str| {
+        dir.join(format!("{stem}.mcap")).exists() || dir.join(format!("{stem}.1.mcap")).exists()
+    };
+    if !taken(stem) {
+        return file_name.to_owned();
+    }
+    (1u32..)
+        .map(|n| format!("{stem}-{n}"))
+        .find(|s| !taken(s))
+        .map(|s| format!("{s}.mcap"))
+        .expect("a free name")
 }
 
 impl Logger {
@@ -280,6 +434,9 @@ impl Logger {
             path: settings.dir.clone(),
             source,
         })?;
+        let lock = lock_dir(&settings.dir)?;
+        let mut settings = settings.clone();
+        settings.file_name = fresh_file_name(&settings.dir, &settings.file_name);
         let topics = Arc::new(Mutex::new(Topics::default()));
         let mut writer = Writer {
             topics: topics.clone(),
@@ -315,6 +472,7 @@ impl Logger {
             }),
             thread: Some(thread),
             first_file,
+            _lock: lock,
         })
     }
 
@@ -411,6 +569,32 @@ impl Writer {
         Ok(())
     }
 
+    /// A write failed: warns (once per failure, not per record) and returns when.
+    fn failed(&mut self, error: &LoggerError) -> Instant {
+        warn!(
+            "{error}; log records are dropped and counted (log_errors) until a new file can be written, retried every {} s",
+            LOG_RETRY_INTERVAL.as_secs()
+        );
+        Instant::now()
+    }
+
+    /// Abandons the failed file (it reads up to its last complete chunk) and opens the
+    /// next one; a file that could not be opened is removed again, so that a full disk
+    /// does not collect empty files.
+    fn reopen(&mut self) -> Result<PathBuf, LoggerError> {
+        self.log = None;
+        match self.open_next() {
+            Ok(()) => Ok(self.files.last().cloned().unwrap_or_default()),
+            Err(e) => {
+                self.log = None;
+                if let Some(path) = self.files.pop() {
+                    let _ = std::fs::remove_file(path);
+                }
+                Err(e)
+            }
+        }
+    }
+
     fn close(&mut self) -> Result<(), LoggerError> {
         if let Some(log) = self.log.take() {
             log.finish().map_err(|e| self.err(e))?;
@@ -472,12 +656,16 @@ impl Writer {
 
     fn run(
         mut self,
-        rx: Receiver<Vec<LogItem>>,
+        rx: Receiver<LogBatch>,
         counters: &LogCounters,
     ) -> Result<LogReport, LoggerError> {
         let period = Duration::from_secs_f64(self.settings.flush_interval_s);
         let mut next_flush = Instant::now() + period;
-        let mut failure: Option<LoggerError> = None;
+        // Since when writes fail (a full disk, an I/O error): records are counted as lost
+        // meanwhile, and a new file is tried every LOG_RETRY_INTERVAL.
+        let mut failing: Option<Instant> = None;
+        // A refused record (a foreign topic id, a second type on a topic) is warned of once.
+        let mut refused_warned = false;
         // Consecutive polls that found the queue empty.
         let mut empty_polls = 0;
         loop {
@@ -506,34 +694,69 @@ impl Writer {
             if received.is_some() {
                 empty_polls = 0;
             }
+            if let Some(since) = failing
+                && since.elapsed() >= LOG_RETRY_INTERVAL
+            {
+                failing = match self.reopen() {
+                    Ok(path) => {
+                        info!(file = %path.display(), "MCAP logging resumed in a new file");
+                        None
+                    }
+                    Err(_) => Some(Instant::now()),
+                };
+            }
             let batch = received.unwrap_or_default();
             let mut written = 0;
-            for item in &batch {
-                if failure.is_some() {
+            for item in &batch.items {
+                if failing.is_some() {
                     counters.lost.fetch_add(1, Ordering::Relaxed);
                 } else if let Err(e) = self.write(item) {
-                    // Reported once, at finish; everything after it is counted as lost.
                     counters.lost.fetch_add(1, Ordering::Relaxed);
-                    failure = Some(e);
+                    if e.is_about_the_record() {
+                        if !refused_warned {
+                            refused_warned = true;
+                            warn!("a log record was refused and dropped (counted): {e}");
+                        }
+                    } else {
+                        failing = Some(self.failed(&e));
+                    }
                 } else {
                     written += 1;
                 }
             }
             counters.written.fetch_add(written, Ordering::Relaxed);
+            if !batch.retired.is_empty() {
+                let mut topics = self
+                    .topics
+                    .lock()
+                    .expect("never poisoned: no panics while held");
+                for id in batch.retired {
+                    topics.release(id);
+                    if let Some(channel) = self.channels.get_mut(id.0 as usize) {
+                        *channel = 0;
+                    }
+                }
+            }
             if Instant::now() >= next_flush {
-                if failure.is_none() {
+                if failing.is_none() {
                     match self.flush() {
                         Ok(()) => {
                             counters.flushes.fetch_add(1, Ordering::Relaxed);
                         }
-                        Err(e) => failure = Some(e),
+                        Err(e) => failing = Some(self.failed(&e)),
                     }
                 }
                 next_flush = Instant::now() + period;
             }
         }
-        if let Some(e) = failure {
-            return Err(e);
+        if failing.is_some() {
+            // Nothing more can be written to the damaged file: it reads up to its last
+            // complete chunk; the loss is in the counters and was warned about.
+            self.log = None;
+            return Ok(LogReport {
+                files: self.files,
+                messages: self.messages,
+            });
         }
         self.close()?;
         Ok(LogReport {
@@ -565,6 +788,117 @@ mod tests {
             publish_time_ns: i * 1000,
             payload: encode(&imu).unwrap(),
         }
+    }
+
+    /// A full disk (a 512 KiB tmpfs, filled by another file): records are counted as
+    /// lost, estimation goes on, and logging resumes in a new file once space returns.
+    /// Needs root to mount the tmpfs (CI runs as root).
+    #[test]
+    fn a_full_disk_is_counted_and_logging_resumes_when_space_returns() {
+        let dir = temp_dir("full-disk");
+        std::fs::create_dir_all(&dir).unwrap();
+        let mounted = std::process::Command::new("mount")
+            .args(["-t", "tmpfs", "-o", "size=512k", "tmpfs"])
+            .arg(&dir)
+            .status()
+            .is_ok_and(|s| s.success());
+        if !mounted {
+            eprintln!("skipped: mounting a tmpfs needs root");
+            return;
+        }
+        struct Unmount(PathBuf);
+        impl Drop for Unmount {
+            fn drop(&mut self) {
+                let _ = std::process::Command::new("umount").arg(&self.0).status();
+            }
+        }
+        let _unmount = Unmount(dir.clone());
+        // Leave about 64 KiB free.
+        let filler = dir.join("filler");
+        std::fs::write(&filler, vec![7u8; 448 * 1024]).unwrap();
+        let settings = LogSettings {
+            dir: dir.clone(),
+            chunk_size_kib: 4,
+            flush_interval_s: 0.05,
+            ..LogSettings::default()
+        };
+        let logger = Logger::start(&settings, BTreeMap::new()).unwrap();
+        let tx = logger.sender();
+        // Valid messages of hardly compressible values, so that the disk fills.
+        let item = |i: u64| {
+            let x = |k: u64| ((i * 7919 + k * 104_729) % 100_003) as f64 * 1.234_567e-3;
+            let imu = Imu {
+                header: MsgHeader::new(i * 1000, i as u32),
+                specific_force_body_mps2: shoal_protocol::Vector3 {
+                    x: x(1),
+                    y: x(2),
+                    z: x(3),
+                },
+                angular_rate_body_radps: shoal_protocol::Vector3 {
+                    x: x(4),
+                    y: x(5),
+                    z: x(6),
+                },
+                ..Default::default()
+            };
+            LogItem {
+                payload: encode(&imu).unwrap(),
+                ..imu_item(&tx, i)
+            }
+        };
+        let mut i = 0;
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while tx.counters().lost.load(Ordering::Relaxed) == 0 {
+            assert!(Instant::now() < deadline, "the disk never filled");
+            tx.send(item(i));
+            i += 1;
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        let written_when_full = tx.counters().written.load(Ordering::Relaxed);
+        // Space returns: the logger opens a new file and writes again.
+        std::fs::remove_file(&filler).unwrap();
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while tx.counters().written.load(Ordering::Relaxed) < written_when_full + 20 {
+            assert!(Instant::now() < deadline, "logging never resumed");
+            tx.send(item(i));
+            i += 1;
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        drop(tx);
+        let report = logger.finish().unwrap();
+        assert!(report.files.len() >= 2, "{:?}", report.files);
+        // The new file is complete and readable.
+        let last = report.files.last().unwrap();
+        let summary = shoal_protocol::read_log(last, |_| {}).unwrap();
+        assert!(summary.truncated.is_none(), "{summary:?}");
+        assert!(summary.records >= 20, "{summary:?}");
+    }
+
+    #[test]
+    fn a_restart_never_overwrites_and_a_second_writer_is_refused() {
+        let dir = temp_dir("restart");
+        let settings = LogSettings {
+            dir: dir.clone(),
+            ..LogSettings::default()
+        };
+        let first = Logger::start(&settings, BTreeMap::new()).unwrap();
+        assert_eq!(first.first_file(), dir.join("fleet.mcap"));
+        let err = Logger::start(&settings, BTreeMap::new()).expect_err("the directory is locked");
+        assert!(matches!(err, LoggerError::Locked { .. }), "{err}");
+        assert!(err.to_string().contains("another Shoal process"), "{err}");
+        let tx = first.sender();
+        tx.send(imu_item(&tx, 1));
+        drop(tx);
+        let report = first.finish().unwrap();
+        assert_eq!(report.messages, 1);
+        let before = std::fs::read(dir.join("fleet.mcap")).unwrap();
+        // Restarted on the same directory: a new file, the old one untouched.
+        for expected in ["fleet-1.mcap", "fleet-2.mcap"] {
+            let again = Logger::start(&settings, BTreeMap::new()).unwrap();
+            assert_eq!(again.first_file(), dir.join(expected));
+            again.finish().unwrap();
+        }
+        assert_eq!(std::fs::read(dir.join("fleet.mcap")).unwrap(), before);
     }
 
     #[test]
@@ -643,8 +977,58 @@ mod tests {
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
+    /// Vehicles come and go: the registry holds the topics of those present, each retired
+    /// topic's records are all written under its own key, and a returning key is logged.
     #[test]
-    fn a_topic_with_two_types_or_a_foreign_id_loses_only_what_follows() {
+    fn retired_topics_are_freed_and_their_ids_reused_without_mixing_records() {
+        let dir = temp_dir("retire");
+        let settings = LogSettings {
+            dir: dir.clone(),
+            ..Default::default()
+        };
+        let logger = Logger::start(&settings, BTreeMap::new()).unwrap();
+        let tx = logger.sender();
+        let mut batcher = tx.batcher();
+        let key = |v: u32| format!("shoal/f/vehicles/v{v}/telemetry/imu");
+        for v in 0..1000u32 {
+            let id = batcher.register(&key(v), "shoal_msgs/Imu");
+            for i in 0..3u64 {
+                batcher.push(LogItem {
+                    topic: id,
+                    ..imu_item(&tx, u64::from(v) * 3 + i)
+                });
+            }
+            batcher.retire([id]);
+        }
+        // The first key again, after its retirement: logged under its own name.
+        let again = batcher.register(&key(0), "shoal_msgs/Imu");
+        batcher.push(LogItem {
+            topic: again,
+            ..imu_item(&tx, 9999)
+        });
+        batcher.flush();
+        std::thread::sleep(Duration::from_millis(300));
+        let held = tx.topics.lock().unwrap().len();
+        // imu_item's own registration, and the returning key.
+        assert!(held <= 3, "{held} topics held");
+        drop(batcher);
+        drop(tx);
+        let report = logger.finish().unwrap();
+        let log = RunLog::read(&report.files[0]).unwrap();
+        assert_eq!(log.records.len(), 3001);
+        for r in &log.records {
+            let shoal_protocol::LogEntry::Telemetry { vehicle, telemetry } = &r.entry else {
+                panic!("not telemetry: {:?}", r.entry);
+            };
+            let seq = u64::from(telemetry.header().seq);
+            let expected = if seq == 9999 { 0 } else { seq / 3 };
+            assert_eq!(vehicle.as_str(), format!("v{expected}"), "seq {seq}");
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_topic_with_two_types_or_a_foreign_id_loses_only_that_record() {
         for case in ["two types", "foreign id"] {
             let dir = temp_dir(if case == "two types" {
                 "types"
@@ -686,16 +1070,13 @@ mod tests {
             tx.send(bad);
             tx.send(imu_item(&tx, 2));
             std::thread::sleep(Duration::from_millis(200));
-            assert_eq!(tx.counters().written.load(Ordering::Relaxed), 1, "{case}");
-            assert_eq!(tx.counters().lost.load(Ordering::Relaxed), 2, "{case}");
+            assert_eq!(tx.counters().written.load(Ordering::Relaxed), 2, "{case}");
+            assert_eq!(tx.counters().lost.load(Ordering::Relaxed), 1, "{case}");
             drop(tx);
-            let err = logger.finish().unwrap_err().to_string();
-            let expected = if case == "two types" {
-                "carries shoal_msgs/Imu, not shoal_msgs/Dvl"
-            } else {
-                "topic id 1 is not registered"
-            };
-            assert!(err.contains(expected), "{case}: {err}");
+            let report = logger.finish().unwrap();
+            assert_eq!(report.messages, 2, "{case}");
+            let summary = shoal_protocol::read_log(&report.files[0], |_| {}).unwrap();
+            assert_eq!(summary.records, 2, "{case}");
             std::fs::remove_dir_all(&dir).unwrap();
         }
     }

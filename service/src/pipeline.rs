@@ -17,6 +17,8 @@ use shoal_estimator::{
     ProcessModel, UpdateOutcome, generalized_thrust,
 };
 use shoal_neural::NeuralModel;
+
+use crate::screen::{Screened, StampScreen, StampSettings};
 use shoal_protocol::{
     Coefficients, Covariance6, Estimate, Header, HydroCoefficients, Id, Innovation, InnovationKind,
     MsgHeader, Odometry, Point, Pose, PoseWithCovariance, Quaternion, Telemetry, Time, Twist,
@@ -131,6 +133,8 @@ pub struct PipelineConfig {
     /// Online identification of the hydrodynamic coefficients (`enabled` false: off). Its
     /// adopted sets are handed to the `dynamic`, `dynamic-current` and `dynamic-gm` filters.
     pub identification: IdentConfig,
+    /// Stamp sanity and duplicate screening of every message before the filters.
+    pub stamps: StampSettings,
 }
 
 impl Default for PipelineConfig {
@@ -147,6 +151,7 @@ impl Default for PipelineConfig {
                 enabled: false,
                 ..IdentConfig::default()
             },
+            stamps: StampSettings::default(),
         }
     }
 }
@@ -228,6 +233,8 @@ trait VehicleFilter: Send {
     fn body_velocity(&self) -> Option<[f64; 4]>;
     /// Hands identified coefficients to the model; false when it has none.
     fn set_hydrodynamics(&mut self, hydro: &HydroCoefficients) -> Result<bool, ModelError>;
+    /// Forgets state, clock and history (a vehicle clock reset).
+    fn restart(&mut self);
 }
 
 impl<M: ProcessModel<N> + Hydro + 'static, const N: usize> VehicleFilter for Ekf<M, N> {
@@ -246,6 +253,9 @@ impl<M: ProcessModel<N> + Hydro + 'static, const N: usize> VehicleFilter for Ekf
     }
     fn set_hydrodynamics(&mut self, hydro: &HydroCoefficients) -> Result<bool, ModelError> {
         self.model_mut().set_hydro(hydro)
+    }
+    fn restart(&mut self) {
+        Ekf::restart(self);
     }
     fn apply(&mut self, msg: &Telemetry) -> UpdateOutcome {
         self.apply_telemetry(msg)
@@ -394,6 +404,28 @@ pub struct PipelineCounters {
     pub late_applied: u64,
     /// Filter resets by the divergence guard.
     pub resets: u64,
+    /// Messages rejected for their stamp (zero, too far ahead or behind the vehicle's clock).
+    pub rejected_stamp: u64,
+    /// Messages dropped as duplicates.
+    pub duplicates: u64,
+    /// Vehicle clock resets adopted (the filters re-initialised).
+    pub clock_resets: u64,
+}
+
+impl PipelineCounters {
+    /// Adds another vehicle's counters (instance totals).
+    pub fn add(&mut self, other: &Self) {
+        self.messages += other.messages;
+        self.accepted += other.accepted;
+        self.gated += other.gated;
+        self.invalid += other.invalid;
+        self.late_dropped += other.late_dropped;
+        self.late_applied += other.late_applied;
+        self.resets += other.resets;
+        self.rejected_stamp += other.rejected_stamp;
+        self.duplicates += other.duplicates;
+        self.clock_resets += other.clock_resets;
+    }
 }
 
 /// One vehicle's filters, one per configured model, fed the same telemetry.
@@ -406,7 +438,10 @@ pub struct VehiclePipeline {
     innovations: bool,
     innovation_buf: Vec<InnovationEvent>,
     identifier: Option<Box<Identifier>>,
+    /// Kept to rebuild the identifier on a clock reset.
+    ident_config: Option<IdentConfig>,
     adopted_sets: u64,
+    screen: StampScreen,
 }
 
 impl fmt::Debug for VehiclePipeline {
@@ -456,8 +491,67 @@ impl VehiclePipeline {
             innovations: config.innovations,
             innovation_buf: Vec::new(),
             identifier,
+            ident_config: config
+                .identification
+                .enabled
+                .then(|| config.identification.clone()),
             adopted_sets: 0,
+            screen: StampScreen::new(&config.stamps),
         })
+    }
+
+    /// Screens a message before [`VehiclePipeline::handle`] (module `screen`; the verdict
+    /// depends on the messages screened before, not on the filters). A rejected message is
+    /// counted and must not be handled; on [`Screened::ClockReset`] the caller
+    /// [`restart`](VehiclePipeline::restart)s the pipeline before handling the message
+    /// ([`VehiclePipeline::handle_screened`] does both). `receive_ns` is the receive clock
+    /// (wall clock live, log time in replay).
+    pub fn screen(&mut self, msg: &Telemetry, receive_ns: u64) -> Screened {
+        let verdict = self.screen.check(msg, receive_ns);
+        if let Screened::Reject(reason) = verdict {
+            tracing::debug!(kind = %msg.kind(), stamp_ns = msg.stamp_ns(), ?reason, "telemetry rejected by the stamp screen");
+        }
+        verdict
+    }
+
+    /// A copy of the stamp screen, to foresee verdicts without changing them.
+    pub(crate) fn screen_copy(&self) -> StampScreen {
+        self.screen.clone()
+    }
+
+    /// Handles `msg` as [`VehiclePipeline::screen`] judged it: not at all when rejected,
+    /// after a [`restart`](VehiclePipeline::restart) on a clock reset.
+    pub fn handle_screened(
+        &mut self,
+        verdict: Screened,
+        msg: &Telemetry,
+        out: &mut Vec<PipelineOutput>,
+    ) {
+        match verdict {
+            Screened::Reject(_) => {}
+            Screened::Accept => self.handle(msg, out),
+            Screened::ClockReset => {
+                tracing::warn!(
+                    stamp_ns = msg.stamp_ns(),
+                    "the vehicle's clock changed: filters re-initialised on the new clock"
+                );
+                self.restart();
+                self.handle(msg, out);
+            }
+        }
+    }
+
+    /// Re-initialises every filter and the identifier (estimate sequence numbers go on).
+    pub fn restart(&mut self) {
+        for slot in &mut self.slots {
+            slot.filter.restart();
+            slot.next_publish_ns = 0;
+        }
+        if let (Some(ident), Some(config)) = (self.identifier.as_mut(), &self.ident_config)
+            && let Ok(fresh) = Identifier::new(&self.description, config.clone())
+        {
+            **ident = fresh;
+        }
     }
 
     /// The vehicle.
@@ -615,8 +709,12 @@ impl VehiclePipeline {
 
     /// Counters summed over the models.
     pub fn counters(&self) -> PipelineCounters {
+        let screen = self.screen.counters();
         let mut c = PipelineCounters {
             messages: self.messages,
+            rejected_stamp: screen.rejected_stamp,
+            duplicates: screen.duplicates,
+            clock_resets: screen.clock_resets,
             ..Default::default()
         };
         for slot in &self.slots {
@@ -664,7 +762,7 @@ pub(crate) enum NeuralStep {
 /// Returns (key, index into `msgs`) per batched vehicle, for [`predict_neural_batch`].
 pub(crate) fn neural_batch_candidates<'m, K: PartialEq + Clone>(
     msgs: impl IntoIterator<Item = (K, Option<&'m Telemetry>)>,
-    mut step: impl FnMut(&K, &Telemetry) -> Option<NeuralStep>,
+    mut step: impl FnMut(&K, usize, &Telemetry) -> Option<NeuralStep>,
 ) -> Vec<(K, usize)> {
     let mut decided: Vec<K> = Vec::new();
     let mut picked = Vec::new();
@@ -675,7 +773,7 @@ pub(crate) fn neural_batch_candidates<'m, K: PartialEq + Clone>(
         if decided.contains(&key) {
             continue;
         }
-        match step(&key, msg) {
+        match step(&key, i, msg) {
             Some(NeuralStep::Ignores) => {}
             Some(NeuralStep::PredictsTo(_)) => {
                 picked.push((key.clone(), i));
@@ -1030,7 +1128,7 @@ mod tests {
             }
             // As the workers pick them.
             let picked =
-                neural_batch_candidates(batch.iter().map(|(i, m)| (*i, Some(m))), |i, m| {
+                neural_batch_candidates(batch.iter().map(|(i, m)| (*i, Some(m))), |i, _, m| {
                     Some(batched[*i].neural_step(m))
                 });
             looked_past += picked

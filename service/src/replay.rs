@@ -44,6 +44,7 @@ use crate::pipeline::{
     ModelKind, NeuralBatch, PipelineConfig, PipelineOutput, VehiclePipeline,
     neural_batch_candidates, predict_neural_batch,
 };
+use crate::screen::{Screened, StampScreen};
 use crate::service::{ServiceError, pipeline_config};
 use crate::stats::{LatencyHistogram, estimate_latency_ns};
 
@@ -795,17 +796,29 @@ impl Worker<'_> {
     /// out.
     fn predict_ahead(&mut self, jobs: &[Job]) {
         let (vehicles, idle_ns) = (&mut self.vehicles, self.idle_ns);
+        // Each vehicle's stamp screen run ahead on a copy over its messages of the chunk: a
+        // vehicle is batched only while every message up to its candidate is accepted as is.
+        let mut screens: Vec<((Id, Id), StampScreen)> = Vec::new();
         let picked = neural_batch_candidates(
             jobs.iter()
                 .map(|j| ((j.fleet.clone(), j.vehicle.clone()), Some(&j.telemetry))),
-            |key, msg| match vehicles.get_mut(key) {
+            |key, i, msg| match vehicles.get_mut(key) {
                 Some(Slot::Running(v)) => {
-                    let at = jobs
-                        .iter()
-                        .find(|j| (&j.fleet, &j.vehicle) == (&key.0, &key.1));
-                    let log_time_ns = at.map_or(0, |j| j.log_time_ns);
-                    (log_time_ns.saturating_sub(v.last_log_ns) < idle_ns)
-                        .then(|| v.pipeline.neural_step(msg))
+                    let log_time_ns = jobs[i].log_time_ns;
+                    if log_time_ns.saturating_sub(v.last_log_ns) >= idle_ns {
+                        return None;
+                    }
+                    let screen = match screens.iter_mut().find(|(k, _)| k == key) {
+                        Some((_, s)) => s,
+                        None => {
+                            screens.push((key.clone(), v.pipeline.screen_copy()));
+                            &mut screens.last_mut().expect("pushed").1
+                        }
+                    };
+                    if screen.check(msg, log_time_ns) != Screened::Accept {
+                        return None;
+                    }
+                    Some(v.pipeline.neural_step(msg))
                 }
                 _ => None,
             },
@@ -892,8 +905,11 @@ impl Worker<'_> {
         );
         v.last_log_ns = log_time_ns;
         self.outputs.clear();
-        v.span
-            .in_scope(|| v.pipeline.handle(&telemetry, &mut self.outputs));
+        v.span.in_scope(|| {
+            let verdict = v.pipeline.screen(&telemetry, log_time_ns);
+            v.pipeline
+                .handle_screened(verdict, &telemetry, &mut self.outputs);
+        });
         // Outputs are logged after their trigger: its log time + 1 ns.
         let out_log_ns = log_time_ns.saturating_add(1);
         for out in self.outputs.drain(..) {
@@ -972,6 +988,9 @@ fn stats_item(v: &mut Vehicle, index: u64, log_ns: u64, scratch: &mut Vec<u8>, b
         late_applied: c.late_applied,
         latency_p50_ms: v.latency.quantile_ms(0.5),
         latency_p99_ms: v.latency.quantile_ms(0.99),
+        rejected_stamp: c.rejected_stamp,
+        duplicates: c.duplicates,
+        clock_resets: c.clock_resets,
     };
     v.stats_seq = v.stats_seq.wrapping_add(1);
     if encode_into(&msg, scratch).is_ok() {

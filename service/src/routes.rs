@@ -29,33 +29,90 @@
 
 use std::collections::HashMap;
 use std::sync::Mutex;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use shoal_protocol::keys;
 use shoal_protocol::{Id, TelemetryKind};
-use tracing::debug;
+use tracing::{debug, warn};
 use zenoh::Wait;
 use zenoh::key_expr::KeyExpr;
 
-/// Declares `key` on `session`; falls back to the undeclared key expression (correct, only
-/// slower to route) if the declaration fails, which it does only when the session closes.
-pub(crate) fn declare(session: &zenoh::Session, key: String) -> KeyExpr<'static> {
-    match session.declare_keyexpr(key.clone()).wait() {
-        Ok(declared) => declared,
-        Err(e) => {
-            debug!(key, "key expression not declared: {e}");
-            KeyExpr::try_from(key).expect("protocol::keys builds valid key expressions")
-        }
-    }
+/// Largest `zenoh.max_key_declarations`: Zenoh (1.10) numbers a session's key expression
+/// declarations with a u16 that it never reuses, and once it wraps no message on a newly
+/// declared key is delivered again; the rest of the id space is left to the session's
+/// other users (in the demo, the simulated vehicles' publishers).
+pub const MAX_KEY_DECLARATIONS: u64 = 60_000;
+
+/// The session's key declarations, within a lifetime budget.
+///
+/// Every declaration spends one of Zenoh's never-reused expression ids, so the estimator
+/// declares at most `budget` keys over its life; beyond that, keys are used undeclared:
+/// still delivered, routed by matching instead of a cached route (slower by about the
+/// cost measured in docs/performance.md), counted in [`Declarations::undeclared`] and
+/// warned about once.
+pub(crate) struct Declarations {
+    session: zenoh::Session,
+    budget: u64,
+    declared: AtomicU64,
+    undeclared: AtomicU64,
+    warned: AtomicBool,
 }
 
-/// Undeclares keys from [`declare`] (errors only mean the session is closing).
-pub(crate) fn undeclare(
-    session: &zenoh::Session,
-    declared: impl IntoIterator<Item = KeyExpr<'static>>,
-) {
-    for key in declared {
-        let _ = session.undeclare(key).wait();
+impl Declarations {
+    pub(crate) fn new(session: zenoh::Session, budget: u64) -> Self {
+        Self {
+            session,
+            budget: budget.min(MAX_KEY_DECLARATIONS),
+            declared: AtomicU64::new(0),
+            undeclared: AtomicU64::new(0),
+            warned: AtomicBool::new(false),
+        }
+    }
+
+    /// Declares `key` while the budget lasts, else (or if the declaration fails, which it
+    /// does only when the session closes) returns it undeclared: correct, only slower to
+    /// route.
+    pub(crate) fn declare(&self, key: String) -> KeyExpr<'static> {
+        let spent = self
+            .declared
+            .fetch_update(Ordering::Relaxed, Ordering::Relaxed, |n| {
+                (n < self.budget).then_some(n + 1)
+            })
+            .is_ok();
+        if spent {
+            match self.session.declare_keyexpr(key.clone()).wait() {
+                Ok(declared) => return declared,
+                Err(e) => debug!(key, "key expression not declared: {e}"),
+            }
+        } else {
+            self.undeclared.fetch_add(1, Ordering::Relaxed);
+            if !self.warned.swap(true, Ordering::Relaxed) {
+                warn!(
+                    budget = self.budget,
+                    "key declaration budget spent (zenoh.max_key_declarations): new vehicles' keys are routed undeclared from now on (correct, slower)"
+                );
+            }
+        }
+        KeyExpr::try_from(key).expect("protocol::keys builds valid key expressions")
+    }
+
+    /// Undeclares keys from [`Declarations::declare`] (errors only mean the session is
+    /// closing; an undeclared key is skipped by Zenoh's own check).
+    pub(crate) fn undeclare(&self, keys: impl IntoIterator<Item = KeyExpr<'static>>) {
+        for key in keys {
+            let _ = self.session.undeclare(key).wait();
+        }
+    }
+
+    /// Keys declared so far (each spent an expression id).
+    #[cfg(test)]
+    pub(crate) fn declared(&self) -> u64 {
+        self.declared.load(Ordering::Relaxed)
+    }
+
+    /// Keys used undeclared because the budget was spent.
+    pub(crate) fn undeclared(&self) -> u64 {
+        self.undeclared.load(Ordering::Relaxed)
     }
 }
 
@@ -91,97 +148,79 @@ impl Input {
     }
 }
 
-struct VehicleInputs {
-    /// Per [`Input::slot`], declared once the first message on the key was seen.
-    keys: [Option<KeyExpr<'static>>; INPUT_SLOTS],
-    /// Epoch of the last message seen from the vehicle.
-    seen_epoch: u64,
-}
+/// Per [`Input::slot`], declared once the vehicle was admitted (telemetry) or its first
+/// message on the key was seen (truth, reference).
+type VehicleInputs = [Option<KeyExpr<'static>>; INPUT_SLOTS];
 
-/// The input keys of every vehicle heard from, each declared on its first message.
+/// The input keys of the vehicles the workers hold.
 ///
-/// Called from Zenoh's callback threads: one uncontended lock, one hash lookup and one
-/// array check per message; a declaration (a walk of the routing tree) only on a key's
-/// first message.
+/// Declared when a worker admits a vehicle (its first valid message, within
+/// `max_vehicles`), undeclared when it evicts it: a message on a garbage id or of a
+/// refused vehicle declares nothing. Truth and reference keys are declared on their own
+/// first message of an admitted vehicle. Called from Zenoh's callback threads for truth
+/// and reference only: one uncontended lock and one hash lookup per message.
 pub(crate) struct DeclaredInputs {
-    session: zenoh::Session,
+    declarations: std::sync::Arc<Declarations>,
     fleet: Id,
-    /// Advanced by [`DeclaredInputs::evict_idle`]; a coarse clock, so that a message costs
-    /// no clock read.
-    epoch: AtomicU64,
-    /// Looked up on every received message: foldhash, seeded per process (the ids come
-    /// from the network), in place of SipHash.
+    /// foldhash, seeded per process (the ids come from the network), in place of SipHash.
     vehicles: Mutex<HashMap<Box<str>, VehicleInputs, foldhash::fast::RandomState>>,
 }
 
 impl DeclaredInputs {
-    pub(crate) fn new(session: zenoh::Session, fleet: Id) -> Self {
+    pub(crate) fn new(declarations: std::sync::Arc<Declarations>, fleet: Id) -> Self {
         Self {
-            session,
+            declarations,
             fleet,
-            epoch: AtomicU64::new(0),
             vehicles: Mutex::new(HashMap::default()),
         }
     }
 
-    /// Records a message of `vehicle` (a valid id) on `input`: declares the vehicle's
-    /// telemetry keys on its first message, and a truth or reference key on its own first
-    /// message.
-    pub(crate) fn seen(&self, vehicle: &str, input: Input) {
-        let epoch = self.epoch.load(Ordering::Relaxed);
+    /// Declares the telemetry keys of an admitted vehicle.
+    pub(crate) fn admit(&self, vehicle: &Id) {
         let mut vehicles = self
             .vehicles
             .lock()
             .expect("never poisoned: no panics while held");
-        let slot = input.slot();
-        if let Some(v) = vehicles.get_mut(vehicle) {
-            v.seen_epoch = epoch;
-            if v.keys[slot].is_some() {
-                return;
-            }
-        }
-        let Ok(id) = Id::new(vehicle) else { return };
-        let entry = vehicles.entry(vehicle.into()).or_insert_with(|| {
-            let mut keys: [Option<KeyExpr<'static>>; INPUT_SLOTS] = std::array::from_fn(|_| None);
+        vehicles.entry(vehicle.as_str().into()).or_insert_with(|| {
+            let mut keys: VehicleInputs = std::array::from_fn(|_| None);
             for kind in TelemetryKind::ALL {
                 let input = Input::Telemetry(kind);
-                keys[input.slot()] = Some(declare(&self.session, input.key(&self.fleet, &id)));
+                keys[input.slot()] =
+                    Some(self.declarations.declare(input.key(&self.fleet, vehicle)));
             }
-            VehicleInputs {
-                keys,
-                seen_epoch: epoch,
-            }
+            keys
         });
-        if entry.keys[slot].is_none() {
-            entry.keys[slot] = Some(declare(&self.session, input.key(&self.fleet, &id)));
+    }
+
+    /// Records a message of `vehicle` on `input`: declares its key on its first message
+    /// if the vehicle is admitted.
+    pub(crate) fn seen(&self, vehicle: &str, input: Input) {
+        let mut vehicles = self
+            .vehicles
+            .lock()
+            .expect("never poisoned: no panics while held");
+        let Some(keys) = vehicles.get_mut(vehicle) else {
+            return;
+        };
+        let slot = input.slot();
+        if keys[slot].is_none()
+            && let Ok(id) = Id::new(vehicle)
+        {
+            keys[slot] = Some(self.declarations.declare(input.key(&self.fleet, &id)));
         }
     }
 
-    /// Advances the epoch and undeclares the vehicles not seen for more than `idle_epochs`
-    /// epochs; returns how many were forgotten. Called once per statistics period.
-    pub(crate) fn evict_idle(&self, idle_epochs: u64) -> usize {
-        let epoch = self.epoch.fetch_add(1, Ordering::Relaxed) + 1;
-        let evicted: Vec<VehicleInputs> = {
-            let mut vehicles = self
-                .vehicles
-                .lock()
-                .expect("never poisoned: no panics while held");
-            let idle: Vec<Box<str>> = vehicles
-                .iter()
-                .filter(|(_, v)| epoch.saturating_sub(v.seen_epoch) > idle_epochs)
-                .map(|(k, _)| k.clone())
-                .collect();
-            idle.iter().filter_map(|k| vehicles.remove(k)).collect()
-        };
+    /// Undeclares an evicted vehicle's input keys.
+    pub(crate) fn forget(&self, vehicle: &str) {
+        let removed = self
+            .vehicles
+            .lock()
+            .expect("never poisoned: no panics while held")
+            .remove(vehicle);
         // Undeclared outside the lock: the callbacks keep running meanwhile.
-        let n = evicted.len();
-        undeclare(
-            &self.session,
-            evicted
-                .into_iter()
-                .flat_map(|v| v.keys.into_iter().flatten()),
-        );
-        n
+        if let Some(keys) = removed {
+            self.declarations.undeclare(keys.into_iter().flatten());
+        }
     }
 
     /// Vehicles whose input keys are declared.
@@ -208,57 +247,115 @@ mod tests {
     }
 
     #[tokio::test(flavor = "multi_thread")]
-    async fn inputs_are_declared_once_and_forgotten_when_idle() {
+    async fn inputs_are_declared_on_admission_and_forgotten_on_eviction() {
         let session = session().await;
-        let inputs = DeclaredInputs::new(session.clone(), Id::new("f").unwrap());
-        let imu = Input::Telemetry(TelemetryKind::Imu);
-        inputs.seen("a", imu);
-        inputs.seen("a", imu);
+        let declarations = std::sync::Arc::new(Declarations::new(session.clone(), 1000));
+        let fleet = Id::new("f").unwrap();
+        let inputs = DeclaredInputs::new(declarations.clone(), fleet.clone());
+        let (a, b) = (Id::new("a").unwrap(), Id::new("b").unwrap());
+        // Truth of a vehicle not admitted (a garbage id, a refused vehicle): nothing.
         inputs.seen("a", Input::Truth);
-        inputs.seen("b", Input::Reference);
-        assert_eq!(inputs.len(), 2);
+        assert_eq!(inputs.len(), 0);
+        assert_eq!(declarations.declared(), 0);
+        inputs.admit(&a);
+        inputs.admit(&a);
+        inputs.seen("a", Input::Truth);
+        inputs.seen("a", Input::Truth);
+        inputs.admit(&b);
         let declared = |v: &str| -> Vec<String> {
             inputs.vehicles.lock().unwrap()[v]
-                .keys
                 .iter()
                 .flatten()
                 .map(|k| k.as_str().to_owned())
                 .collect()
         };
-        let fleet = Id::new("f").unwrap();
-        let (a, b) = (Id::new("a").unwrap(), Id::new("b").unwrap());
         let telemetry = |id: &Id| -> Vec<String> {
             TelemetryKind::ALL
                 .iter()
                 .map(|k| keys::telemetry(&fleet, id, *k))
                 .collect()
         };
-        // Every telemetry key on first sight, truth and reference only once seen, each once.
         let mut expected_a = telemetry(&a);
         expected_a.push(keys::truth(&fleet, &a));
         assert_eq!(declared("a"), expected_a);
-        let mut expected_b = telemetry(&b);
-        expected_b.push(keys::reference(&fleet, &b));
-        assert_eq!(declared("b"), expected_b);
-        inputs.seen("b", Input::Truth);
-        inputs.seen("b", Input::Telemetry(TelemetryKind::Fix));
-        assert_eq!(declared("b").len(), TelemetryKind::ALL.len() + 2);
-        // idle_epochs = 1: forgotten once more than one epoch passed without a message.
-        assert_eq!(inputs.evict_idle(1), 0, "one epoch of silence is kept");
-        inputs.seen("a", imu);
-        assert_eq!(inputs.evict_idle(1), 1, "b: two epochs without a message");
+        assert_eq!(declared("b"), telemetry(&b));
+        let n = TelemetryKind::ALL.len() as u64;
+        assert_eq!(declarations.declared(), 2 * n + 1, "each key once");
+        inputs.forget("b");
         assert_eq!(inputs.len(), 1);
-        assert_eq!(
-            inputs.evict_idle(1),
-            1,
-            "a: two epochs since its last message"
-        );
+        inputs.forget("a");
         assert_eq!(inputs.len(), 0);
-        inputs.seen("a", imu);
+        inputs.admit(&a);
         assert_eq!(inputs.len(), 1, "a returning vehicle is declared again");
-        // An invalid id (the callers pass parsed ones) is ignored, not declared.
-        inputs.seen("no/such", imu);
-        assert_eq!(inputs.len(), 1);
+        session.close().await.unwrap();
+    }
+
+    /// A session with a wildcard subscriber, and a channel of the keys it receives.
+    async fn subscribed() -> (
+        zenoh::Session,
+        std::sync::mpsc::Receiver<String>,
+        zenoh::pubsub::Subscriber<()>,
+    ) {
+        let session = session().await;
+        let (tx, rx) = std::sync::mpsc::channel();
+        let sub = session
+            .declare_subscriber(keys::select::fleet_telemetry(&Id::new("f").unwrap()))
+            .callback(move |s| {
+                let _ = tx.send(s.key_expr().as_str().to_owned());
+            })
+            .await
+            .unwrap();
+        (session, rx, sub)
+    }
+
+    fn depth_key(vehicle: &str) -> String {
+        keys::telemetry(
+            &Id::new("f").unwrap(),
+            &Id::new(vehicle).unwrap(),
+            TelemetryKind::Depth,
+        )
+    }
+
+    /// Why the budget: Zenoh's expression ids are a u16 it never reuses, so after 65 535
+    /// declarations in one session it hands out ids still in use, and a key declared
+    /// before then (a vehicle that stayed) is no longer delivered. Should Zenoh manage the
+    /// rollover one day, this test fails and the budget can go.
+    #[tokio::test(flavor = "multi_thread")]
+    async fn zenoh_loses_a_held_key_once_its_expression_ids_wrap() {
+        let (session, rx, _sub) = subscribed().await;
+        let held = session.declare_keyexpr(depth_key("held")).await.unwrap();
+        for i in 0..70_000u32 {
+            let key = session
+                .declare_keyexpr(depth_key(&format!("v{i}")))
+                .await
+                .unwrap();
+            session.undeclare(key).await.unwrap();
+        }
+        session.put(&held, vec![1u8]).await.unwrap();
+        let got = rx.recv_timeout(std::time::Duration::from_secs(3));
+        assert!(got.is_err(), "delivered after the wrap: {got:?}");
+        session.close().await.unwrap();
+    }
+
+    /// The same churn through the budget: the held key and a new one are delivered, the
+    /// keys beyond the budget go undeclared.
+    #[tokio::test(flavor = "multi_thread")]
+    async fn keys_beyond_the_budget_are_undeclared_and_still_delivered() {
+        let (session, rx, _sub) = subscribed().await;
+        let declarations = Declarations::new(session.clone(), MAX_KEY_DECLARATIONS);
+        let held = declarations.declare(depth_key("held"));
+        for i in 0..70_000u32 {
+            let key = declarations.declare(depth_key(&format!("v{i}")));
+            declarations.undeclare([key]);
+        }
+        assert_eq!(declarations.declared(), MAX_KEY_DECLARATIONS);
+        assert_eq!(declarations.undeclared(), 70_001 - MAX_KEY_DECLARATIONS);
+        let fresh = declarations.declare(depth_key("new"));
+        for key in [&held, &fresh] {
+            session.put(key, vec![1u8]).await.unwrap();
+            let got = rx.recv_timeout(std::time::Duration::from_secs(5)).unwrap();
+            assert_eq!(got, key.as_str());
+        }
         session.close().await.unwrap();
     }
 
@@ -273,14 +370,13 @@ mod tests {
             })
             .await
             .unwrap();
-        let inputs = DeclaredInputs::new(session.clone(), Id::new("f").unwrap());
-        inputs.seen("a", Input::Telemetry(TelemetryKind::Dvl));
+        let declarations = Declarations::new(session.clone(), 10);
         let dvl = keys::telemetry(
             &Id::new("f").unwrap(),
             &Id::new("a").unwrap(),
             TelemetryKind::Dvl,
         );
-        let key = declare(&session, dvl.clone());
+        let key = declarations.declare(dvl.clone());
         session.put(&key, vec![1u8]).await.unwrap();
         let got = rx.recv_timeout(std::time::Duration::from_secs(5)).unwrap();
         assert_eq!(got, dvl);

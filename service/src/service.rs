@@ -16,7 +16,7 @@
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{
     Receiver, RecvTimeoutError, SyncSender, TryRecvError, TrySendError, sync_channel,
 };
@@ -40,10 +40,11 @@ use crate::config::{ConfigError, DescriptionCache, OverflowPolicy, ServiceConfig
 use crate::logger::{LogBatcher, LogItem, LogReport, LogSender, Logger, LoggerError, TopicId};
 use crate::ownership::OwnershipPolicy;
 use crate::pipeline::{
-    ModelKind, NeuralBatch, PipelineConfig, PipelineOutput, VehiclePipeline,
+    ModelKind, NeuralBatch, PipelineConfig, PipelineCounters, PipelineOutput, VehiclePipeline,
     neural_batch_candidates, predict_neural_batch,
 };
-use crate::routes::{self, DeclaredInputs, Input};
+use crate::routes::{Declarations, DeclaredInputs, Input};
+use crate::screen::Screened;
 use crate::stats::{
     IngestCounters, LatencyHistogram, StatsSnapshot, WorkerCounters, estimate_latency_ns,
 };
@@ -68,6 +69,18 @@ pub enum ServiceError {
     /// A worker thread could not be started or panicked.
     #[error("worker thread: {0}")]
     Worker(String),
+    /// Another live instance holds this instance id in this fleet (its liveliness token).
+    #[error(
+        "another estimator instance {instance:?} is live in fleet {fleet:?} (its token {token} answers): give this one another --instance"
+    )]
+    DuplicateInstance {
+        /// The fleet.
+        fleet: String,
+        /// The instance id.
+        instance: String,
+        /// The liveliness key that answered.
+        token: String,
+    },
     /// The neural model's weights could not be loaded.
     #[error("neural.model {path}: {source}")]
     Neural {
@@ -110,14 +123,45 @@ pub fn pipeline_config(config: &ServiceConfig) -> Result<PipelineConfig, Service
         neural,
         innovations: config.log.enabled && config.log.innovations,
         identification: config.identification.clone(),
+        stamps: config.stamps.clone(),
     })
+}
+
+/// How long a starting instance waits for another holder of its liveliness token to answer.
+const DUPLICATE_INSTANCE_TIMEOUT: Duration = Duration::from_millis(500);
+
+/// Refuses to start when a live instance of the same fleet already holds this instance's
+/// liveliness token: two instances with one id would publish statistics on one key and,
+/// with one log directory, write one file.
+async fn refuse_duplicate_instance(
+    session: &zenoh::Session,
+    fleet: &Id,
+    instance: &Id,
+) -> Result<(), ServiceError> {
+    let token = keys::estimator_alive(fleet, instance);
+    let replies = session
+        .liveliness()
+        .get(&token)
+        .timeout(DUPLICATE_INSTANCE_TIMEOUT)
+        .await
+        .map_err(zerr("liveliness query"))?;
+    while let Ok(reply) = replies.recv_async().await {
+        if reply.result().is_ok() {
+            return Err(ServiceError::DuplicateInstance {
+                fleet: fleet.to_string(),
+                instance: instance.to_string(),
+                token,
+            });
+        }
+    }
+    Ok(())
 }
 
 fn zerr(what: impl Into<String>) -> impl FnOnce(zenoh::Error) -> ServiceError {
     let what = what.into();
     move |e| ServiceError::Zenoh {
         what,
-        message: e.to_string(),
+        message: crate::config::readable_zenoh_error(&e.to_string()),
     }
 }
 
@@ -196,9 +240,11 @@ impl EstimatorService {
         ownership: Arc<dyn OwnershipPolicy>,
     ) -> Result<Self, ServiceError> {
         config.validate()?;
+        config.check_descriptions()?;
         let config = Arc::new(config);
         let fleet = Id::new(config.fleet.as_str()).expect("validated");
         let instance = Id::new(config.instance.as_str()).expect("validated");
+        refuse_duplicate_instance(&session, &fleet, &instance).await?;
 
         let logger = if config.log.enabled {
             let mut meta = BTreeMap::new();
@@ -217,6 +263,12 @@ impl EstimatorService {
         let log_sender = logger.as_ref().map(Logger::sender);
 
         let pipeline_config = pipeline_config(&config)?;
+        let declarations = Arc::new(Declarations::new(
+            session.clone(),
+            config.zenoh.max_key_declarations,
+        ));
+        let inputs = Arc::new(DeclaredInputs::new(declarations.clone(), fleet.clone()));
+        let admission = Arc::new(Admission::new(config.max_vehicles()));
         let n = config.worker_count();
         let mut shards = Vec::with_capacity(n);
         let mut workers = Vec::with_capacity(n);
@@ -230,12 +282,15 @@ impl EstimatorService {
                 config: config.clone(),
                 pipeline_config: pipeline_config.clone(),
                 session: session.clone(),
+                declarations: declarations.clone(),
+                inputs: inputs.clone(),
+                admission: admission.clone(),
                 counters: counters.clone(),
                 latency: latency.clone(),
                 log: log_sender.as_ref().map(LogSender::batcher),
                 vehicles: HashMap::default(),
                 descriptions: DescriptionCache::default(),
-                evicted_late_dropped: 0,
+                evicted: PipelineCounters::default(),
                 neural_batch: pipeline_config
                     .models
                     .contains(&ModelKind::Neural)
@@ -254,7 +309,6 @@ impl EstimatorService {
         }
         let shards = Arc::new(shards);
         let ingest = Arc::new(IngestCounters::default());
-        let inputs = Arc::new(DeclaredInputs::new(session.clone(), fleet.clone()));
 
         let mut subscribers = Vec::new();
         {
@@ -263,7 +317,6 @@ impl EstimatorService {
             let fleet = fleet.clone();
             let overflow = config.overflow;
             let ownership = ownership.clone();
-            let inputs = inputs.clone();
             let sub = session
                 .declare_subscriber(keys::select::fleet_telemetry(&fleet))
                 .callback(move |sample: Sample| {
@@ -273,7 +326,6 @@ impl EstimatorService {
                         ingest: &ingest,
                         overflow,
                         ownership: &*ownership,
-                        inputs: &inputs,
                     };
                     on_telemetry(&sample, &ctx);
                 })
@@ -338,9 +390,9 @@ impl EstimatorService {
                 )
             });
             let period = Duration::from_secs_f64(config.stats_period_s);
-            let idle_epochs = (config.idle_timeout_s / config.stats_period_s).ceil() as u64;
-            let inputs = inputs.clone();
             let instance = config.instance.clone();
+            let admission = admission.clone();
+            let declarations = declarations.clone();
             std::thread::Builder::new()
                 .name("shoal-stats".into())
                 .spawn(move || {
@@ -352,11 +404,9 @@ impl EstimatorService {
                             continue;
                         }
                         next += period;
-                        let forgotten = inputs.evict_idle(idle_epochs);
-                        if forgotten > 0 {
-                            debug!(forgotten, "idle vehicles: input keys undeclared");
-                        }
-                        let s = snapshot(&ingest, &shards, log.as_ref());
+                        let mut s = snapshot(&ingest, &shards, log.as_ref());
+                        s.dropped_refused = admission.refused();
+                        s.undeclared_keys = declarations.undeclared();
                         let now = wall_clock_ns();
                         let msg = EstimatorStatistics {
                             header: MsgHeader::new(now, seq),
@@ -373,6 +423,11 @@ impl EstimatorService {
                             dropped_overflow: s.dropped_overflow,
                             dropped_late: s.dropped_late,
                             queue_depth: s.queue_depth as u32,
+                            rejected_stamp: s.rejected_stamp,
+                            dropped_duplicate: s.dropped_duplicate,
+                            clock_resets: s.clock_resets,
+                            dropped_refused: s.dropped_refused,
+                            log_errors: s.log_errors,
                         };
                         seq = seq.wrapping_add(1);
                         let Ok(bytes) = encode(&msg) else { continue };
@@ -506,6 +561,57 @@ impl EstimatorService {
     }
 }
 
+/// `max_vehicles`: how many vehicles the workers hold at most, shared by all of them.
+struct Admission {
+    max: u64,
+    held: AtomicU64,
+    refused: AtomicU64,
+    warned: AtomicBool,
+}
+
+impl Admission {
+    fn new(max: u64) -> Self {
+        Self {
+            max,
+            held: AtomicU64::new(0),
+            refused: AtomicU64::new(0),
+            warned: AtomicBool::new(false),
+        }
+    }
+
+    /// Takes a place for a new vehicle; false (counted, warned once) when all are held.
+    fn take(&self) -> bool {
+        let taken = self
+            .held
+            .fetch_update(Ordering::Relaxed, Ordering::Relaxed, |n| {
+                (n < self.max).then_some(n + 1)
+            })
+            .is_ok();
+        if !taken {
+            self.refused.fetch_add(1, Ordering::Relaxed);
+            if !self.warned.swap(true, Ordering::Relaxed) {
+                warn!(
+                    max_vehicles = self.max,
+                    "max_vehicles held: messages of new vehicles are dropped (counted in dropped_refused) until vehicles leave"
+                );
+            }
+        }
+        taken
+    }
+
+    /// Gives back the place of a vehicle that left.
+    fn release(&self) {
+        let _ = self
+            .held
+            .fetch_update(Ordering::Relaxed, Ordering::Relaxed, |n| n.checked_sub(1));
+    }
+
+    /// Messages dropped because their vehicle found no place.
+    fn refused(&self) -> u64 {
+        self.refused.load(Ordering::Relaxed)
+    }
+}
+
 fn snapshot(ingest: &IngestCounters, shards: &[Shard], log: Option<&LogSender>) -> StatsSnapshot {
     let r = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed);
     let mut s = StatsSnapshot {
@@ -525,6 +631,9 @@ fn snapshot(ingest: &IngestCounters, shards: &[Shard], log: Option<&LogSender>) 
         s.rejected_non_finite += r(&c.rejected_non_finite);
         s.rejected_invalid += r(&c.rejected_invalid);
         s.dropped_late += r(&c.dropped_late);
+        s.rejected_stamp += r(&c.rejected_stamp);
+        s.dropped_duplicate += r(&c.dropped_duplicate);
+        s.clock_resets += r(&c.clock_resets);
         s.estimates += r(&c.estimates);
         s.unusable_vehicle_messages += r(&c.unusable_vehicle_messages);
         s.queue_depth += c.queue_depth.load(Ordering::Relaxed).max(0) as u64;
@@ -532,6 +641,7 @@ fn snapshot(ingest: &IngestCounters, shards: &[Shard], log: Option<&LogSender>) 
     if let Some(log) = log {
         s.logged = r(&log.counters().written);
         s.log_lost = r(&log.counters().lost);
+        s.log_errors = s.log_lost;
     }
     s
 }
@@ -543,7 +653,6 @@ struct IngestContext<'a> {
     ingest: &'a IngestCounters,
     overflow: OverflowPolicy,
     ownership: &'a dyn OwnershipPolicy,
-    inputs: &'a DeclaredInputs,
 }
 
 /// The telemetry subscriber callback: runs on Zenoh's threads, so it only routes (and
@@ -555,7 +664,6 @@ fn on_telemetry(sample: &Sample, ctx: &IngestContext<'_>) {
         ingest,
         overflow,
         ownership,
-        inputs,
     } = *ctx;
     ingest.received.fetch_add(1, Ordering::Relaxed);
     let key = sample.key_expr().as_str();
@@ -570,8 +678,6 @@ fn on_telemetry(sample: &Sample, ctx: &IngestContext<'_>) {
             return;
         }
     };
-    // Owned or not: an undeclared key would be matched against every declared vehicle.
-    inputs.seen(vehicle, Input::Telemetry(kind));
     if !ownership.owns(fleet.as_str(), vehicle) {
         ingest.not_owned.fetch_add(1, Ordering::Relaxed);
         return;
@@ -706,6 +812,9 @@ struct Worker {
     config: Arc<ServiceConfig>,
     pipeline_config: PipelineConfig,
     session: zenoh::Session,
+    declarations: Arc<Declarations>,
+    inputs: Arc<DeclaredInputs>,
+    admission: Arc<Admission>,
     counters: Arc<WorkerCounters>,
     latency: Arc<Mutex<LatencyHistogram>>,
     /// Flushed whenever the input queue runs empty (and by housekeeping).
@@ -714,7 +823,8 @@ struct Worker {
     /// network), in place of SipHash.
     vehicles: HashMap<String, Slot, foldhash::fast::RandomState>,
     descriptions: DescriptionCache,
-    evicted_late_dropped: u64,
+    /// Counters of the vehicles evicted so far (the instance totals include them).
+    evicted: PipelineCounters,
     /// With a neural model: the buffers of batched prediction across vehicles.
     neural_batch: Option<NeuralBatch>,
 }
@@ -796,9 +906,10 @@ impl Worker {
         debug!(worker = self.index, "worker stopped");
     }
 
-    /// Decodes one message (counting a rejection; `None`) and creates its vehicle on first
-    /// sight.
-    fn admit(&mut self, arrival: &Arrival) -> Option<Telemetry> {
+    /// Decodes one message (counting a rejection; `None`), creates its vehicle on first
+    /// sight and screens its stamp (a message the screen rejects is logged, not handled;
+    /// the pipeline counts it).
+    fn admit(&mut self, arrival: &Arrival) -> Option<(Telemetry, Screened)> {
         let vehicle = &*arrival.vehicle;
         let msg = match Telemetry::decode(arrival.kind, &arrival.payload) {
             Ok(m) => m,
@@ -810,15 +921,29 @@ impl Worker {
         };
         self.counters.decoded.fetch_add(1, Ordering::Relaxed);
         if !self.vehicles.contains_key(vehicle) {
+            if !self.admission.take() {
+                // Not held: its next message tries again (room frees when vehicles leave).
+                return None;
+            }
             let slot = self.create(vehicle);
+            if matches!(slot, Slot::Unusable) {
+                self.admission.release();
+            }
             self.vehicles.insert(vehicle.to_owned(), slot);
         }
-        Some(msg)
+        let verdict = match self.vehicles.get_mut(vehicle) {
+            Some(Slot::Running(state)) => {
+                let _enter = state.span.enter();
+                state.pipeline.screen(&msg, arrival.receive_ns)
+            }
+            _ => Screened::Accept,
+        };
+        Some((msg, verdict))
     }
 
     fn handle(&mut self, arrival: Arrival, outputs: &mut Vec<PipelineOutput>) {
-        if let Some(msg) = self.admit(&arrival) {
-            self.run_pipeline(arrival, &msg, outputs);
+        if let Some((msg, verdict)) = self.admit(&arrival) {
+            self.run_pipeline(arrival, &msg, verdict, outputs);
         }
     }
 
@@ -827,14 +952,19 @@ impl Worker {
     /// `predict_neural_batch`): the same results as handling them one by one, with the
     /// network's weights loaded once per group of vehicles.
     fn handle_batch(&mut self, batch: &mut Vec<Arrival>, outputs: &mut Vec<PipelineOutput>) {
-        let msgs: Vec<Option<Telemetry>> = batch.iter().map(|a| self.admit(a)).collect();
+        let msgs: Vec<Option<(Telemetry, Screened)>> =
+            batch.iter().map(|a| self.admit(a)).collect();
         let vehicles = &mut self.vehicles;
         let picked = neural_batch_candidates(
-            batch
-                .iter()
-                .zip(&msgs)
-                .map(|(a, m)| (&*a.vehicle, m.as_ref())),
-            |vehicle, msg| match vehicles.get_mut(*vehicle) {
+            batch.iter().zip(&msgs).map(|(a, m)| {
+                // Only what is handled as is: a rejected message leaves the filters alone,
+                // and a clock reset is not batched.
+                let handled = m
+                    .as_ref()
+                    .and_then(|(msg, v)| (*v == Screened::Accept).then_some(msg));
+                (&*a.vehicle, handled)
+            }),
+            |vehicle, _, msg| match vehicles.get_mut(*vehicle) {
                 Some(Slot::Running(state)) => Some(state.pipeline.neural_step(msg)),
                 _ => None,
             },
@@ -850,7 +980,7 @@ impl Worker {
             }
             let mut due: Vec<(&mut VehiclePipeline, &Telemetry)> = taken
                 .iter_mut()
-                .filter_map(|(_, state, i)| Some((&mut state.pipeline, msgs[*i].as_ref()?)))
+                .filter_map(|(_, state, i)| Some((&mut state.pipeline, &msgs[*i].as_ref()?.0)))
                 .collect();
             let buffers = self
                 .neural_batch
@@ -863,19 +993,20 @@ impl Worker {
             }
         }
         for (arrival, msg) in batch.drain(..).zip(msgs) {
-            if let Some(msg) = msg {
-                self.run_pipeline(arrival, &msg, outputs);
+            if let Some((msg, verdict)) = msg {
+                self.run_pipeline(arrival, &msg, verdict, outputs);
             }
         }
     }
 
-    /// Runs an admitted message through its vehicle's pipeline (counting it as unusable
-    /// when the pipeline could not be built): logs it, and publishes and logs what the
-    /// pipeline outputs.
+    /// Runs an admitted message through its vehicle's pipeline as screened (counting it as
+    /// unusable when the pipeline could not be built): logs it, and publishes and logs
+    /// what the pipeline outputs.
     fn run_pipeline(
         &mut self,
         arrival: Arrival,
         msg: &Telemetry,
+        verdict: Screened,
         outputs: &mut Vec<PipelineOutput>,
     ) {
         let Arrival {
@@ -902,7 +1033,7 @@ impl Worker {
             });
         }
         outputs.clear();
-        state.pipeline.handle(msg, outputs);
+        state.pipeline.handle_screened(verdict, msg, outputs);
         for out in outputs.drain(..) {
             match out {
                 PipelineOutput::Estimate {
@@ -953,7 +1084,8 @@ impl Worker {
                     };
                     // Declared on first use: only vehicles with identification publish here.
                     let key = state.coefficients_key.get_or_insert_with(|| {
-                        routes::declare(&self.session, state.coefficients_topic.to_string())
+                        self.declarations
+                            .declare(state.coefficients_topic.to_string())
                     });
                     if let Err(e) = put(&self.session, key, bytes.clone()) {
                         warn!("publishing coefficients: {e}");
@@ -994,7 +1126,8 @@ impl Worker {
             .collect();
         let coefficients_topic = keys::coefficients(&self.fleet, &id);
         let stats_topic = keys::vehicle_stats(&self.fleet, &id);
-        let key_expr = |key: &String| routes::declare(&self.session, key.clone());
+        self.inputs.admit(&id);
+        let key_expr = |key: &String| self.declarations.declare(key.clone());
         let estimate_keys = estimate_topics.iter().map(key_expr).collect();
         let stats_key = key_expr(&stats_topic);
         debug!(models = ?pipeline.models(), worker = self.index, "new vehicle");
@@ -1067,12 +1200,12 @@ impl Worker {
     fn housekeeping(&mut self) {
         let idle = Duration::from_secs_f64(self.config.idle_timeout_s);
         let now = wall_clock_ns();
-        let mut late_dropped = self.evicted_late_dropped;
+        let mut total = self.evicted;
         let mut evict = Vec::new();
         for (vehicle, slot) in &mut self.vehicles {
             let Slot::Running(state) = slot else { continue };
             let c = state.pipeline.counters();
-            late_dropped += c.late_dropped;
+            total.add(&c);
             if state.last_seen.elapsed() >= idle {
                 evict.push(vehicle.clone());
                 continue;
@@ -1087,6 +1220,9 @@ impl Worker {
                 late_applied: c.late_applied,
                 latency_p50_ms: state.latency.quantile_ms(0.5),
                 latency_p99_ms: state.latency.quantile_ms(0.99),
+                rejected_stamp: c.rejected_stamp,
+                duplicates: c.duplicates,
+                clock_resets: c.clock_resets,
             };
             state.stats_seq = state.stats_seq.wrapping_add(1);
             let Ok(bytes) = encode(&msg) else { continue };
@@ -1104,15 +1240,26 @@ impl Worker {
         }
         for vehicle in evict {
             if let Some(Slot::Running(state)) = self.vehicles.remove(&vehicle) {
-                self.evicted_late_dropped += state.pipeline.counters().late_dropped;
+                self.evicted.add(&state.pipeline.counters());
                 let VehicleState {
                     estimate_keys,
                     coefficients_key,
                     stats_key,
+                    topics,
                     ..
                 } = *state;
-                routes::undeclare(
-                    &self.session,
+                if let (Some(log), Some(t)) = (&mut self.log, topics) {
+                    log.retire(
+                        t.telemetry
+                            .into_iter()
+                            .chain(t.estimate)
+                            .chain(t.innovation)
+                            .chain([t.coefficients, t.stats]),
+                    );
+                }
+                self.inputs.forget(&vehicle);
+                self.admission.release();
+                self.declarations.undeclare(
                     estimate_keys
                         .into_iter()
                         .chain(coefficients_key)
@@ -1122,9 +1269,13 @@ impl Worker {
                 info!(vehicle, "vehicle idle: filters forgotten");
             }
         }
-        self.counters
-            .dropped_late
-            .store(late_dropped, Ordering::Relaxed);
+        let c = &self.counters;
+        c.dropped_late.store(total.late_dropped, Ordering::Relaxed);
+        c.rejected_stamp
+            .store(total.rejected_stamp, Ordering::Relaxed);
+        c.dropped_duplicate
+            .store(total.duplicates, Ordering::Relaxed);
+        c.clock_resets.store(total.clock_resets, Ordering::Relaxed);
         if let Some(log) = &mut self.log {
             log.flush();
         }

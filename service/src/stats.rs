@@ -122,6 +122,12 @@ pub struct WorkerCounters {
     pub rejected_invalid: AtomicU64,
     /// Late measurements older than the filter history, dropped (all models).
     pub dropped_late: AtomicU64,
+    /// Rejected by the stamp screen (set by housekeeping from the pipelines).
+    pub rejected_stamp: AtomicU64,
+    /// Dropped as duplicates (set by housekeeping).
+    pub dropped_duplicate: AtomicU64,
+    /// Vehicle clock resets (set by housekeeping).
+    pub clock_resets: AtomicU64,
     /// Estimates published.
     pub estimates: AtomicU64,
     /// Vehicles currently held.
@@ -171,6 +177,18 @@ pub struct StatsSnapshot {
     pub dropped_overflow: u64,
     /// Late beyond the history.
     pub dropped_late: u64,
+    /// Rejected by the stamp screen (zero, too far ahead or behind the vehicle's clock).
+    pub rejected_stamp: u64,
+    /// Dropped as duplicates.
+    pub dropped_duplicate: u64,
+    /// Vehicle clock resets adopted.
+    pub clock_resets: u64,
+    /// Messages of new vehicles dropped because `max_vehicles` were held.
+    pub dropped_refused: u64,
+    /// Keys used undeclared because `zenoh.max_key_declarations` was spent.
+    pub undeclared_keys: u64,
+    /// Log records lost to write errors.
+    pub log_errors: u64,
     /// Waits on a full worker queue.
     pub queue_full_waits: u64,
     /// Items queued now.

@@ -902,6 +902,27 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
         self.counters.reanchors += 1;
     }
 
+    /// Forgets the state, its clock and its history, as a new filter would (the model with
+    /// any identified coefficients, the settings and the counters stay): for a vehicle whose
+    /// clock was reset, so that nothing stamped on the old clock survives.
+    pub fn restart(&mut self) {
+        self.x = SVector::zeros();
+        self.p = SMatrix::identity();
+        self.stamp_ns = 0;
+        self.inputs = Inputs::default();
+        self.initialised = false;
+        self.history.clear();
+        self.last_reset = None;
+        self.gated_fix_streak = 0;
+        self.unconfirmed = None;
+        self.reanchored = false;
+        self.seed_yaw = None;
+        self.seed_depth = None;
+        self.innovations.clear();
+        self.alternative = None;
+        self.last_fix = None;
+    }
+
     /// Marks the filter uninitialised (until the next fix), keeping a finite state.
     fn reset(&mut self, reason: ResetReason) {
         // A copy kept for an ambiguous fix is a hypothesis, not the published filter: its

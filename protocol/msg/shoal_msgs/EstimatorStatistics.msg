@@ -15,3 +15,12 @@ uint64 rejected_invalid
 uint64 dropped_overflow
 uint64 dropped_late
 uint32 queue_depth
+# Telemetry refused before the filters (stamp zero or too far from the vehicle's clock;
+# duplicated header), and vehicle clock resets adopted.
+uint64 rejected_stamp
+uint64 dropped_duplicate
+uint64 clock_resets
+# Messages of new vehicles dropped because max_vehicles were held.
+uint64 dropped_refused
+# Log records lost to write errors (disk full, I/O errors) since the start.
+uint64 log_errors

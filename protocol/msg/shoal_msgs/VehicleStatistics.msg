@@ -11,3 +11,8 @@ uint64 late_applied
 # Latency from measurement stamp to estimate publication (ms).
 float64 latency_p50_ms
 float64 latency_p99_ms
+# Telemetry refused before the filters: stamps zero or too far from the vehicle's clock,
+# duplicated headers, and clock resets adopted (the filters re-initialised on a new clock).
+uint64 rejected_stamp
+uint64 duplicates
+uint64 clock_resets
