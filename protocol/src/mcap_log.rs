@@ -383,6 +383,11 @@ impl<W: Write> McapLog<W> {
         self.channel(topic, msg_path)
     }
 
+    /// Channels declared in this file so far (MCAP numbers them with 16 bits).
+    pub fn channel_count(&self) -> usize {
+        self.channel_list.len()
+    }
+
     /// Writes an already encoded payload on a channel of this file, `id` from
     /// [`channel_id`](Self::channel_id).
     pub fn write_to_channel(

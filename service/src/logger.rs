@@ -513,6 +513,9 @@ struct Writer {
     messages: u64,
 }
 
+/// Channels after which the logger starts a new file (MCAP allows 65 535 per file).
+const MAX_CHANNELS_PER_FILE: usize = 65_000;
+
 /// MCAP record overhead per message (opcode, length, channel, sequence, two times).
 const MESSAGE_RECORD_BYTES: u64 = 31;
 
@@ -614,6 +617,15 @@ impl Writer {
         let channel = match self.channels.get(slot) {
             Some(&id) if id != 0 => id,
             _ => {
+                // A file holds at most 65 535 channels; vehicles that come and go keep
+                // adding theirs, so a file near the limit is rotated.
+                if self
+                    .log
+                    .as_ref()
+                    .is_some_and(|l| l.channel_count() >= MAX_CHANNELS_PER_FILE)
+                {
+                    self.open_next()?;
+                }
                 let (topic, msg_path) = self
                     .topics
                     .lock()
@@ -1024,6 +1036,44 @@ mod tests {
             let expected = if seq == 9999 { 0 } else { seq / 3 };
             assert_eq!(vehicle.as_str(), format!("v{expected}"), "seq {seq}");
         }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// Vehicles that come and go add channels to the open file: near MCAP's 16-bit limit
+    /// the logger starts a new file instead of refusing records.
+    #[test]
+    fn a_file_near_the_channel_limit_rotates() {
+        let dir = temp_dir("channels");
+        let settings = LogSettings {
+            dir: dir.clone(),
+            ..LogSettings::default()
+        };
+        let logger = Logger::start(&settings, BTreeMap::new()).unwrap();
+        let tx = logger.sender();
+        let mut batcher = tx.batcher();
+        let n = MAX_CHANNELS_PER_FILE as u64 + 100;
+        for i in 0..n {
+            let id = batcher.register(
+                &format!("shoal/f/vehicles/v{i}/telemetry/imu"),
+                "shoal_msgs/Imu",
+            );
+            batcher.push(LogItem {
+                topic: id,
+                ..imu_item(&tx, i)
+            });
+            batcher.retire([id]);
+        }
+        drop(batcher);
+        drop(tx);
+        let report = logger.finish().unwrap();
+        assert_eq!(report.files.len(), 2, "{:?}", report.files);
+        assert_eq!(report.messages, n);
+        let read: u64 = report
+            .files
+            .iter()
+            .map(|f| shoal_protocol::read_log(f, |_| {}).unwrap().records)
+            .sum();
+        assert_eq!(read, n);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
