@@ -33,6 +33,39 @@ async fn wait_for(what: &str, timeout: Duration, mut done: impl FnMut() -> bool)
     }
 }
 
+/// An estimator process (kinematic model, no log) on its own port, a session connected to
+/// it that records what it publishes, and its first statistics seen.
+struct Rig {
+    _estimator: Proc,
+    session: zenoh::Session,
+    seen: Arc<Mutex<Seen>>,
+    _sub: zenoh::pubsub::Subscriber<()>,
+    fleet: Id,
+}
+
+async fn rig(config: &str, fleet: &str) -> Rig {
+    let port = support::free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let estimator = estimator(config, fleet, &endpoint, &format!("estimator-{fleet}"));
+    let session = zenoh::open(support::zenoh_peer(None, Some(&endpoint)))
+        .await
+        .unwrap();
+    let (seen, sub) = watch(&session, fleet).await;
+    wait_for(
+        "the estimator's statistics",
+        Duration::from_secs(20),
+        || seen.lock().unwrap().stats.is_some(),
+    )
+    .await;
+    Rig {
+        _estimator: estimator,
+        session,
+        seen,
+        _sub: sub,
+        fleet: Id::new(fleet).unwrap(),
+    }
+}
+
 fn estimator(config: &str, fleet: &str, endpoint: &str, name: &str) -> Proc {
     let dir = support::temp_dir(name);
     let path = dir.join("estimator.toml");
@@ -152,23 +185,14 @@ async fn fly(session: &zenoh::Session, fleet: &Id, vehicle: &str, t0_ns: u64, se
 /// the budget, and a new vehicle after 72 000 ids is estimated.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn seventy_thousand_vehicle_ids_never_lock_out_a_new_vehicle() {
-    let port = support::free_port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let fleet = Id::new("churn").unwrap();
-    let _estimator = estimator(
+    let Rig {
+        session,
+        seen,
+        fleet,
+        ..
+    } = &rig(
         "idle_timeout_s = 1.0\nstats_period_s = 0.2\nmax_vehicles = 6000\n",
-        fleet.as_str(),
-        &endpoint,
-        "estimator-churn",
-    );
-    let session = zenoh::open(support::zenoh_peer(None, Some(&endpoint)))
-        .await
-        .unwrap();
-    let (seen, _sub) = watch(&session, fleet.as_str()).await;
-    wait_for(
-        "the estimator's statistics",
-        Duration::from_secs(20),
-        || seen.lock().unwrap().stats.is_some(),
+        "churn",
     )
     .await;
 
@@ -204,6 +228,20 @@ async fn seventy_thousand_vehicle_ids_never_lock_out_a_new_vehicle() {
     })
     .await;
 
+    // Once the churned vehicles are evicted (idle for 1 s after the estimator handled
+    // them, however far behind it ran), a new vehicle is admitted and estimated.
+    wait_for(
+        "the churned vehicles evicted",
+        Duration::from_secs(60),
+        || {
+            seen.lock()
+                .unwrap()
+                .stats
+                .as_ref()
+                .is_some_and(|s| s.vehicles == 0)
+        },
+    )
+    .await;
     fly(&session, &fleet, "fresh", 5 * S, 0).await;
     wait_for(
         "estimates of the new vehicle",
@@ -230,23 +268,14 @@ async fn seventy_thousand_vehicle_ids_never_lock_out_a_new_vehicle() {
 /// others leave.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn vehicles_beyond_max_vehicles_are_refused_until_room_frees() {
-    let port = support::free_port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let fleet = Id::new("capped").unwrap();
-    let _estimator = estimator(
+    let Rig {
+        session,
+        seen,
+        fleet,
+        ..
+    } = &rig(
         "idle_timeout_s = 1.0\nstats_period_s = 0.2\nmax_vehicles = 2\n",
-        fleet.as_str(),
-        &endpoint,
-        "estimator-capped",
-    );
-    let session = zenoh::open(support::zenoh_peer(None, Some(&endpoint)))
-        .await
-        .unwrap();
-    let (seen, _sub) = watch(&session, fleet.as_str()).await;
-    wait_for(
-        "the estimator's statistics",
-        Duration::from_secs(20),
-        || seen.lock().unwrap().stats.is_some(),
+        "capped",
     )
     .await;
     fly(&session, &fleet, "a", 5 * S, 0).await;
@@ -280,7 +309,14 @@ async fn vehicles_beyond_max_vehicles_are_refused_until_room_frees() {
         refused[0].to_owned()
     };
     // The two go idle and are evicted; the refused one is admitted now.
-    tokio::time::sleep(Duration::from_millis(2000)).await;
+    wait_for("the two evicted", Duration::from_secs(30), || {
+        seen.lock()
+            .unwrap()
+            .stats
+            .as_ref()
+            .is_some_and(|s| s.vehicles == 0)
+    })
+    .await;
     fly(&session, &fleet, &refused, 10 * S, 1000).await;
     wait_for(
         "estimates of the refused vehicle",
@@ -295,25 +331,12 @@ async fn vehicles_beyond_max_vehicles_are_refused_until_room_frees() {
 /// "late"); duplicates were applied twice; a restarted agent's clock was never adopted.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_stamps_and_duplicates_are_refused_and_a_new_clock_is_adopted() {
-    let port = support::free_port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let fleet = Id::new("stamps").unwrap();
-    let _estimator = estimator(
-        "stats_period_s = 0.2\n",
-        fleet.as_str(),
-        &endpoint,
-        "estimator-stamps",
-    );
-    let session = zenoh::open(support::zenoh_peer(None, Some(&endpoint)))
-        .await
-        .unwrap();
-    let (seen, _sub) = watch(&session, fleet.as_str()).await;
-    wait_for(
-        "the estimator's statistics",
-        Duration::from_secs(20),
-        || seen.lock().unwrap().stats.is_some(),
-    )
-    .await;
+    let Rig {
+        session,
+        seen,
+        fleet,
+        ..
+    } = &rig("stats_period_s = 0.2\n", "stamps").await;
     fly(&session, &fleet, "rov", 100 * S, 0).await;
     wait_for("first estimates", Duration::from_secs(20), || {
         seen.lock().unwrap().estimates.contains_key("rov")

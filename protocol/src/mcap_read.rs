@@ -24,7 +24,7 @@ use crate::messages::{
 use crate::telemetry::Telemetry;
 
 /// The 8 magic bytes at both ends of an MCAP file.
-const MAGIC: &[u8] = b"\x89MCAP0\r\n";
+pub(crate) const MAGIC: &[u8] = b"\x89MCAP0\r\n";
 
 /// Why a log could not be read at all.
 #[derive(Debug, thiserror::Error)]

@@ -8,26 +8,14 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::Path;
 
-const MAGIC: &[u8] = b"\x89MCAP0\r\n";
+use crate::mcap_read::{MAGIC, ReadError};
 
 /// Why a file could not be recovered.
 #[derive(Debug, thiserror::Error)]
 pub enum RecoverError {
-    /// The input could not be read.
-    #[error("cannot read {path}: {source}")]
-    Read {
-        /// The input.
-        path: String,
-        /// The operating-system error.
-        #[source]
-        source: std::io::Error,
-    },
-    /// The input is no MCAP file.
-    #[error("{path} is not an MCAP file (it does not start with the MCAP magic bytes)")]
-    NotMcap {
-        /// The input.
-        path: String,
-    },
+    /// The input could not be read, or is no MCAP file.
+    #[error(transparent)]
+    Read(#[from] ReadError),
     /// The output could not be written.
     #[error("cannot write {path}: {message}")]
     Write {
@@ -65,12 +53,12 @@ pub fn recover(input: &Path, output: &Path) -> Result<RecoverReport, RecoverErro
     {
         return Err(RecoverError::SameFile(out_name));
     }
-    let bytes = std::fs::read(input).map_err(|source| RecoverError::Read {
+    let bytes = std::fs::read(input).map_err(|source| ReadError::Io {
         path: in_name.clone(),
         source,
     })?;
     if !bytes.starts_with(MAGIC) {
-        return Err(RecoverError::NotMcap { path: in_name });
+        return Err(ReadError::NotMcap { path: in_name }.into());
     }
     let write_err = |e: mcap::McapError| RecoverError::Write {
         path: out_name.clone(),
@@ -197,7 +185,7 @@ mod tests {
         ));
         assert!(matches!(
             recover(&dir.join("missing.mcap"), &dir.join("x.mcap")),
-            Err(RecoverError::Read { .. })
+            Err(RecoverError::Read(ReadError::Io { .. }))
         ));
     }
 }
