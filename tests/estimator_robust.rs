@@ -202,7 +202,7 @@ async fn seventy_thousand_vehicle_ids_never_lock_out_a_new_vehicle() {
     for wave in 0..waves {
         for i in 0..per_wave {
             let vehicle = format!("v{wave}-{i}");
-            let key = keys::telemetry(&fleet, &Id::new(&vehicle).unwrap(), TelemetryKind::Depth);
+            let key = keys::telemetry(fleet, &Id::new(&vehicle).unwrap(), TelemetryKind::Depth);
             let payload = if i % 10 == 0 {
                 vec![0xAB; 40]
             } else {
@@ -242,7 +242,7 @@ async fn seventy_thousand_vehicle_ids_never_lock_out_a_new_vehicle() {
         },
     )
     .await;
-    fly(&session, &fleet, "fresh", 5 * S, 0).await;
+    fly(session, fleet, "fresh", 5 * S, 0).await;
     wait_for(
         "estimates of the new vehicle",
         Duration::from_secs(30),
@@ -278,9 +278,9 @@ async fn vehicles_beyond_max_vehicles_are_refused_until_room_frees() {
         "capped",
     )
     .await;
-    fly(&session, &fleet, "a", 5 * S, 0).await;
-    fly(&session, &fleet, "b", 5 * S, 0).await;
-    fly(&session, &fleet, "c", 5 * S, 0).await;
+    fly(session, fleet, "a", 5 * S, 0).await;
+    fly(session, fleet, "b", 5 * S, 0).await;
+    fly(session, fleet, "c", 5 * S, 0).await;
     // Which two are admitted depends on the workers' order (vehicles are sharded over
     // them); the third is refused, every message of it counted.
     wait_for("estimates of two vehicles", Duration::from_secs(20), || {
@@ -317,7 +317,7 @@ async fn vehicles_beyond_max_vehicles_are_refused_until_room_frees() {
             .is_some_and(|s| s.vehicles == 0)
     })
     .await;
-    fly(&session, &fleet, &refused, 10 * S, 1000).await;
+    fly(session, fleet, &refused, 10 * S, 1000).await;
     wait_for(
         "estimates of the refused vehicle",
         Duration::from_secs(20),
@@ -337,7 +337,7 @@ async fn bad_stamps_and_duplicates_are_refused_and_a_new_clock_is_adopted() {
         fleet,
         ..
     } = &rig("stats_period_s = 0.2\n", "stamps").await;
-    fly(&session, &fleet, "rov", 100 * S, 0).await;
+    fly(session, fleet, "rov", 100 * S, 0).await;
     wait_for("first estimates", Duration::from_secs(20), || {
         seen.lock().unwrap().estimates.contains_key("rov")
     })
@@ -348,22 +348,22 @@ async fn bad_stamps_and_duplicates_are_refused_and_a_new_clock_is_adopted() {
         covariance_ned_m2: [0.25, 0.0, 0.0, 0.0, 0.25, 0.0, 0.0, 0.0, 0.25],
         ..PositionFix::default()
     };
-    put(&session, &fleet, "rov", TelemetryKind::Fix, &far).await;
+    put(session, fleet, "rov", TelemetryKind::Fix, &far).await;
     let zero = Heading {
         header: MsgHeader::new(0, 501),
         yaw_rad: 0.1,
         yaw_sigma_rad: 0.01,
     };
-    put(&session, &fleet, "rov", TelemetryKind::Heading, &zero).await;
+    put(session, fleet, "rov", TelemetryKind::Heading, &zero).await;
     let mut dup = Imu {
         header: MsgHeader::new(100 * S + 100 * 20_000_000, 100),
         ..Imu::default()
     };
     dup.specific_force_body_mps2.z = -9.81;
-    put(&session, &fleet, "rov", TelemetryKind::Imu, &dup).await;
+    put(session, fleet, "rov", TelemetryKind::Imu, &dup).await;
     // The vehicle goes on on its clock and is estimated as before.
     let before = seen.lock().unwrap().estimates["rov"].len();
-    fly(&session, &fleet, "rov", 103 * S, 1000).await;
+    fly(session, fleet, "rov", 103 * S, 1000).await;
     wait_for(
         "estimates after the bad stamps",
         Duration::from_secs(20),
@@ -381,8 +381,8 @@ async fn bad_stamps_and_duplicates_are_refused_and_a_new_clock_is_adopted() {
     // The agent restarts on a clock 50 s behind: adopted after the stated run (its 20th
     // message), and the filter initialises again at the next fix.
     let before = seen.lock().unwrap().estimates["rov"].len();
-    fly(&session, &fleet, "rov", 55 * S, 0).await;
-    fly(&session, &fleet, "rov", 57 * S, 200).await;
+    fly(session, fleet, "rov", 55 * S, 0).await;
+    fly(session, fleet, "rov", 57 * S, 200).await;
     wait_for(
         "estimates on the new clock",
         Duration::from_secs(20),
