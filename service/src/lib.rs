@@ -23,6 +23,7 @@
 //! [`VehiclePipeline`] has no networking: replay and the demo's summary drive the same code.
 //! Configuration is [`ServiceConfig`] (TOML, `deploy/estimator.toml`).
 
+mod admission;
 mod config;
 mod logger;
 mod ownership;

@@ -16,7 +16,7 @@
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{
     Receiver, RecvTimeoutError, SyncSender, TryRecvError, TrySendError, sync_channel,
 };
@@ -36,6 +36,7 @@ use zenoh::qos::CongestionControl;
 use zenoh::query::Query;
 use zenoh::sample::Sample;
 
+use crate::admission::Admission;
 use crate::config::{ConfigError, DescriptionCache, OverflowPolicy, ServiceConfig};
 use crate::logger::{LogBatcher, LogItem, LogReport, LogSender, Logger, LoggerError, TopicId};
 use crate::ownership::OwnershipPolicy;
@@ -558,57 +559,6 @@ impl EstimatorService {
             latency,
             log,
         })
-    }
-}
-
-/// `max_vehicles`: how many vehicles the workers hold at most, shared by all of them.
-struct Admission {
-    max: u64,
-    held: AtomicU64,
-    refused: AtomicU64,
-    warned: AtomicBool,
-}
-
-impl Admission {
-    fn new(max: u64) -> Self {
-        Self {
-            max,
-            held: AtomicU64::new(0),
-            refused: AtomicU64::new(0),
-            warned: AtomicBool::new(false),
-        }
-    }
-
-    /// Takes a place for a new vehicle; false (counted, warned once) when all are held.
-    fn take(&self) -> bool {
-        let taken = self
-            .held
-            .fetch_update(Ordering::Relaxed, Ordering::Relaxed, |n| {
-                (n < self.max).then_some(n + 1)
-            })
-            .is_ok();
-        if !taken {
-            self.refused.fetch_add(1, Ordering::Relaxed);
-            if !self.warned.swap(true, Ordering::Relaxed) {
-                warn!(
-                    max_vehicles = self.max,
-                    "max_vehicles held: messages of new vehicles are dropped (counted in dropped_refused) until vehicles leave"
-                );
-            }
-        }
-        taken
-    }
-
-    /// Gives back the place of a vehicle that left.
-    fn release(&self) {
-        let _ = self
-            .held
-            .fetch_update(Ordering::Relaxed, Ordering::Relaxed, |n| n.checked_sub(1));
-    }
-
-    /// Messages dropped because their vehicle found no place.
-    fn refused(&self) -> u64 {
-        self.refused.load(Ordering::Relaxed)
     }
 }
 
