@@ -17,17 +17,20 @@ static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 mod agents_cmd;
 mod analyze_cmd;
 mod bench_cmd;
+mod bench_load;
 mod demo_cmd;
 mod estimator_cmd;
 mod fleet_publish;
 mod identify_cmd;
 mod log_cmd;
 mod outputs;
+mod proc_stats;
 mod replay_cmd;
 mod schema_cmd;
 mod signals;
 mod sim_args;
 mod sim_cmd;
+mod soak_cmd;
 mod train_cmd;
 mod zenoh_args;
 
@@ -74,6 +77,9 @@ enum Command {
     /// Benchmark: a load generator against the estimator on this machine (realistic and
     /// saturation phases); writes bench.json.
     Bench(bench_cmd::BenchArgs),
+    /// Soak: hours of realistic traffic with vehicles joining and leaving and malformed
+    /// messages; judges memory, loss and latency after a warm-up; writes soak.json.
+    Soak(soak_cmd::SoakArgs),
     /// Batch identification of the hydrodynamic coefficients from an MCAP log: writes a
     /// vehicle-description fragment with standard deviations and verdicts.
     Identify(identify_cmd::IdentifyArgs),
@@ -85,7 +91,7 @@ enum Command {
     Log(log_cmd::LogArgs),
     /// The load generator of `shoal bench` (internal).
     #[command(hide = true)]
-    BenchLoad(bench_cmd::LoadArgs),
+    BenchLoad(bench_load::LoadArgs),
 }
 
 fn init_tracing(filter: Option<&str>) {
@@ -118,10 +124,11 @@ fn main() -> ExitCode {
         Command::Estimator(args) => estimator_cmd::run(&args),
         Command::Demo(args) => demo_cmd::run(&args),
         Command::Bench(args) => bench_cmd::run(&args),
+        Command::Soak(args) => soak_cmd::run(&args),
         Command::Identify(args) => identify_cmd::run(&args),
         Command::Replay(args) => replay_cmd::run(&args),
         Command::Log(args) => log_cmd::run(&args),
-        Command::BenchLoad(args) => bench_cmd::run_load(&args),
+        Command::BenchLoad(args) => bench_load::run_load(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

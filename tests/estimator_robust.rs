@@ -14,6 +14,7 @@ use shoal_protocol::{
     TelemetryKind, VehicleStatistics, decode, encode,
 };
 use support::{Proc, shoal};
+use zenoh::qos::CongestionControl;
 
 const S: u64 = 1_000_000_000;
 
@@ -31,6 +32,19 @@ async fn wait_for(what: &str, timeout: Duration, mut done: impl FnMut() -> bool)
         assert!(Instant::now() < deadline, "timed out waiting for {what}");
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
+}
+
+/// Waits until the estimator's latest statistics satisfy `done`.
+async fn wait_for_stats(
+    seen: &Mutex<Seen>,
+    what: &str,
+    timeout: Duration,
+    done: impl Fn(&EstimatorStatistics) -> bool,
+) {
+    wait_for(what, timeout, || {
+        seen.lock().unwrap().stats.as_ref().is_some_and(&done)
+    })
+    .await;
 }
 
 /// An estimator process (kinematic model, no log) on its own port, a session connected to
@@ -136,7 +150,11 @@ async fn put<M: Message>(
     msg: &M,
 ) {
     let key = keys::telemetry(fleet, &Id::new(vehicle).unwrap(), kind);
-    session.put(key, encode(msg).unwrap()).await.unwrap();
+    session
+        .put(key, encode(msg).unwrap())
+        .congestion_control(CongestionControl::Block)
+        .await
+        .unwrap();
 }
 
 /// A short, well-formed run of one vehicle from `t0_ns`: a fix (the filter initialises on
@@ -214,32 +232,30 @@ async fn seventy_thousand_vehicle_ids_never_lock_out_a_new_vehicle() {
                 };
                 encode(&depth).unwrap()
             };
-            session.put(key, payload).await.unwrap();
+            // Block, as agents publish: `put`'s default drops when the estimator's receive
+            // queue is full, and a new vehicle's first message costs the estimator its key
+            // declarations.
+            session
+                .put(key, payload)
+                .congestion_control(CongestionControl::Block)
+                .await
+                .unwrap();
         }
         tokio::time::sleep(Duration::from_millis(1300)).await;
     }
     let sent = u64::from(waves * per_wave);
-    wait_for("every id received", Duration::from_secs(60), || {
-        seen.lock()
-            .unwrap()
-            .stats
-            .as_ref()
-            .is_some_and(|s| s.received >= sent)
+    wait_for_stats(seen, "every id received", Duration::from_secs(60), |s| {
+        s.received >= sent
     })
     .await;
 
     // Once the churned vehicles are evicted (idle for 1 s after the estimator handled
     // them, however far behind it ran), a new vehicle is admitted and estimated.
-    wait_for(
+    wait_for_stats(
+        seen,
         "the churned vehicles evicted",
         Duration::from_secs(60),
-        || {
-            seen.lock()
-                .unwrap()
-                .stats
-                .as_ref()
-                .is_some_and(|s| s.vehicles == 0)
-        },
+        |s| s.vehicles == 0,
     )
     .await;
     fly(session, fleet, "fresh", 5 * S, 0).await;
@@ -260,7 +276,12 @@ async fn seventy_thousand_vehicle_ids_never_lock_out_a_new_vehicle() {
         stats.rejected_truncated + stats.rejected_encapsulation >= sent / 10,
         "{stats:?}"
     );
-    assert!(stats.decoded >= sent * 9 / 10, "{stats:?}");
+    // Every well-formed message was handled, or refused while max_vehicles were held (the
+    // callback admits a wave faster than the workers evict the last one).
+    assert!(
+        stats.decoded + stats.dropped_refused >= sent * 9 / 10,
+        "{stats:?}"
+    );
     session.close().await.unwrap();
 }
 
@@ -287,12 +308,8 @@ async fn vehicles_beyond_max_vehicles_are_refused_until_room_frees() {
         seen.lock().unwrap().estimates.len() == 2
     })
     .await;
-    wait_for("the refusals counted", Duration::from_secs(10), || {
-        seen.lock()
-            .unwrap()
-            .stats
-            .as_ref()
-            .is_some_and(|s| s.dropped_refused >= 141)
+    wait_for_stats(seen, "the refusals counted", Duration::from_secs(10), |s| {
+        s.dropped_refused >= 141
     })
     .await;
     let refused = {
@@ -309,12 +326,8 @@ async fn vehicles_beyond_max_vehicles_are_refused_until_room_frees() {
         refused[0].to_owned()
     };
     // The two go idle and are evicted; the refused one is admitted now.
-    wait_for("the two evicted", Duration::from_secs(30), || {
-        seen.lock()
-            .unwrap()
-            .stats
-            .as_ref()
-            .is_some_and(|s| s.vehicles == 0)
+    wait_for_stats(seen, "the two evicted", Duration::from_secs(30), |s| {
+        s.vehicles == 0
     })
     .await;
     fly(session, fleet, &refused, 10 * S, 1000).await;
@@ -325,6 +338,52 @@ async fn vehicles_beyond_max_vehicles_are_refused_until_room_frees() {
     )
     .await;
     session.close().await.unwrap();
+}
+
+/// A vehicle whose description cannot be loaded is held (its place, counted as unusable)
+/// until it goes idle, and then forgotten like any other: it once kept its slot forever.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_unusable_vehicle_holds_its_place_until_idle_then_frees_it() {
+    let dir = support::temp_dir("unusable-description");
+    let description = dir.join("odd.toml");
+    let valid = concat!(env!("CARGO_MANIFEST_DIR"), "/deploy/vehicles/rexrov.toml");
+    std::fs::copy(valid, &description).unwrap();
+    let config = format!(
+        "idle_timeout_s = 3.0\nstats_period_s = 0.2\nmax_vehicles = 1\n[vehicles]\nby_id = {{ odd = {:?} }}\n",
+        description.display().to_string()
+    );
+    let Rig {
+        session,
+        seen,
+        fleet,
+        ..
+    } = &rig(&config, "unusable").await;
+    // Valid when the estimator checked it at start, broken when the vehicle arrives.
+    std::fs::write(&description, "not a description").unwrap();
+    fly(session, fleet, "odd", 5 * S, 0).await;
+    // Its worker takes it in well within this (the vehicles may be on different workers).
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    fly(session, fleet, "good", 5 * S, 0).await;
+    wait_for_stats(
+        seen,
+        "the good vehicle refused",
+        Duration::from_secs(20),
+        |s| s.dropped_refused >= 141,
+    )
+    .await;
+    assert!(!seen.lock().unwrap().estimates.contains_key("good"));
+    assert!(!seen.lock().unwrap().estimates.contains_key("odd"));
+    // Idle for 3 s: forgotten, and its place is the good vehicle's.
+    tokio::time::sleep(Duration::from_secs(4)).await;
+    fly(session, fleet, "good", 10 * S, 1000).await;
+    wait_for(
+        "estimates of the good vehicle",
+        Duration::from_secs(20),
+        || seen.lock().unwrap().estimates.contains_key("good"),
+    )
+    .await;
+    session.close().await.unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// One fix stamped in 2038 used to move the filter's clock there (every later message then

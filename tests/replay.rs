@@ -349,3 +349,58 @@ fn a_filter_event_is_logged_with_its_vehicle() {
     assert!(!plain.contains("EKF diverged"), "{plain}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A replay's instance statistics sum the vehicles' stamp screen: a copy of the demo log
+/// with every 40th IMU message written twice.
+#[test]
+fn a_replays_instance_statistics_sum_the_vehicles_stamp_screen() {
+    use shoal_protocol::{LogOptions, McapLog};
+    let dir = support::temp_dir("replay-duplicates");
+    let input = dir.join("doubled.mcap");
+    let bytes = std::fs::read(demo_log()).unwrap();
+    let mut log = McapLog::create(&input, LogOptions::default()).unwrap();
+    let (mut imu, mut doubled) = (0u64, 0u64);
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        let schema = m
+            .channel
+            .schema
+            .as_ref()
+            .expect("every channel has a schema");
+        // ROS 2 names the type `shoal_msgs/msg/Imu`; the protocol `shoal_msgs/Imu`.
+        let path = schema.name.replace("/msg/", "/");
+        let mut write = || {
+            log.write_payload(&m.channel.topic, &path, m.log_time, m.publish_time, &m.data)
+                .unwrap();
+        };
+        write();
+        if m.channel.topic.ends_with("/telemetry/imu") {
+            imu += 1;
+            if imu % 40 == 0 {
+                write();
+                doubled += 1;
+            }
+        }
+    }
+    log.finish().unwrap();
+    let out = dir.join("out.mcap");
+    replay(&input, &out, &["--quiet"]);
+    let log = RunLog::read(&out).unwrap();
+    // Each instance record against the vehicles' latest records before it.
+    let mut per_vehicle = std::collections::BTreeMap::new();
+    let mut pairs = Vec::new();
+    for r in &log.records {
+        match &r.entry {
+            LogEntry::VehicleStats { vehicle, stats } => {
+                per_vehicle.insert(vehicle.to_string(), stats.duplicates);
+            }
+            LogEntry::EstimatorStats { stats, .. } => {
+                pairs.push((stats.dropped_duplicate, per_vehicle.values().sum::<u64>()));
+            }
+            _ => {}
+        }
+    }
+    let &(last, summed) = pairs.last().expect("instance statistics");
+    assert!(last > 0 && last <= doubled, "{pairs:?} of {doubled}");
+    assert_eq!(last, summed, "{pairs:?}");
+}

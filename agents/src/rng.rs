@@ -10,14 +10,10 @@ use rand_chacha::ChaCha8Rng;
 /// The random number generator used everywhere in the simulator.
 pub type SimRng = ChaCha8Rng;
 
-/// FNV-1a over the stream name, then SplitMix64 mixing with the seed and vehicle index.
-/// Hand-written because it must never change between releases (a hasher from std may).
+/// FNV-1a over the stream name ([`shoal_protocol::fnv1a`], which never changes between
+/// releases), then SplitMix64 mixing with the seed and vehicle index.
 pub fn stream_rng(seed: u64, vehicle_index: u32, stream: &str) -> SimRng {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in stream.as_bytes() {
-        h ^= u64::from(*b);
-        h = h.wrapping_mul(0x0100_0000_01b3);
-    }
+    let h = shoal_protocol::fnv1a(stream.bytes());
     let mut state = seed ^ h.rotate_left(17) ^ (u64::from(vehicle_index) << 32 | 0x5eed);
     let mut key = [0u8; 32];
     for chunk in key.chunks_mut(8) {

@@ -31,8 +31,13 @@ mod mcap_log;
 mod mcap_read;
 #[cfg(feature = "mcap")]
 mod mcap_recover;
+#[cfg(feature = "mcap")]
+mod mcap_scan;
+#[cfg(feature = "mcap")]
+mod mcap_spool;
 mod messages;
 mod schema;
+mod stable_hash;
 mod telemetry;
 mod vehicle;
 
@@ -49,6 +54,8 @@ pub use mcap_read::{
 };
 #[cfg(feature = "mcap")]
 pub use mcap_recover::{RecoverError, RecoverReport, recover};
+#[cfg(feature = "mcap")]
+pub use mcap_scan::{LogScan, MCAP_MAGIC, scan_log};
 pub use messages::{
     CoefficientStatus, Coefficients, Covariance6, Depth, Dvl, Estimate, EstimatorStatistics,
     FixSource, GroundTruth, Header, Heading, Imu, Innovation, InnovationKind, MAX_COEFFICIENTS,
@@ -59,6 +66,7 @@ pub use messages::{
 pub use schema::{
     MSG_DEFINITIONS, msg_definition, referenced_types, ros2_type_name, schema_text, schema_text_for,
 };
+pub use stable_hash::{fnv1a, shard_of};
 pub use telemetry::Telemetry;
 
 // --- vehicle description re-exports (owned by the vehicle module) ---

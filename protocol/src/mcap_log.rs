@@ -26,6 +26,7 @@ use std::io::{BufWriter, Write};
 use std::path::Path;
 
 use crate::codec::{EncodeError, Message, encode_into};
+use crate::mcap_spool::Spool;
 use crate::schema::{ros2_type_name, schema_text_for};
 
 /// Options of a new log.
@@ -86,7 +87,7 @@ pub enum LogError {
     },
 }
 
-const MAGIC: &[u8] = b"\x89MCAP0\r\n";
+use crate::mcap_scan::MCAP_MAGIC as MAGIC;
 
 /// Record opcodes (MCAP specification, "Records").
 mod op {
@@ -170,9 +171,8 @@ struct SchemaEntry {
     text: &'static str,
 }
 
+/// What the writer keeps of a channel until the summary: its record waits in a spool.
 struct ChannelEntry {
-    schema_id: u16,
-    topic: Box<str>,
     msg_path: &'static str,
     /// Sequence number of the next message.
     sequence: u32,
@@ -214,10 +214,15 @@ pub struct McapLog<W: Write> {
     compressed: Vec<u8>,
     /// The summary's chunk index records, serialized as each chunk is written: 10 bytes
     /// per channel of each chunk, which at 1000 vehicles (about 4 000 channels a chunk)
-    /// is the largest part of the writer's memory until the summary. Kept as the bytes
-    /// the summary needs rather than as entries to serialize at the end, which held 16
-    /// bytes per channel and then a second, serialized copy (docs/performance.md).
-    chunk_index_records: Vec<u8>,
+    /// would be the largest part of the writer's memory, growing until the summary.
+    chunk_indexes: Spool,
+    /// The chunk index record being built (kept only once its chunk is written).
+    chunk_index: Vec<u8>,
+    /// The summary's channel records, one per channel declared.
+    channel_records: Spool,
+    /// Channels whose topic was released while their entries were in the open chunk: their
+    /// entry buffers are freed once it is written.
+    released: Vec<u16>,
     chunk_count: u32,
     metadata_indexes: Vec<MetadataIndexEntry>,
     message_bounds: Option<(u64, u64)>,
@@ -230,17 +235,31 @@ impl McapLog<BufWriter<File>> {
     /// Creates (truncates) the file at `path`.
     pub fn create(path: impl AsRef<Path>, options: LogOptions) -> Result<Self, LogError> {
         let path = path.as_ref();
-        let file = File::create(path).map_err(|source| LogError::Create {
+        let create = |source| LogError::Create {
             path: path.display().to_string(),
             source,
-        })?;
-        Self::new(BufWriter::with_capacity(1 << 16, file), options)
+        };
+        let file = File::create(path).map_err(create)?;
+        let spools = (
+            Spool::beside(path, "chunk-index").map_err(create)?,
+            Spool::beside(path, "channels").map_err(create)?,
+        );
+        Self::with_spools(BufWriter::with_capacity(1 << 16, file), options, spools)
     }
 }
 
 impl<W: Write> McapLog<W> {
-    /// Starts a log on `w`: writes the magic and the header record.
+    /// Starts a log on `w`: writes the magic and the header record. The summary's records
+    /// wait in memory ([`McapLog::create`] keeps them in files).
     pub fn new(w: W, options: LogOptions) -> Result<Self, LogError> {
+        Self::with_spools(w, options, (Spool::memory(), Spool::memory()))
+    }
+
+    fn with_spools(
+        w: W,
+        options: LogOptions,
+        (chunk_indexes, channel_records): (Spool, Spool),
+    ) -> Result<Self, LogError> {
         let mut out = Out {
             w,
             position: 0,
@@ -270,7 +289,10 @@ impl<W: Write> McapLog<W> {
             chunk_channels: Vec::new(),
             scratch: Vec::new(),
             compressed: Vec::new(),
-            chunk_index_records: Vec::new(),
+            chunk_indexes,
+            chunk_index: Vec::new(),
+            channel_records,
+            released: Vec::new(),
             chunk_count: 0,
             metadata_indexes: Vec::new(),
             message_bounds: None,
@@ -330,15 +352,14 @@ impl<W: Write> McapLog<W> {
             }
         };
         let id = self.channel_list.len() as u16 + 1;
-        let entry = ChannelEntry {
-            schema_id,
-            topic: topic.into(),
+        let start = self.chunk.len();
+        put_channel(&mut self.chunk, id, schema_id, topic);
+        self.channel_records.append(&self.chunk[start..])?;
+        self.channel_list.push(ChannelEntry {
             msg_path: path,
             sequence: 0,
             count: 0,
-        };
-        put_channel(&mut self.chunk, id, &entry);
-        self.channel_list.push(entry);
+        });
         self.chunk_entries.push(Vec::new());
         self.channels.insert(topic.into(), id);
         Ok(id)
@@ -460,8 +481,8 @@ impl<W: Write> McapLog<W> {
         let (compressed_size, uncompressed_size) =
             (self.compressed.len() as u64, self.chunk.len() as u64);
         let (channels, chunk_entries) = (&self.chunk_channels, &mut self.chunk_entries);
-        let records_before = self.chunk_index_records.len();
-        put_record(&mut self.chunk_index_records, op::CHUNK_INDEX, |ci| {
+        self.chunk_index.clear();
+        put_record(&mut self.chunk_index, op::CHUNK_INDEX, |ci| {
             put_u64(ci, bounds.0);
             put_u64(ci, bounds.1);
             put_u64(ci, offset);
@@ -487,16 +508,33 @@ impl<W: Write> McapLog<W> {
             put_u64(ci, compressed_size);
             put_u64(ci, uncompressed_size);
         });
-        if let Err(e) = self.out.write(&self.scratch) {
-            // No index record for a chunk that did not reach the file.
-            self.chunk_index_records.truncate(records_before);
-            return Err(e.into());
-        }
+        // No index record for a chunk that did not reach the file.
+        self.out.write(&self.scratch)?;
+        self.chunk_indexes.append(&self.chunk_index)?;
         self.chunk_count += 1;
         self.chunk.clear();
         self.chunk_channels.clear();
         self.chunk_bounds = None;
+        for id in self.released.drain(..) {
+            self.chunk_entries[usize::from(id - 1)] = Vec::new();
+        }
         Ok(())
+    }
+
+    /// Forgets `topic` (a vehicle that left): its channel stays in the file, the memory of
+    /// its lookup and entry buffers is freed, and a later message on the topic declares a
+    /// new channel. False when the topic has no channel in this file.
+    pub fn release_topic(&mut self, topic: &str) -> bool {
+        let Some(id) = self.channels.remove(topic) else {
+            return false;
+        };
+        let entries = &mut self.chunk_entries[usize::from(id - 1)];
+        if entries.is_empty() {
+            *entries = Vec::new();
+        } else {
+            self.released.push(id);
+        }
+        true
     }
 
     /// Writes a metadata record (e.g. `shoal.config` with the configuration), after
@@ -538,96 +576,82 @@ impl<W: Write> McapLog<W> {
         self.out.write(&b)?;
 
         let summary_start = self.out.position;
-        let mut s = Vec::new();
-        let mut groups = Vec::new();
-        // A group of records that `f` appends to `s`: (opcode, file offset, length), or
-        // `None` when it is empty. `elsewhere`: the summary bytes written from another
-        // buffer before this point of `s` (the chunk index records).
-        let group =
-            |s: &mut Vec<u8>, elsewhere: u64, opcode: u8, f: &mut dyn FnMut(&mut Vec<u8>)| {
-                let start = s.len();
-                f(s);
-                (s.len() > start).then(|| {
-                    let offset = summary_start + elsewhere + start as u64;
-                    (opcode, offset, (s.len() - start) as u64)
-                })
-            };
-        groups.extend(group(&mut s, 0, op::SCHEMA, &mut |s| {
-            for schema in &self.schemas {
-                put_schema(s, schema);
-            }
-        }));
-        groups.extend(group(&mut s, 0, op::CHANNEL, &mut |s| {
-            for (i, channel) in self.channel_list.iter().enumerate() {
-                put_channel(s, i as u16 + 1, channel);
-            }
-        }));
-        groups.extend(group(&mut s, 0, op::STATISTICS, &mut |s| {
-            let bounds = self.message_bounds.unwrap_or((0, 0));
-            put_record(s, op::STATISTICS, |s| {
-                put_u64(s, self.messages);
-                put_u16(s, self.schemas.len() as u16);
-                put_u32(s, self.channel_list.len() as u32);
-                put_u32(s, 0); // attachments
-                put_u32(s, self.metadata_indexes.len() as u32);
-                put_u32(s, self.chunk_count);
-                put_u64(s, bounds.0);
-                put_u64(s, bounds.1);
-                put_prefixed_u32(s, |s| {
-                    for (i, channel) in self.channel_list.iter().enumerate() {
-                        put_u16(s, i as u16 + 1);
-                        put_u64(s, channel.count);
-                    }
-                });
-            });
-        }));
-        // The chunk index records are already bytes: written from their own buffer between
-        // the two parts of `s`, not copied into it.
-        let head_len = s.len();
-        let chunk_index_len = self.chunk_index_records.len() as u64;
-        if chunk_index_len > 0 {
-            groups.push((
-                op::CHUNK_INDEX,
-                summary_start + head_len as u64,
-                chunk_index_len,
-            ));
+        let mut schemas = Vec::new();
+        for schema in &self.schemas {
+            put_schema(&mut schemas, schema);
         }
-        groups.extend(group(
-            &mut s,
-            chunk_index_len,
-            op::METADATA_INDEX,
-            &mut |s| {
-                for m in &self.metadata_indexes {
-                    put_record(s, op::METADATA_INDEX, |s| {
-                        put_u64(s, m.offset);
-                        put_u64(s, m.length);
-                        put_str(s, &m.name);
-                    });
+        let mut statistics = Vec::new();
+        let bounds = self.message_bounds.unwrap_or((0, 0));
+        put_record(&mut statistics, op::STATISTICS, |s| {
+            put_u64(s, self.messages);
+            put_u16(s, self.schemas.len() as u16);
+            put_u32(s, self.channel_list.len() as u32);
+            put_u32(s, 0); // attachments
+            put_u32(s, self.metadata_indexes.len() as u32);
+            put_u32(s, self.chunk_count);
+            put_u64(s, bounds.0);
+            put_u64(s, bounds.1);
+            put_prefixed_u32(s, |s| {
+                for (i, channel) in self.channel_list.iter().enumerate() {
+                    put_u16(s, i as u16 + 1);
+                    put_u64(s, channel.count);
                 }
-            },
-        ));
-        let summary_offset_start = summary_start + s.len() as u64 + chunk_index_len;
+            });
+        });
+        let mut metadata = Vec::new();
+        for m in &self.metadata_indexes {
+            put_record(&mut metadata, op::METADATA_INDEX, |s| {
+                put_u64(s, m.offset);
+                put_u64(s, m.length);
+                put_str(s, &m.name);
+            });
+        }
+        // The summary's groups in file order: (opcode, file offset, length) of each that
+        // is not empty. The channel and chunk index records come from their spools.
+        let mut groups = Vec::new();
+        let mut position = summary_start;
+        for (opcode, length) in [
+            (op::SCHEMA, schemas.len() as u64),
+            (op::CHANNEL, self.channel_records.len()),
+            (op::STATISTICS, statistics.len() as u64),
+            (op::CHUNK_INDEX, self.chunk_indexes.len()),
+            (op::METADATA_INDEX, metadata.len() as u64),
+        ] {
+            if length > 0 {
+                groups.push((opcode, position, length));
+            }
+            position += length;
+        }
+        let summary_offset_start = position;
+        let mut tail = Vec::new();
         for (opcode, start, length) in groups {
-            put_record(&mut s, op::SUMMARY_OFFSET, |s| {
+            put_record(&mut tail, op::SUMMARY_OFFSET, |s| {
                 s.push(opcode);
                 put_u64(s, start);
                 put_u64(s, length);
             });
         }
         // The footer's CRC covers the summary up to and including summary_offset_start.
-        s.push(op::FOOTER);
-        put_u64(&mut s, 20);
-        put_u64(&mut s, summary_start);
-        put_u64(&mut s, summary_offset_start);
+        tail.push(op::FOOTER);
+        put_u64(&mut tail, 20);
+        put_u64(&mut tail, summary_start);
+        put_u64(&mut tail, summary_offset_start);
         let mut crc = crc32fast::Hasher::new();
-        crc.update(&s[..head_len]);
-        crc.update(&self.chunk_index_records);
-        crc.update(&s[head_len..]);
-        put_u32(&mut s, crc.finalize());
-        s.extend_from_slice(MAGIC);
-        self.out.write(&s[..head_len])?;
-        self.out.write(&self.chunk_index_records)?;
-        self.out.write(&s[head_len..])?;
+        let out = &mut self.out;
+        let mut emit = |bytes: &[u8]| {
+            crc.update(bytes);
+            out.write(bytes)
+        };
+        emit(&schemas)?;
+        self.channel_records.replay(&mut emit)?;
+        emit(&statistics)?;
+        self.chunk_indexes.replay(&mut emit)?;
+        emit(&metadata)?;
+        emit(&tail)?;
+        let mut end = Vec::new();
+        put_u32(&mut end, crc.finalize());
+        end.extend_from_slice(MAGIC);
+        self.out.write(&end)?;
         self.out.w.flush()?;
         self.finished = true;
         Ok(())
@@ -656,11 +680,11 @@ fn put_schema(b: &mut Vec<u8>, schema: &SchemaEntry) {
     });
 }
 
-fn put_channel(b: &mut Vec<u8>, id: u16, channel: &ChannelEntry) {
+fn put_channel(b: &mut Vec<u8>, id: u16, schema_id: u16, topic: &str) {
     put_record(b, op::CHANNEL, |b| {
         put_u16(b, id);
-        put_u16(b, channel.schema_id);
-        put_str(b, &channel.topic);
+        put_u16(b, schema_id);
+        put_str(b, topic);
         put_str(b, "cdr");
         put_u32(b, 0); // no channel metadata
     });
@@ -908,5 +932,75 @@ mod tests {
             }
         }
         assert_eq!(indexed, 2000);
+    }
+
+    /// Writes metadata, many chunks over 40 topics, and releases half the topics midway
+    /// (a released topic that is written again gets a second channel).
+    fn fill<W: Write>(log: &mut McapLog<W>) {
+        log.write_metadata("shoal.config", BTreeMap::from([("a".into(), "1".into())]))
+            .unwrap();
+        for i in 0..3000u64 {
+            let topic = format!("shoal/f/vehicles/v{}/telemetry/imu", i % 40);
+            let imu = Imu {
+                header: MsgHeader::new(i, 1),
+                ..Default::default()
+            };
+            log.write(&topic, 1_000 + i, i, &imu).unwrap();
+            if i == 1500 {
+                for v in 0..20 {
+                    assert!(log.release_topic(&format!("shoal/f/vehicles/v{v}/telemetry/imu")));
+                }
+                assert!(!log.release_topic("shoal/f/vehicles/none/telemetry/imu"));
+            }
+        }
+    }
+
+    #[test]
+    fn a_file_log_spools_its_summary_and_writes_the_same_bytes_as_in_memory() {
+        let options = LogOptions {
+            chunk_size_bytes: 4096,
+            zstd_level: 1,
+        };
+        let mut bytes = std::io::Cursor::new(Vec::new());
+        let mut log = McapLog::new(&mut bytes, options).unwrap();
+        fill(&mut log);
+        log.finish().unwrap();
+        let in_memory = bytes.into_inner();
+
+        let dir = std::env::temp_dir().join(format!("shoal-mcap-spool-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("fleet.mcap");
+        let mut log = McapLog::create(&path, options).unwrap();
+        fill(&mut log);
+        log.finish().unwrap();
+        let on_disk = std::fs::read(&path).unwrap();
+        assert!(on_disk == in_memory, "the spools change no byte");
+        let files: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap()
+            .flatten()
+            .map(|e| e.file_name())
+            .collect();
+        assert_eq!(files, ["fleet.mcap"], "no spool left behind");
+        let _ = std::fs::remove_dir_all(&dir);
+
+        // 40 channels, then 20 more for the released topics written again; every message
+        // read back through the summary's chunk indexes.
+        let summary = mcap::Summary::read(&on_disk).unwrap().unwrap();
+        assert_eq!(summary.channels.len(), 60);
+        let v0: Vec<_> = summary
+            .channels
+            .values()
+            .filter(|c| c.topic == "shoal/f/vehicles/v0/telemetry/imu")
+            .collect();
+        assert_eq!(v0.len(), 2);
+        let mut n = 0;
+        for chunk in &summary.chunk_indexes {
+            n += summary.stream_chunk(&on_disk, chunk).unwrap().count();
+        }
+        assert_eq!(n, 3000);
+        assert_eq!(
+            validated_records(&on_disk).len(),
+            validated_records(&in_memory).len()
+        );
     }
 }

@@ -23,8 +23,7 @@ use crate::messages::{
 };
 use crate::telemetry::Telemetry;
 
-/// The 8 magic bytes at both ends of an MCAP file.
-pub(crate) const MAGIC: &[u8] = b"\x89MCAP0\r\n";
+pub(crate) use crate::mcap_scan::MCAP_MAGIC as MAGIC;
 
 /// Why a log could not be read at all.
 #[derive(Debug, thiserror::Error)]

@@ -3,7 +3,7 @@
 //!
 //! ```text
 //! caller thread: read_log_bytes (decompress, decode) -> blocks of records
-//!   telemetry -> the vehicle's worker (FNV hash of fleet/vehicle % threads)
+//!   telemetry -> the vehicle's worker (`shoal_protocol::shard_of`, as live)
 //!   truth, reference paths -> copied through
 //!   the source's estimates, innovations, coefficients, statistics -> dropped (regenerated)
 //! worker threads (own their vehicles' VehiclePipelines, as the live service's workers):
@@ -36,12 +36,13 @@ use shoal_protocol::keys;
 use shoal_protocol::{
     EstimatorStatistics, Id, LogEntry, LogError, LogOptions, LogRecord, LogSummary, McapLog,
     Message, MsgHeader, ReadError, Telemetry, TelemetryKind, VehicleStatistics, encode_into,
+    shard_of,
 };
 use tracing::warn;
 
 use crate::config::{ConfigError, DescriptionCache, ServiceConfig};
 use crate::pipeline::{
-    ModelKind, NeuralBatch, PipelineConfig, PipelineOutput, VehiclePipeline,
+    ModelKind, NeuralBatch, PipelineConfig, PipelineCounters, PipelineOutput, VehiclePipeline,
     neural_batch_candidates, predict_neural_batch,
 };
 use crate::screen::{Screened, StampScreen};
@@ -101,13 +102,13 @@ impl ReplaySource {
             path: path.display().to_string(),
             source,
         })?;
-        if !bytes.starts_with(mcap_scan::MAGIC) {
+        if !bytes.starts_with(shoal_protocol::MCAP_MAGIC) {
             return Err(ReadError::NotMcap {
                 path: path.display().to_string(),
             }
             .into());
         }
-        let scan = mcap_scan::scan(&bytes);
+        let scan = shoal_protocol::scan_log(&bytes);
         Ok(Self {
             path,
             bytes,
@@ -314,7 +315,7 @@ pub fn replay(
                 instance_seq: 0,
                 telemetry: 0,
                 vehicles: 0,
-                late_dropped: HashMap::new(),
+                vehicle_counters: HashMap::new(),
                 fleets: Vec::new(),
                 counts: WriteCounts::default(),
                 busy: Duration::ZERO,
@@ -472,9 +473,8 @@ enum ItemKind {
     Estimate,
     Innovation,
     Coefficients,
-    VehicleStats {
-        late_dropped: u64,
-    },
+    /// A vehicle's statistics, with the counters they carry.
+    VehicleStats(PipelineCounters),
     Copied,
 }
 
@@ -538,16 +538,6 @@ struct Feeder {
     failed: bool,
 }
 
-/// Stable partition of vehicles over the threads (FNV-1a of `fleet/vehicle`).
-fn shard_of(fleet: &str, vehicle: &str, shards: usize) -> usize {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in fleet.bytes().chain([b'/']).chain(vehicle.bytes()) {
-        h ^= u64::from(b);
-        h = h.wrapping_mul(0x0100_0000_01b3);
-    }
-    (h % shards as u64) as usize
-}
-
 impl Feeder {
     fn push(&mut self, record: LogRecord) {
         let index = self.index;
@@ -560,7 +550,7 @@ impl Feeder {
         } = record;
         match entry {
             LogEntry::Telemetry { vehicle, telemetry } => {
-                let w = shard_of(fleet.as_str(), vehicle.as_str(), self.jobs.len());
+                let w = shard_of(vehicle.as_str(), self.jobs.len());
                 self.jobs[w].push(Job {
                     index,
                     log_time_ns,
@@ -1000,9 +990,7 @@ fn stats_item(v: &mut Vehicle, index: u64, log_ns: u64, scratch: &mut Vec<u8>, b
             VehicleStatistics::MSG_PATH,
             (log_ns, log_ns),
             scratch,
-            ItemKind::VehicleStats {
-                late_dropped: c.late_dropped,
-            },
+            ItemKind::VehicleStats(c),
         );
     }
 }
@@ -1025,7 +1013,9 @@ struct Writer<'a> {
     instance_seq: u32,
     telemetry: u64,
     vehicles: u64,
-    late_dropped: HashMap<Arc<str>, u64>,
+    /// The latest counters of each vehicle's statistics topic: the instance statistics
+    /// sum them.
+    vehicle_counters: HashMap<Arc<str>, PipelineCounters>,
     /// Fleets seen, in order of appearance, with their instance-statistics topic.
     fleets: Vec<(Arc<str>, Arc<str>)>,
     counts: WriteCounts,
@@ -1161,9 +1151,9 @@ impl Writer<'_> {
             ItemKind::Estimate => self.counts.estimates += 1,
             ItemKind::Innovation => self.counts.innovations += 1,
             ItemKind::Coefficients => self.counts.coefficients += 1,
-            ItemKind::VehicleStats { late_dropped } => {
+            ItemKind::VehicleStats(counters) => {
                 self.counts.stats += 1;
-                self.late_dropped.insert(item.topic.clone(), *late_dropped);
+                self.vehicle_counters.insert(item.topic.clone(), *counters);
             }
             ItemKind::Copied => {}
         }
@@ -1171,15 +1161,23 @@ impl Writer<'_> {
     }
 
     /// The instance's `EstimatorStatistics` on each fleet's key (as the live statistics
-    /// thread publishes them): every message decoded, none rejected or dropped by a queue.
+    /// thread publishes them): every message decoded, none rejected or dropped by a queue;
+    /// the stamp screen's and the filters' drops summed over the vehicles' statistics.
     fn instance_stats(&mut self, log_ns: u64) -> Result<(), LogError> {
+        let mut total = PipelineCounters::default();
+        for c in self.vehicle_counters.values() {
+            total.add(c);
+        }
         let msg = EstimatorStatistics {
             header: MsgHeader::new(log_ns, self.instance_seq),
             instance: self.instance.to_string(),
             vehicles: self.vehicles as u32,
             received: self.telemetry,
             decoded: self.telemetry,
-            dropped_late: self.late_dropped.values().sum(),
+            dropped_late: total.late_dropped,
+            rejected_stamp: total.rejected_stamp,
+            dropped_duplicate: total.duplicates,
+            clock_resets: total.clock_resets,
             ..Default::default()
         };
         self.instance_seq = self.instance_seq.wrapping_add(1);
@@ -1189,148 +1187,5 @@ impl Writer<'_> {
             self.counts.stats += 1;
         }
         Ok(())
-    }
-}
-
-/// A scan of an MCAP file's top-level records (chunks skipped over by their length): the
-/// metadata records and the log-time span from the chunk headers, also for a file cut
-/// short. Messages themselves are read by [`shoal_protocol::read_log_bytes`].
-mod mcap_scan {
-    use std::collections::BTreeMap;
-
-    pub(super) const MAGIC: &[u8] = b"\x89MCAP0\r\n";
-    const OP_FOOTER: u8 = 0x02;
-    const OP_CHUNK: u8 = 0x06;
-    const OP_METADATA: u8 = 0x0C;
-    const OP_DATA_END: u8 = 0x0F;
-
-    #[derive(Debug, Default)]
-    pub(super) struct Scan {
-        pub metadata: BTreeMap<String, BTreeMap<String, String>>,
-        pub log_time_span: Option<(u64, u64)>,
-    }
-
-    struct Cursor<'a>(&'a [u8]);
-
-    impl<'a> Cursor<'a> {
-        fn take(&mut self, n: usize) -> Option<&'a [u8]> {
-            if self.0.len() < n {
-                return None;
-            }
-            let (a, b) = self.0.split_at(n);
-            self.0 = b;
-            Some(a)
-        }
-        fn u32(&mut self) -> Option<u32> {
-            Some(u32::from_le_bytes(self.take(4)?.try_into().ok()?))
-        }
-        fn u64(&mut self) -> Option<u64> {
-            Some(u64::from_le_bytes(self.take(8)?.try_into().ok()?))
-        }
-        fn string(&mut self) -> Option<String> {
-            let n = self.u32()? as usize;
-            String::from_utf8(self.take(n)?.to_vec()).ok()
-        }
-    }
-
-    fn metadata(body: &[u8]) -> Option<(String, BTreeMap<String, String>)> {
-        let mut c = Cursor(body);
-        let name = c.string()?;
-        let len = c.u32()? as usize;
-        let mut map = Cursor(c.take(len)?);
-        let mut out = BTreeMap::new();
-        while !map.0.is_empty() {
-            let k = map.string()?;
-            let v = map.string()?;
-            out.insert(k, v);
-        }
-        Some((name, out))
-    }
-
-    pub(super) fn scan(bytes: &[u8]) -> Scan {
-        let mut scan = Scan::default();
-        let mut c = Cursor(&bytes[MAGIC.len().min(bytes.len())..]);
-        let mut span: Option<(u64, u64)> = None;
-        while let Some(op) = c.take(1).map(|b| b[0]) {
-            let Some(len) = c.u64() else { break };
-            let Some(body) = usize::try_from(len).ok().and_then(|n| c.take(n)) else {
-                break; // cut off inside this record
-            };
-            match op {
-                OP_METADATA => {
-                    if let Some((name, map)) = metadata(body) {
-                        scan.metadata.insert(name, map);
-                    }
-                }
-                OP_CHUNK => {
-                    let mut b = Cursor(body);
-                    if let (Some(start), Some(end)) = (b.u64(), b.u64()) {
-                        span = Some(match span {
-                            None => (start, end),
-                            Some((s, e)) => (s.min(start), e.max(end)),
-                        });
-                    }
-                }
-                OP_DATA_END | OP_FOOTER => break,
-                _ => {}
-            }
-        }
-        scan.log_time_span = span;
-        scan
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn scan_reads_metadata_and_span_of_complete_and_cut_files() {
-        let mut bytes = std::io::Cursor::new(Vec::new());
-        {
-            let mut log = McapLog::new(&mut bytes, LogOptions::default()).unwrap();
-            log.write_metadata(
-                "shoal.config",
-                BTreeMap::from([("toml".into(), "fleet = \"x\"\n".into())]),
-            )
-            .unwrap();
-            for i in 0..10u64 {
-                let imu = shoal_protocol::Imu {
-                    header: MsgHeader::new(i, 0),
-                    ..Default::default()
-                };
-                log.write("shoal/x/vehicles/a/telemetry/imu", 100 + i, i, &imu)
-                    .unwrap();
-                if i == 4 {
-                    log.flush().unwrap();
-                }
-            }
-            log.finish().unwrap();
-        }
-        let bytes = bytes.into_inner();
-        let s = mcap_scan::scan(&bytes);
-        assert_eq!(s.metadata["shoal.config"]["toml"], "fleet = \"x\"\n");
-        assert_eq!(s.log_time_span, Some((100, 109)));
-        // Without the footer and summary: the same from the data section.
-        let s = mcap_scan::scan(&bytes[..bytes.len() - 40]);
-        assert_eq!(s.metadata.len(), 1);
-        assert_eq!(s.log_time_span, Some((100, 109)));
-        // Cut short anywhere: never a panic, and what is complete is found.
-        for cut in 0..bytes.len() {
-            let s = mcap_scan::scan(&bytes[..cut]);
-            if let Some((start, end)) = s.log_time_span {
-                assert_eq!(start, 100);
-                assert!(end == 104 || end == 109, "{end}");
-            }
-        }
-    }
-
-    #[test]
-    fn shards_cover_every_thread() {
-        let mut seen = [false; 2];
-        for i in 0..100 {
-            seen[shard_of("f", &format!("v{i}"), 2)] = true;
-        }
-        assert!(seen.iter().all(|s| *s));
     }
 }

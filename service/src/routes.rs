@@ -5,23 +5,24 @@
 //! against the tree on every message, and at the `vehicles/` level that match visits *every*
 //! child, so its cost grows with the number of declared vehicles. Two ways to be fast:
 //! declare nothing per vehicle (the match then sees only the fleet-wide wildcards: a few
-//! microseconds per message, the estimator's design until 2026-12-14), or declare *every*
-//! key the estimator sends or receives, so that no message on the hot path is matched at
-//! all. The second is about 2 us per received message cheaper (docs/performance.md), on
-//! the condition that it is complete: one undeclared key of a fleet of N declared vehicles
-//! costs O(N) per message. Hence:
+//! microseconds per message), or declare *every* key the estimator sends or receives, so
+//! that no message on the hot path is matched at all. The second is about 2 us per received
+//! message cheaper (docs/performance.md), on the condition that it is complete: one
+//! undeclared key of a fleet of N declared vehicles costs O(N) per message. Hence:
 //!
-//! - inputs ([`DeclaredInputs`]): the first message of a vehicle, owned or not, declares
-//!   its telemetry keys (every kind) right in the subscriber callback, before its next
-//!   message arrives; truth and reference keys are declared on their own first message,
-//!   so that a fleet outside a simulation never declares them. Both costs count: every
-//!   declaration, and every message on a key not yet declared, walks the routing tree past
-//!   every declared vehicle, so a fleet arriving at once costs O(N^2) in them. Declaring
-//!   each telemetry kind on its own first message instead was measured worse (one
-//!   undeclared first message per kind instead of per vehicle; docs/performance.md);
+//! - inputs ([`DeclaredInputs`]): the worker that admits a vehicle (its first valid
+//!   message, within `max_vehicles`) declares its telemetry keys (every kind); truth and
+//!   reference keys are declared on their own first message, so that a fleet outside a
+//!   simulation never declares them. A malformed message or a refused vehicle declares
+//!   nothing. Declaring takes Zenoh's session and routing locks and scans the session's
+//!   resources (O(N)), so it stays off the subscriber callback: there, a burst of new ids
+//!   stalls reception for every vehicle until the senders' transport gives up (measured
+//!   with 4 000 new ids at once). The price is paid when a whole fleet arrives at once:
+//!   the messages queued before their worker admits their vehicle are routed undeclared
+//!   (docs/operations.md);
 //! - outputs: the worker that creates a vehicle's filters declares its estimate and
-//!   statistics keys ([`declare`]), and its coefficients key when it first publishes
-//!   coefficients (identification on);
+//!   statistics keys ([`Declarations::declare`]), and its coefficients key when it first
+//!   publishes coefficients (identification on);
 //! - both are undeclared when the vehicle has been idle for the idle timeout.
 //!
 //! What stays undeclared is off the hot path: instance statistics, replies to state

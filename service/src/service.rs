@@ -27,7 +27,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use shoal_protocol::keys::{self, ParsedKey, VehicleStream};
 use shoal_protocol::{
     EstimatorStatistics, Id, Message, MsgHeader, Telemetry, TelemetryKind, VehicleStatistics,
-    encode,
+    encode, shard_of,
 };
 use tracing::{debug, info, warn};
 use zenoh::Wait;
@@ -201,6 +201,8 @@ pub struct EstimatorService {
     config: Arc<ServiceConfig>,
     ingest: Arc<IngestCounters>,
     shards: Arc<Vec<Shard>>,
+    admission: Arc<Admission>,
+    declarations: Arc<Declarations>,
     workers: Vec<JoinHandle<()>>,
     stats_thread: Option<JoinHandle<()>>,
     stop_stats: Arc<AtomicBool>,
@@ -220,16 +222,6 @@ impl std::fmt::Debug for EstimatorService {
             .field("workers", &self.workers.len())
             .finish()
     }
-}
-
-/// Stable shard of a vehicle (FNV-1a): the same vehicle always lands on the same worker.
-fn shard_of(vehicle: &str, shards: usize) -> usize {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in vehicle.bytes() {
-        h ^= u64::from(b);
-        h = h.wrapping_mul(0x0100_0000_01b3);
-    }
-    (h % shards as u64) as usize
 }
 
 impl EstimatorService {
@@ -405,9 +397,7 @@ impl EstimatorService {
                             continue;
                         }
                         next += period;
-                        let mut s = snapshot(&ingest, &shards, log.as_ref());
-                        s.dropped_refused = admission.refused();
-                        s.undeclared_keys = declarations.undeclared();
+                        let s = snapshot(&ingest, &shards, log.as_ref(), &admission, &declarations);
                         let now = wall_clock_ns();
                         let msg = EstimatorStatistics {
                             header: MsgHeader::new(now, seq),
@@ -459,6 +449,8 @@ impl EstimatorService {
             config,
             ingest,
             shards,
+            admission,
+            declarations,
             workers,
             stats_thread: Some(stats_thread),
             stop_stats,
@@ -483,7 +475,13 @@ impl EstimatorService {
 
     /// Current counters.
     pub fn stats(&self) -> StatsSnapshot {
-        snapshot(&self.ingest, &self.shards, self.log_sender.as_ref())
+        snapshot(
+            &self.ingest,
+            &self.shards,
+            self.log_sender.as_ref(),
+            &self.admission,
+            &self.declarations,
+        )
     }
 
     /// Latency histogram so far, all workers.
@@ -562,13 +560,21 @@ impl EstimatorService {
     }
 }
 
-fn snapshot(ingest: &IngestCounters, shards: &[Shard], log: Option<&LogSender>) -> StatsSnapshot {
+fn snapshot(
+    ingest: &IngestCounters,
+    shards: &[Shard],
+    log: Option<&LogSender>,
+    admission: &Admission,
+    declarations: &Declarations,
+) -> StatsSnapshot {
     let r = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed);
     let mut s = StatsSnapshot {
         received: r(&ingest.received),
         rejected_key: r(&ingest.rejected_key),
         dropped_overflow: r(&ingest.dropped_overflow),
         queue_full_waits: r(&ingest.queue_full_waits),
+        dropped_refused: admission.refused(),
+        undeclared_keys: declarations.undeclared(),
         ..Default::default()
     };
     for shard in shards {
@@ -753,7 +759,10 @@ struct VehicleState {
 enum Slot {
     Running(Box<VehicleState>),
     /// The pipeline could not be built (reported once); messages are counted and dropped.
-    Unusable,
+    /// Held like a running vehicle (its `max_vehicles` place) until idle, then forgotten.
+    Unusable {
+        last_seen: Instant,
+    },
 }
 
 struct Worker {
@@ -876,9 +885,6 @@ impl Worker {
                 return None;
             }
             let slot = self.create(vehicle);
-            if matches!(slot, Slot::Unusable) {
-                self.admission.release();
-            }
             self.vehicles.insert(vehicle.to_owned(), slot);
         }
         let verdict = match self.vehicles.get_mut(vehicle) {
@@ -965,11 +971,16 @@ impl Worker {
             payload,
             receive_ns,
         } = arrival;
-        let Some(Slot::Running(state)) = self.vehicles.get_mut(&*vehicle) else {
-            self.counters
-                .unusable_vehicle_messages
-                .fetch_add(1, Ordering::Relaxed);
-            return;
+        let state = match self.vehicles.get_mut(&*vehicle) {
+            Some(Slot::Running(state)) => state,
+            Some(Slot::Unusable { last_seen }) => {
+                *last_seen = Instant::now();
+                self.counters
+                    .unusable_vehicle_messages
+                    .fetch_add(1, Ordering::Relaxed);
+                return;
+            }
+            None => return,
         };
         let _enter = state.span.enter();
         state.last_seen = Instant::now();
@@ -1061,14 +1072,18 @@ impl Worker {
             Ok(d) => d,
             Err(e) => {
                 warn!("vehicle ignored: {e}");
-                return Slot::Unusable;
+                return Slot::Unusable {
+                    last_seen: Instant::now(),
+                };
             }
         };
         let pipeline = match VehiclePipeline::new(id.clone(), description, &self.pipeline_config) {
             Ok(p) => p,
             Err(e) => {
                 warn!("vehicle ignored: {e}");
-                return Slot::Unusable;
+                return Slot::Unusable {
+                    last_seen: Instant::now(),
+                };
             }
         };
         let estimate_topics: Vec<String> = (0..pipeline.models().len())
@@ -1153,7 +1168,15 @@ impl Worker {
         let mut total = self.evicted;
         let mut evict = Vec::new();
         for (vehicle, slot) in &mut self.vehicles {
-            let Slot::Running(state) = slot else { continue };
+            let state = match slot {
+                Slot::Running(state) => state,
+                Slot::Unusable { last_seen } => {
+                    if last_seen.elapsed() >= idle {
+                        evict.push(vehicle.clone());
+                    }
+                    continue;
+                }
+            };
             let c = state.pipeline.counters();
             total.add(&c);
             if state.last_seen.elapsed() >= idle {
@@ -1189,35 +1212,37 @@ impl Worker {
             }
         }
         for vehicle in evict {
-            if let Some(Slot::Running(state)) = self.vehicles.remove(&vehicle) {
-                self.evicted.add(&state.pipeline.counters());
-                let VehicleState {
-                    estimate_keys,
-                    coefficients_key,
-                    stats_key,
-                    topics,
-                    ..
-                } = *state;
-                if let (Some(log), Some(t)) = (&mut self.log, topics) {
-                    log.retire(
-                        t.telemetry
-                            .into_iter()
-                            .chain(t.estimate)
-                            .chain(t.innovation)
-                            .chain([t.coefficients, t.stats]),
-                    );
-                }
-                self.inputs.forget(&vehicle);
-                self.admission.release();
-                self.declarations.undeclare(
-                    estimate_keys
+            let Some(slot) = self.vehicles.remove(&vehicle) else {
+                continue;
+            };
+            self.admission.release();
+            let Slot::Running(state) = slot else { continue };
+            self.evicted.add(&state.pipeline.counters());
+            let VehicleState {
+                estimate_keys,
+                coefficients_key,
+                stats_key,
+                topics,
+                ..
+            } = *state;
+            if let (Some(log), Some(t)) = (&mut self.log, topics) {
+                log.retire(
+                    t.telemetry
                         .into_iter()
-                        .chain(coefficients_key)
-                        .chain([stats_key]),
+                        .chain(t.estimate)
+                        .chain(t.innovation)
+                        .chain([t.coefficients, t.stats]),
                 );
-                self.counters.vehicles.fetch_sub(1, Ordering::Relaxed);
-                info!(vehicle, "vehicle idle: filters forgotten");
             }
+            self.inputs.forget(&vehicle);
+            self.declarations.undeclare(
+                estimate_keys
+                    .into_iter()
+                    .chain(coefficients_key)
+                    .chain([stats_key]),
+            );
+            self.counters.vehicles.fetch_sub(1, Ordering::Relaxed);
+            info!(vehicle, "vehicle idle: filters forgotten");
         }
         let c = &self.counters;
         c.dropped_late.store(total.late_dropped, Ordering::Relaxed);
@@ -1246,21 +1271,4 @@ fn put(session: &zenoh::Session, key: &KeyExpr<'static>, bytes: Vec<u8>) -> zeno
 
 fn is_single_vehicle(selector: &str) -> bool {
     !selector.contains('*')
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn shards_are_stable_and_spread() {
-        let mut counts = [0usize; 2];
-        for i in 0..1000 {
-            let v = format!("v{i}");
-            let s = shard_of(&v, 2);
-            assert_eq!(s, shard_of(&v, 2));
-            counts[s] += 1;
-        }
-        assert!(counts.iter().all(|c| *c > 400), "{counts:?}");
-    }
 }

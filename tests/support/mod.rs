@@ -37,12 +37,6 @@ fn cache_dir() -> PathBuf {
     PathBuf::from(home).join(".cache").join("shoal")
 }
 
-fn fnv1a(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
-        (h ^ u64::from(*b)).wrapping_mul(0x0100_0000_01b3)
-    })
-}
-
 /// Creates (once) and returns the interpreter of a venv built from `tests/python/<requirements>`.
 pub fn venv_python(requirements: &str) -> PathBuf {
     let req_path = repo_root().join("tests").join("python").join(requirements);
@@ -50,7 +44,10 @@ pub fn venv_python(requirements: &str) -> PathBuf {
     let stem = requirements.trim_end_matches(".txt");
     let dir = cache_dir();
     std::fs::create_dir_all(&dir).expect("create python cache dir");
-    let venv = dir.join(format!("venv-{stem}-{:016x}", fnv1a(&req)));
+    let venv = dir.join(format!(
+        "venv-{stem}-{:016x}",
+        shoal_protocol::fnv1a(req.iter().copied())
+    ));
     let python = venv.join("bin").join("python");
     let ready = venv.join(".shoal-ready");
     if ready.exists() {

@@ -743,6 +743,11 @@ impl Writer {
                     .lock()
                     .expect("never poisoned: no panics while held");
                 for id in batch.retired {
+                    // The file forgets the topic too: its channel's memory is freed, and
+                    // a vehicle that returns gets a new channel.
+                    if let (Some((topic, _)), Some(log)) = (topics.get(id), self.log.as_mut()) {
+                        log.release_topic(&topic);
+                    }
                     topics.release(id);
                     if let Some(channel) = self.channels.get_mut(id.0 as usize) {
                         *channel = 0;
