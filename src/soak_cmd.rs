@@ -6,8 +6,9 @@
 //! - **memory**: the level of resident memory at the end (the mean of the last tenth of
 //!   the samples) is within `--rss-tolerance` (5 %) of its level right after the warm-up
 //!   (the mean of the first tenth); the largest excursion is reported beside it;
-//! - **loss**: every message is received, every well-formed one decoded, every malformed
-//!   one rejected, nothing dropped (queues, admission, log);
+//! - **loss**: every message is received, every well-formed one decoded and used, every
+//!   malformed one rejected, nothing dropped (queues, admission, stamp screen, filter
+//!   history, log);
 //! - **latency**: the median p99 of the last quarter of the latency windows is at most
 //!   twice that of the first quarter (plus 1 ms): no upward trend.
 //!
@@ -272,6 +273,9 @@ async fn run_async(args: &SoakArgs, plan: Plan) -> Result<()> {
         && s.rejected() == report.malformed
         && s.dropped_overflow == 0
         && s.dropped_refused == 0
+        && s.dropped_late == 0
+        && s.rejected_stamp == 0
+        && s.dropped_duplicate == 0
         && s.log_lost == 0;
     let results = json!({
         "vehicles": args.vehicles,
