@@ -15,7 +15,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use serde_json::json;
+use serde::Serialize;
 use shoal_protocol::{Id, keys};
 use shoal_service::{
     EstimatorService, LatencyHistogram, OwnAll, ServiceConfig, ZenohSettings, wall_clock_ns,
@@ -208,6 +208,70 @@ pub(crate) async fn wait_received(service: &EstimatorService, published: u64) ->
     }
 }
 
+/// One latency window of a run (`bench.json`, `soak.json`).
+#[derive(Debug, Clone, Serialize)]
+pub(crate) struct LatencyWindow {
+    /// Seconds from the start of the measured phase to the window's end.
+    pub(crate) end_s: f64,
+    /// Estimates in the window.
+    pub(crate) samples: u64,
+    pub(crate) p50_ms: f64,
+    pub(crate) p99_ms: f64,
+}
+
+impl LatencyWindow {
+    pub(crate) fn of(end_s: f64, h: &LatencyHistogram) -> Self {
+        Self {
+            end_s,
+            samples: h.count(),
+            p50_ms: h.quantile_ms(0.5),
+            p99_ms: h.quantile_ms(0.99),
+        }
+    }
+}
+
+/// What `shoal bench` writes to `bench.json` (docs/performance.md lists the fields).
+#[derive(Debug, Serialize)]
+struct BenchResult {
+    vehicles: usize,
+    mcap_logging: bool,
+    innovations_logged: bool,
+    realistic_seconds: f64,
+    ingest_msgs_per_s: f64,
+    published: u64,
+    received: u64,
+    lost: u64,
+    rejected: u64,
+    dropped_overflow: u64,
+    dropped_late: u64,
+    estimates: u64,
+    logged: u64,
+    latency_p50_ms: f64,
+    latency_p99_ms: f64,
+    latency_samples: u64,
+    latency_windows: Vec<LatencyWindow>,
+    cpu_percent: f64,
+    /// Thread name to CPU microseconds per received message.
+    cpu_us_per_msg_by_thread: std::collections::BTreeMap<String, f64>,
+    rss_mib: f64,
+    rss_peak_mib: f64,
+    saturation_seconds: f64,
+    saturation_published: u64,
+    saturation_received: u64,
+    saturation_lost: u64,
+    saturation_ingest_msgs_per_s: f64,
+    saturation_bare_published: u64,
+    saturation_bare_received: u64,
+    saturation_bare_msgs_per_s: f64,
+    saturation_ratio: f64,
+    saturation_steady_ingest_msgs_per_s: Option<f64>,
+    saturation_steady_bare_msgs_per_s: Option<f64>,
+    saturation_steady_ratio: Option<f64>,
+    cores: usize,
+    steal_percent: f64,
+    saturation_steal_percent: f64,
+}
+
 async fn run_async(args: &BenchArgs) -> Result<()> {
     let realistic_config = service_config(args, "realistic")?;
     // ---- phase 1: realistic ----
@@ -235,12 +299,7 @@ async fn run_async(args: &BenchArgs) -> Result<()> {
     let mut latency = LatencyHistogram::default();
     let mut windows = Vec::new();
     let mut add_window = |latency: &mut LatencyHistogram, w: LatencyHistogram| {
-        windows.push(json!({
-            "end_s": wall0.elapsed().as_secs_f64(),
-            "samples": w.count(),
-            "p50_ms": w.quantile_ms(0.5),
-            "p99_ms": w.quantile_ms(0.99),
-        }));
+        windows.push(LatencyWindow::of(wall0.elapsed().as_secs_f64(), &w));
         latency.merge(&w);
     };
     let mut finished = tokio::task::spawn_blocking(move || bench_load::finish(load));
@@ -333,51 +392,52 @@ async fn run_async(args: &BenchArgs) -> Result<()> {
         .steady_msgs_per_s
         .zip(bare.steady_msgs_per_s)
         .map(|(estimator, bare)| estimator / bare);
-    let results = json!({
-        "vehicles": args.vehicles,
-        "mcap_logging": realistic_config.log.enabled,
-        "innovations_logged": realistic_config.log.enabled && realistic_config.log.innovations,
-        "realistic_seconds": measured_s,
-        "ingest_msgs_per_s": ingest,
-        "published": published,
-        "received": report.stats.received,
-        "lost": lost,
-        "rejected": report.stats.rejected(),
-        "dropped_overflow": report.stats.dropped_overflow,
-        "dropped_late": report.stats.dropped_late,
-        "estimates": report.stats.estimates,
-        "logged": report.stats.logged,
-        "latency_p50_ms": latency.quantile_ms(0.5),
-        "latency_p99_ms": latency.quantile_ms(0.99),
-        "latency_samples": latency.count(),
-        "latency_windows": windows,
-        "cpu_percent": cpu_percent,
-        "cpu_us_per_msg_by_thread": by_thread,
-        "rss_mib": rss,
-        "rss_peak_mib": rss_peak,
-        "saturation_seconds": sat_s,
-        "saturation_published": sat_published,
-        "saturation_received": sat_received,
-        "saturation_lost": sat_published.saturating_sub(sat_report.stats.received),
-        "saturation_ingest_msgs_per_s": sat_rate,
-        "saturation_bare_published": bare_published,
-        "saturation_bare_received": bare_received,
-        "saturation_bare_msgs_per_s": bare_rate,
-        "saturation_ratio": sat_rate / bare_rate,
-        "saturation_steady_ingest_msgs_per_s": sat.steady_msgs_per_s,
-        "saturation_steady_bare_msgs_per_s": bare.steady_msgs_per_s,
-        "saturation_steady_ratio": steady_ratio,
-        "cores": std::thread::available_parallelism().map_or(0, |n| n.get()),
-        "steal_percent": steal,
-        "saturation_steal_percent": sat_steal,
-    });
+    let results = BenchResult {
+        vehicles: args.vehicles,
+        mcap_logging: realistic_config.log.enabled,
+        innovations_logged: realistic_config.log.enabled && realistic_config.log.innovations,
+        realistic_seconds: measured_s,
+        ingest_msgs_per_s: ingest,
+        published,
+        received: report.stats.received,
+        lost,
+        rejected: report.stats.rejected(),
+        dropped_overflow: report.stats.dropped_overflow,
+        dropped_late: report.stats.dropped_late,
+        estimates: report.stats.estimates,
+        logged: report.stats.logged,
+        latency_p50_ms: latency.quantile_ms(0.5),
+        latency_p99_ms: latency.quantile_ms(0.99),
+        latency_samples: latency.count(),
+        latency_windows: windows,
+        cpu_percent,
+        cpu_us_per_msg_by_thread: by_thread,
+        rss_mib: rss,
+        rss_peak_mib: rss_peak,
+        saturation_seconds: sat_s,
+        saturation_published: sat_published,
+        saturation_received: sat_received,
+        saturation_lost: sat_published.saturating_sub(sat_report.stats.received),
+        saturation_ingest_msgs_per_s: sat_rate,
+        saturation_bare_published: bare_published,
+        saturation_bare_received: bare_received,
+        saturation_bare_msgs_per_s: bare_rate,
+        saturation_ratio: sat_rate / bare_rate,
+        saturation_steady_ingest_msgs_per_s: sat.steady_msgs_per_s,
+        saturation_steady_bare_msgs_per_s: bare.steady_msgs_per_s,
+        saturation_steady_ratio: steady_ratio,
+        cores: std::thread::available_parallelism().map_or(0, |n| n.get()),
+        steal_percent: steal,
+        saturation_steal_percent: sat_steal,
+    };
     std::fs::write(&args.out, serde_json::to_string_pretty(&results)? + "\n")
         .with_context(|| format!("writing {}", args.out.display()))?;
     if !args.keep_logs {
         let _ = std::fs::remove_dir_all(&args.log_dir);
     }
     println!("{:<34} {:>14}", "metric", "value");
-    for (k, v) in results.as_object().expect("object") {
+    let table = serde_json::to_value(&results)?;
+    for (k, v) in table.as_object().expect("a struct serialises to an object") {
         if let Some(windows) = v.as_array() {
             let p99: Vec<String> = windows
                 .iter()

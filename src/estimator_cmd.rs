@@ -13,48 +13,59 @@ use crate::zenoh_args::ZenohArgs;
 /// Arguments of `shoal estimator`.
 #[derive(clap::Args, Debug)]
 pub struct EstimatorArgs {
-    /// Configuration file (TOML); see deploy/estimator.toml. Without it, the defaults.
+    /// Configuration file (TOML); deploy/estimator.toml lists every key with its default, and
+    /// keys a file leaves out take the default. Without it, the defaults: those given below,
+    /// and `idle_timeout_s` 300 s, `max_vehicles` sized for the machine, `stats_period_s` 1 s,
+    /// `overflow` block, identification off, `stamps.max_future_s` and `stamps.max_past_s`
+    /// 10 s, Zenoh peer mode with no endpoints and multicast scouting on. The options below
+    /// override the file.
     #[arg(long)]
     config: Option<PathBuf>,
 
-    /// Fleet to serve (overrides `fleet`).
+    /// Fleet to serve (overrides `fleet`). Default: demo.
     #[arg(long)]
     fleet: Option<String>,
 
-    /// Instance id (overrides `instance`).
+    /// Instance id (overrides `instance`). Default: estimator.
     #[arg(long)]
     instance: Option<String>,
 
     /// Models, comma separated (overrides `estimates.models`): kinematic, kinematic-nobias,
     /// kinematic-ins, dynamic, dynamic-current, dynamic-gm, neural (needs --neural-model).
+    /// Default: kinematic,dynamic.
     #[arg(long, value_delimiter = ',')]
     models: Vec<ModelKind>,
 
-    /// Estimate rate per vehicle and model, Hz (overrides `estimates.rate_hz`).
+    /// Estimate rate per vehicle and model, Hz of the measurement clock (overrides
+    /// `estimates.rate_hz`). Default: 10.
     #[arg(long)]
     rate: Option<f64>,
 
-    /// Worker threads (overrides `workers`; 0 = one per core).
+    /// Worker threads (overrides `workers`; 0 = one per core). Default: 0.
     #[arg(long)]
     workers: Option<usize>,
 
-    /// Log directory (overrides `log.dir`).
+    /// Log directory, relative to the working directory (overrides `log.dir`). Default:
+    /// runs/estimator (files fleet.mcap, fleet.1.mcap, ...).
     #[arg(long)]
     log_dir: Option<PathBuf>,
 
-    /// Do not write an MCAP log.
+    /// Do not write an MCAP log (sets `log.enabled = false`). Default: the log is written.
     #[arg(long)]
     no_log: bool,
 
     /// Default vehicle description: built-in name or path (overrides `vehicles.default`).
+    /// Default: rexrov.
     #[arg(long)]
     vehicle: Option<String>,
 
     /// Weights of the `neural` model, from `shoal train` (overrides `neural.model`).
+    /// Default: none (required when the models include neural).
     #[arg(long)]
     neural_model: Option<PathBuf>,
 
-    /// Arithmetic of the `neural` model's network evaluations: f32 (default) or f64 (overrides `neural.precision`).
+    /// Arithmetic of the `neural` model's network evaluations: f32 or f64 (overrides
+    /// `neural.precision`). Default: f32.
     #[arg(long)]
     neural_precision: Option<Precision>,
 

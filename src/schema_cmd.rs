@@ -3,9 +3,9 @@
 
 use anyhow::{Result, bail};
 use shoal_protocol::{
-    Coefficients, Depth, Dvl, Estimate, EstimatorStatistics, GroundTruth, Heading, Imu, Message,
-    Odometry, PositionFix, ReferencePath, ThrusterState, VehicleStatistics, ros2_type_name,
-    schema_text,
+    Coefficients, Depth, Dvl, Estimate, EstimatorStatistics, GroundTruth, Heading, Imu, Innovation,
+    Message, Odometry, PositionFix, ReferencePath, ThrusterState, VehicleStatistics,
+    ros2_type_name, schema_text,
 };
 
 /// Arguments of `shoal schema`.
@@ -30,6 +30,7 @@ fn schemas() -> Vec<(&'static str, &'static str)> {
         entry::<GroundTruth>(),
         entry::<ReferencePath>(),
         entry::<Estimate>(),
+        entry::<Innovation>(),
         entry::<Odometry>(),
         entry::<Coefficients>(),
         entry::<VehicleStatistics>(),
@@ -60,6 +61,35 @@ pub fn run(args: &SchemaArgs) -> Result<()> {
                 "unknown message type {wanted:?}; known: {}",
                 known.join(", ")
             )
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use shoal_protocol::{Telemetry, TelemetryKind};
+
+    use super::*;
+
+    /// Every type Shoal writes (each kind of record `shoal_protocol::LogEntry` reads back)
+    /// has its definition here.
+    #[test]
+    fn every_type_shoal_writes_is_listed() {
+        let listed: Vec<&str> = schemas().iter().map(|(p, _)| *p).collect();
+        let written = TelemetryKind::ALL
+            .iter()
+            .map(|&k| Telemetry::msg_path(k))
+            .chain([
+                GroundTruth::MSG_PATH,
+                ReferencePath::MSG_PATH,
+                Estimate::MSG_PATH,
+                Innovation::MSG_PATH,
+                Coefficients::MSG_PATH,
+                VehicleStatistics::MSG_PATH,
+                EstimatorStatistics::MSG_PATH,
+            ]);
+        for path in written {
+            assert!(listed.contains(&path), "{path} missing from `shoal schema`");
         }
     }
 }

@@ -23,7 +23,7 @@ use serde_json::{Value, json};
 use shoal_service::{EstimatorService, OwnAll, ServiceConfig};
 use tracing::info;
 
-use crate::bench_cmd::{base_config, free_port, session_config, wait_received};
+use crate::bench_cmd::{LatencyWindow, base_config, free_port, session_config, wait_received};
 use crate::bench_load::{self, LoadArgs};
 use crate::proc_stats::rss_mib;
 
@@ -172,14 +172,6 @@ fn service_config(args: &SoakArgs) -> Result<ServiceConfig> {
     Ok(config)
 }
 
-/// One latency window.
-struct Window {
-    end_s: f64,
-    samples: u64,
-    p50_ms: f64,
-    p99_ms: f64,
-}
-
 async fn run_async(args: &SoakArgs, plan: Plan) -> Result<()> {
     let config = service_config(args)?;
     let endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
@@ -211,15 +203,10 @@ async fn run_async(args: &SoakArgs, plan: Plan) -> Result<()> {
     let mut window_tick = tokio::time::interval_at((start + window).into(), window);
     // (seconds since start, RSS MiB, vehicles held)
     let mut memory: Vec<(f64, f64, u64)> = Vec::new();
-    let mut windows: Vec<Window> = Vec::new();
-    let take_window = |service: &EstimatorService, windows: &mut Vec<Window>| {
+    let mut windows: Vec<LatencyWindow> = Vec::new();
+    let take_window = |service: &EstimatorService, windows: &mut Vec<LatencyWindow>| {
         let h = service.take_latency();
-        windows.push(Window {
-            end_s: start.elapsed().as_secs_f64(),
-            samples: h.count(),
-            p50_ms: h.quantile_ms(0.5),
-            p99_ms: h.quantile_ms(0.99),
-        });
+        windows.push(LatencyWindow::of(start.elapsed().as_secs_f64(), &h));
     };
     let mut vehicles_max = 0;
     let report = loop {
@@ -295,12 +282,7 @@ async fn run_async(args: &SoakArgs, plan: Plan) -> Result<()> {
         "zero_loss": zero_loss,
         "memory": memory_verdict,
         "latency": latency_verdict,
-        "latency_windows": windows.iter().map(|w| json!({
-            "end_s": w.end_s,
-            "samples": w.samples,
-            "p50_ms": w.p50_ms,
-            "p99_ms": w.p99_ms,
-        })).collect::<Vec<_>>(),
+        "latency_windows": windows,
         "rss_samples": memory.iter().map(|&(t, rss, vehicles)| json!({
             "t_s": t,
             "rss_mib": rss,

@@ -2,14 +2,14 @@
 //! [`shoal_service::ZenohSettings`], the `[zenoh]` table of the estimator's config file.
 
 use anyhow::{Context, Result, anyhow};
-use shoal_service::ZenohSettings;
+use shoal_service::{ZenohMode, ZenohSettings};
 
 /// How to join the Zenoh network.
 #[derive(clap::Args, Debug, Clone, Default)]
 pub struct ZenohArgs {
     /// Zenoh mode: peer (the default) or client (through a router).
-    #[arg(long, value_parser = ["peer", "client"])]
-    pub mode: Option<String>,
+    #[arg(long)]
+    pub mode: Option<ZenohMode>,
 
     /// Endpoints to connect to, e.g. tcp/127.0.0.1:7447 (comma separated).
     #[arg(long, value_delimiter = ',')]
@@ -27,8 +27,8 @@ pub struct ZenohArgs {
 impl ZenohArgs {
     /// Overrides `settings` with the options given.
     pub fn apply(&self, settings: &mut ZenohSettings) {
-        if let Some(mode) = &self.mode {
-            settings.mode = mode.clone();
+        if let Some(mode) = self.mode {
+            settings.mode = mode;
         }
         if !self.connect.is_empty() {
             settings.connect = self.connect.clone();

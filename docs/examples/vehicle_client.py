@@ -129,19 +129,21 @@ def main():
         estimates.setdefault(est["model"], est)
 
     subscriber = session.declare_subscriber(f"{base}/estimate/*", on_estimate)
-    # Telemetry must not be dropped under load: block (Zenoh defaults to DROP for puts).
-    block = zenoh.CongestionControl.BLOCK
-    pubs = {
-        kind: session.declare_publisher(f"{base}/telemetry/{kind}", congestion_control=block)
+    # Declared key expressions (routed by cached routes), not publishers: a publisher's
+    # declaration drops the session's cached routes (docs/protocol.md, "Routing cost").
+    keys = {
+        kind: session.declare_keyexpr(f"{base}/telemetry/{kind}")
         for kind in ("imu", "dvl", "depth", "heading", "fix", "thrusters")
     }
-    seqs = dict.fromkeys(pubs, 0)
+    seqs = dict.fromkeys(keys, 0)
+    # Telemetry must not be dropped under load: block (Zenoh defaults to DROP for puts).
+    block = zenoh.CongestionControl.BLOCK
 
     def put(kind, stamp_ns, fill):
         w = CdrWriter()
         w.header(stamp_ns, seqs[kind])
         fill(w)
-        pubs[kind].put(w.payload())
+        session.put(keys[kind], w.payload(), congestion_control=block)
         seqs[kind] += 1
 
     time.sleep(1.0)  # let the subscriptions propagate

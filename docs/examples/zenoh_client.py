@@ -122,15 +122,18 @@ def main():
             received.append((str(sample.key_expr), decode_imu(sample.payload.to_bytes())))
 
     subscriber = session.declare_subscriber(listen_key, on_sample)
-    # Telemetry must not be dropped under load: block instead (Zenoh defaults to DROP for puts).
-    publisher = session.declare_publisher(own_key, congestion_control=zenoh.CongestionControl.BLOCK)
+    # A declared key expression, not a publisher (docs/protocol.md, "Routing cost"); telemetry
+    # must not be dropped under load: block (Zenoh defaults to DROP for puts).
+    own = session.declare_keyexpr(own_key)
+    block = zenoh.CongestionControl.BLOCK
     deadline = time.monotonic() + args.timeout
     seq, after = 0, 0
     # Publish at 10 Hz until a sample from the other side has arrived, then three more, so
     # that the other side surely got ours too.
     while time.monotonic() < deadline and after < 3:
         stamp_ns = 12_500_000_000 + seq * 100_000_000
-        publisher.put(encode_imu(stamp_ns, seq, (0.25, -0.5, -9.80665), (0.01, -0.02, 0.3)))
+        imu = encode_imu(stamp_ns, seq, (0.25, -0.5, -9.80665), (0.01, -0.02, 0.3))
+        session.put(own, imu, congestion_control=block)
         seq += 1
         after += 1 if received else 0
         time.sleep(0.1)

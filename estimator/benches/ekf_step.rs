@@ -149,7 +149,7 @@ fn bench(c: &mut Criterion) {
     group.throughput(Throughput::Elements(STEPS));
     group.bench_function("dynamic", bench_steps(&new_dynamic));
     group.bench_function("dynamic_gm", bench_steps(&new_dynamic_gm));
-    group.bench_function("kinematic_bias", bench_steps(&new_kinematic));
+    group.bench_function("kinematic", bench_steps(&new_kinematic));
     group.bench_function("kinematic_ins", bench_steps(&new_ins));
     group.finish();
     // Every measured step really updated the filter.
@@ -179,7 +179,7 @@ fn bench(c: &mut Criterion) {
     for (name, per_step) in [
         ("dynamic", cpu_ns_per_step(&new_dynamic)),
         ("dynamic_gm", cpu_ns_per_step(&new_dynamic_gm)),
-        ("kinematic_bias", cpu_ns_per_step(&new_kinematic)),
+        ("kinematic", cpu_ns_per_step(&new_kinematic)),
         ("kinematic_ins", cpu_ns_per_step(&new_ins)),
     ] {
         if let Some(ns) = per_step {

@@ -37,35 +37,37 @@
 //! standard deviations, and a rate-limited hand-over validated on held-out recent rows.
 //! Message by message like the filters; see `docs/identification.md`.
 //!
+//! A vehicle runs several models side by side behind [`VehicleFilter`] (object-safe: filters
+//! of different state sizes in one list), which also turns a filter's state into the
+//! `Estimate` message. Where each state sits is in [`layout`] (`IX_*` indices).
+//!
 //! The neural process model lives in `shoal-neural` (it implements [`ProcessModel`] with
 //! [`pose_kinematics`] and [`GyroBias`] from here), the fleet service, MCAP logging and
 //! replay in `shoal-service`. This crate depends on `shoal-protocol` only, never on
 //! `shoal-agents`.
 
 mod ekf;
+mod filter;
 mod ident;
+pub mod layout;
 mod model;
 mod models;
 
 pub use ekf::{
-    BatchProcessModel, BatchScratch, CHI2_999_1, CHI2_999_2, CHI2_999_3, ConfigError, Counters,
-    DivergenceBounds, Ekf, EkfConfig, FixOutliers, GateConfig, InitialSigmas, Innovation,
-    InnovationEvent, KindCounters, LinearModel, MIN_FORK_PROBABILITY, Measurement, MeasurementKind,
-    ResetReason, ThrustFn, UpdateOutcome, discretise, substep_plan, wrap_angle,
+    BatchProcessModel, BatchScratch, ConfigError, Counters, DivergenceBounds, Ekf, EkfConfig,
+    FixOutliers, GateConfig, InitialSigmas, Innovation, InnovationEvent, KindCounters, LinearModel,
+    MIN_FORK_PROBABILITY, Measurement, MeasurementKind, ResetReason, ThrustFn, UpdateOutcome,
+    discretise, substep_plan, wrap_angle,
 };
+pub use filter::VehicleFilter;
 pub use ident::{
     AccelerationSource, CoefficientEstimate, Decision, IX_ADDED_MASS_UV, IX_ADDED_MASS_VR,
     IX_HEAVE_BIAS, IdentConfig, IdentError, IdentStats, IdentUpdate, Identifier, N_PARAMS,
     NoiseCorrection, PARAM_NAMES, PARAM_UNITS, Sample, VelocitySource, status_name,
 };
-pub use model::{
-    BASE_STATES, IX_DOWN, IX_EAST, IX_GYRO_BIAS_Z, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW,
-    Inputs, ProcessModel,
-};
+pub use model::{Inputs, ProcessModel};
 pub use models::{
     DynamicConfig, DynamicCurrentModel, DynamicGmModel, DynamicModel, GaussMarkovConfig, GyroBias,
-    IX_ACCEL_ERROR, IX_BIAS_X, IX_BIAS_Y, IX_BIAS_Z, IX_CURRENT_E, IX_CURRENT_N, IX_GYRO_BIAS_X,
-    IX_GYRO_BIAS_Y, IX_PITCH_DYNAMIC, IX_PITCH_DYNAMIC_CURRENT, IX_PITCH_DYNAMIC_GM, IX_PITCH_INS,
-    IX_PITCH_KINEMATIC, IX_ROLL_INS, InsConfig, InsModel, KinematicBiasModel, KinematicConfig,
-    KinematicModel, ModelError, generalized_thrust, pose_kinematics,
+    InsConfig, InsModel, KinematicBiasModel, KinematicConfig, KinematicModel, ModelError,
+    generalized_thrust, pose_kinematics,
 };

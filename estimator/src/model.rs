@@ -1,5 +1,5 @@
 //! The process-model interface every EKF process model implements (kinematic, dynamic,
-//! later neural), and the inputs they are driven by.
+//! neural), and the inputs they are driven by.
 //!
 //! State layout shared by all models (NED world, SNAME body, roll taken as zero except in
 //! the INS model, which carries it):
@@ -11,6 +11,9 @@
 //! Measurement models read the first eight, plus the gyro bias for the yaw-rate update.
 
 use nalgebra::{SMatrix, SVector, Vector3, Vector6};
+use shoal_protocol::HydroCoefficients;
+
+use crate::ModelError;
 
 /// Index of north position (m).
 pub const IX_NORTH: usize = 0;
@@ -108,5 +111,12 @@ pub trait ProcessModel<const N: usize>: Send + Clone {
     /// say. Default `None`: the filter's configuration decides.
     fn gyro_measurement_sigma(&self) -> Option<f64> {
         None
+    }
+
+    /// Replaces the model's hydrodynamic coefficients (added mass and damping: online
+    /// identification). `Ok(true)` when the model took them, `Ok(false)` when it has none
+    /// (the default: kinematic and neural models); on error the coefficients in force stay.
+    fn set_hydrodynamics(&mut self, _hydro: &HydroCoefficients) -> Result<bool, ModelError> {
+        Ok(false)
     }
 }

@@ -48,7 +48,8 @@ pub enum TargetSource {
     /// accelerometer's bias, which the network learns as if it were dynamics.
     Imu,
     /// Smoothed derivative of the DVL velocity (the default: unbiased; on RexROV data its
-    /// networks are 10-50x closer to the true acceleration, see docs/neural.md).
+    /// networks are one to two orders of magnitude closer to the true acceleration in u, v
+    /// and w, see docs/neural.md, "Test set").
     #[default]
     Dvl,
     /// The DVL velocity change over a window of [`FeatureConfig::window_s`], divided by

@@ -58,7 +58,7 @@
 //! build time on a two-core CI, give batched-tensor kernels whose per-call overhead is
 //! larger than the whole evaluation here, and still need a hand-written input Jacobian or
 //! its forward-mode AD. Forward pass, back-propagation and four element-wise optimisers are
-//! about 400 lines; their correctness is not taken on trust: `tests/neural_torch.rs` trains
+//! about 400 lines; their correctness is not taken on trust: `tests/it/neural_torch.rs` trains
 //! the same initial weights on the same data with PyTorch (float64, CPU) and with this crate
 //! for 100 steps per optimiser and architecture, and requires the losses to agree to 1e-6
 //! relative; it also loads a PyTorch-saved model and compares outputs.

@@ -4,9 +4,11 @@ use std::path::Path;
 use std::sync::Arc;
 
 use nalgebra::{SMatrix, SVector};
+use shoal_estimator::layout::{
+    IX_DOWN, IX_EAST, IX_GYRO_BIAS_Z, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW,
+};
 use shoal_estimator::{
-    BatchProcessModel, GyroBias, IX_DOWN, IX_EAST, IX_GYRO_BIAS_Z, IX_NORTH, IX_R, IX_U, IX_V,
-    IX_W, IX_YAW, Inputs, ModelError, ProcessModel, pose_kinematics,
+    BatchProcessModel, GyroBias, Inputs, ModelError, ProcessModel, pose_kinematics,
 };
 use shoal_protocol::ImuConfig;
 
@@ -78,8 +80,8 @@ impl Default for NeuralConfig {
 /// Why the bias states: a network's error is not white. On the BE courses it is mostly an
 /// offset at the cruise equilibrium (-0.010 m/s^2 in surge for the default recipe), which
 /// dead reckoning integrates into the track. The filter learns it from the DVL before an
-/// outage, as an INS learns its accelerometer biases; with them the outage error went
-/// from 1.28-1.89x the dynamic filter's to 1.05-1.18x (docs/neural.md). The Fossen model
+/// outage, as an INS learns its accelerometer biases (docs/neural.md, "In the EKF", has
+/// the outage errors with them against the dynamic filter's). The Fossen model
 /// with the true coefficients does not need them (with them it is 5-23 % worse).
 #[derive(Debug, Clone)]
 pub struct NeuralModel {

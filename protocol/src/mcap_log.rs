@@ -13,8 +13,9 @@
 //! Why the writer is our own and not `mcap::Writer` (which we still use to read): that
 //! writer streams every record through a zstd stream (one `ZSTD_compressStream2` call per
 //! field write) and keeps B-tree and SipHash bookkeeping per message. At a thousand
-//! vehicles (about 140 000 records/s) that was 30 % of the estimator's CPU, the largest
-//! single share (docs/performance.md). Here a chunk is assembled uncompressed in memory,
+//! vehicles (about 140 000 records/s) it is the largest single share of the estimator's
+//! CPU; on one second of a 1000-vehicle log it is 3.9x slower than this writer
+//! (docs/performance.md, "MCAP writer"). Here a chunk is assembled uncompressed in memory,
 //! compressed in one call and written with its message indexes in one write; per message
 //! the work is a copy and two vector pushes. The format is the MCAP specification's
 //! (<https://mcap.dev/spec>); the tests read the files back with the `mcap` crate, linearly

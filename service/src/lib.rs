@@ -13,7 +13,7 @@
 //!   estimates published on `.../estimate/<model>` at a fixed rate of the measurement clock.
 //!   A vehicle's pipeline is created on its first message, its description chosen by
 //!   [`VehicleSettings`], and forgotten after an idle timeout.
-//! - **Logging**: the [`Logger`] thread writes MCAP (one channel per key, ros2msg schemas,
+//! - **Logging**: one logger thread writes MCAP (one channel per key, ros2msg schemas,
 //!   zstd chunks), flushing at least every 2 s for crash safety, rotating by size or time.
 //! - **Statistics**: instance counters on `.../estimators/<instance>/stats`, per-vehicle
 //!   counters and latency on `.../vehicles/<v>/stats`; state queries on
@@ -37,20 +37,15 @@ mod service;
 mod stats;
 
 pub use config::{
-    ConfigError, DescriptionCache, EstimateSettings, LogSettings, MAX_CHUNK_SIZE_KIB,
-    NeuralSettings, OverflowPolicy, ServiceConfig, VehiclePattern, VehicleSettings, ZenohSettings,
-    glob_match, readable_zenoh_error,
+    ConfigError, EstimateSettings, LogSettings, MAX_CHUNK_SIZE_KIB, NeuralSettings, OverflowPolicy,
+    ServiceConfig, VehiclePattern, VehicleSettings, ZenohMode, ZenohSettings, readable_zenoh_error,
 };
-pub use logger::{
-    LOG_BATCH_ITEMS, LogBatcher, LogCounters, LogItem, LogReport, LogSender, Logger, LoggerError,
-};
+pub use logger::{LogReport, LoggerError};
 pub use ownership::{OwnAll, OwnMatching, OwnershipPolicy};
 pub use pipeline::{
     ModelKind, PipelineConfig, PipelineCounters, PipelineError, PipelineOutput, VehiclePipeline,
 };
 pub use replay::{ReplayError, ReplayReport, ReplaySettings, ReplaySource, ReplayTimings, replay};
-pub use screen::{
-    DUPLICATE_WINDOW, ScreenCounters, Screened, StampReject, StampScreen, StampSettings,
-};
+pub use screen::{Screened, StampReject, StampSettings};
 pub use service::{EstimatorService, ServiceError, ServiceReport, pipeline_config, wall_clock_ns};
 pub use stats::{LatencyHistogram, StatsSnapshot};

@@ -1,4 +1,4 @@
-"""Reference run for tests/ekf_filterpy.rs: filterpy's KalmanFilter on a sequence of
+"""Reference run for tests/it/ekf_filterpy.rs: filterpy's KalmanFilter on a sequence of
 explicit discrete predictions (F = Phi, Q = Qd per sub-step) and linear updates (z, H, R),
 using filterpy's default Joseph-form update. Reads the sequence as JSON from the file named
 by argv[1], prints the state and covariance after every step as JSON."""

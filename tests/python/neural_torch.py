@@ -1,4 +1,4 @@
-"""PyTorch reference for shoal-neural (tests/neural_torch.rs).
+"""PyTorch reference for shoal-neural (tests/it/neural_torch.rs).
 
 ShoalNet is the module whose state_dict() layout shoal-neural reads and writes:
   nets.{k}.layers.{l}.weight [out, in], nets.{k}.layers.{l}.bias [out]   (k: 0..4 per-dof, 0 joint)

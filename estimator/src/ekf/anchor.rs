@@ -4,8 +4,8 @@
 //! covariance. If that fix was an outlier (2 % of acoustic fixes are, 5-20 m off), the good
 //! fixes after it are gated. Without this check the filter then held the outlier's position
 //! until the gated-fix guard reset it at the third gated fix and re-initialised it at the
-//! fourth: at a 10-s fix interval, 30 s about 10 m off and 10 s without an estimate (rov7 of
-//! a 20-vehicle `shoal sim` log, docs/accuracy.md).
+//! fourth: at a 10-s fix interval, 30 s about 10 m off and 10 s without an estimate
+//! (docs/accuracy.md, "An outlier as the first fix").
 //!
 //! Until a fix agrees with it, the filter is *unconfirmed*. A fix agrees when it is
 //! accepted and, with outlier figures ([`FixOutliers`](super::FixOutliers)), more likely
@@ -97,7 +97,7 @@ impl Unconfirmed {
 mod tests {
     use super::*;
 
-    const GATE: f64 = super::super::CHI2_999_2;
+    const GATE: f64 = crate::ekf::config::CHI2_999_2;
 
     fn vote(agrees: bool, fix: (f64, f64), prior: (f64, f64)) -> FixVote {
         FixVote {

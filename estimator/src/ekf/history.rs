@@ -17,8 +17,7 @@ use crate::model::Inputs;
 /// which take every IMU sample) a fix 1 s late re-runs its ~90 events of lag plus at most
 /// 15 more. A checkpoint is most of the history's memory (x, P and the inputs: 1 576
 /// bytes at 13 states, against 112 per event), so this spacing sets the history's size:
-/// 16 halved it against 8 (docs/performance.md, "Smaller filter histories"), for about 4
-/// more re-run events per late fix on average.
+/// 16 holds half the memory of 8, for about 4 more re-run events per late fix on average.
 pub(crate) const CHECKPOINT_EVERY: usize = 16;
 
 /// Initial capacity of the event buffer (see [`History::new`]).

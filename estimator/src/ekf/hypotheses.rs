@@ -4,7 +4,7 @@
 //! minute into a DVL outage its position sigma is several metres) cannot tell a 7-m outlier
 //! from its own drift, takes most of it, and moves its velocity and, in the INS, its tilt
 //! and gyro biases with it; the next good fixes then look like outliers and are gated, and
-//! the error grows for a minute (docs/accuracy.md, "An outlier in the outage").
+//! the error grows for a minute (docs/accuracy.md, "An outlier in the outage, decided by the next fix").
 //!
 //! The next fix can tell. So when a fix's outlier probability `beta` is not negligible
 //! (at least [`MIN_FORK_PROBABILITY`]), the filter, which applies the fix as weighed, also
@@ -60,27 +60,23 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
     fn keeps_hypotheses(&self) -> bool {
         self.config.fix_hypotheses
             && self.config.robust_fixes
-            && self.fix_outliers.is_some()
+            && self.fixes.outliers.is_some()
             && self.initialised
-            && !self.is_alternative
+            && !self.fixes.is_alternative
     }
 
     /// One non-fix event, given to the hypotheses as well.
-    pub(super) fn process_with_alternative(
-        &mut self,
-        stamp_ns: u64,
-        event: Event,
-    ) -> UpdateOutcome {
-        if let Some(alt) = self.alternative.as_mut() {
-            alt.outlier.process_one(stamp_ns, event);
-            alt.good.process_one(stamp_ns, event);
+    pub(super) fn feed_with_hypotheses(&mut self, stamp_ns: u64, event: Event) -> UpdateOutcome {
+        if let Some(alt) = self.fixes.alternative.as_mut() {
+            alt.outlier.apply_and_reanchor(stamp_ns, event);
+            alt.good.apply_and_reanchor(stamp_ns, event);
             if !(alt.outlier.initialised && alt.good.initialised) {
-                self.alternative = None;
+                self.fixes.alternative = None;
             }
         }
-        let out = self.process_one(stamp_ns, event);
+        let out = self.apply_and_reanchor(stamp_ns, event);
         if !self.initialised {
-            self.alternative = None;
+            self.fixes.alternative = None;
         }
         out
     }
@@ -88,12 +84,12 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
     /// A position fix: decides the last ambiguous fix if there is one (the outlier
     /// hypothesis replaces the filter when it explains this fix better), applies this fix,
     /// and keeps the two hypotheses about it if it is ambiguous.
-    pub(super) fn process_fix(&mut self, stamp_ns: u64, event: Event) -> UpdateOutcome {
+    pub(super) fn decide_fix_hypotheses(&mut self, stamp_ns: u64, event: Event) -> UpdateOutcome {
         let mut before = self.keeps_hypotheses().then(|| self.fork());
-        self.last_fix = None;
-        let out = self.process_one(stamp_ns, event);
-        let mut verdict = self.last_fix.take();
-        if let Some(alt) = self.alternative.take() {
+        self.fixes.last_verdict = None;
+        let out = self.apply_and_reanchor(stamp_ns, event);
+        let mut verdict = self.fixes.last_verdict.take();
+        if let Some(alt) = self.fixes.alternative.take() {
             let Alternative {
                 mut outlier,
                 mut good,
@@ -101,12 +97,12 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
             } = *alt;
             let outlier_before = before.is_some().then(|| outlier.fork());
             let verdict_of = |ekf: &mut Self| {
-                ekf.last_fix = None;
-                ekf.process_one(stamp_ns, event);
-                ekf.last_fix.take()
+                ekf.fixes.last_verdict = None;
+                ekf.apply_and_reanchor(stamp_ns, event);
+                ekf.fixes.last_verdict.take()
             };
             let (outlier_verdict, good_verdict) = (verdict_of(&mut outlier), verdict_of(&mut good));
-            let outliers = self.fix_outliers;
+            let outliers = self.fixes.outliers;
             let log_likelihood =
                 |v: Option<FixVerdict>| outliers?.log_likelihood_of(&v?.innovation);
             if let (Some(l_outlier), Some(l_good)) = (
@@ -121,7 +117,7 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
                 before = outlier_before;
             }
         }
-        if let (Some(before), Some(v), Some(outliers)) = (before, verdict, self.fix_outliers)
+        if let (Some(before), Some(v), Some(outliers)) = (before, verdict, self.fixes.outliers)
             && v.accepted
             && self.initialised
         {
@@ -130,9 +126,9 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
                 // The good hypothesis: the fix in full, as the plain update takes it.
                 let mut good = before.fork();
                 good.config.robust_fixes = false;
-                good.process_one(stamp_ns, event);
+                good.apply_and_reanchor(stamp_ns, event);
                 if good.initialised {
-                    self.alternative = Some(Box::new(Alternative {
+                    self.fixes.alternative = Some(Box::new(Alternative {
                         outlier: before,
                         good,
                         log_odds: (beta / (1.0 - beta)).ln(),
@@ -158,9 +154,7 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
             counters: Counters::default(),
             history: self.history.clone(),
             last_reset: self.last_reset,
-            gated_fix_streak: self.gated_fix_streak,
-            unconfirmed: self.unconfirmed,
-            reanchored: false,
+            fixes: self.fixes.for_alternative(),
             seed_yaw: self.seed_yaw,
             seed_depth: self.seed_depth,
             thrust_fn: None,
@@ -170,10 +164,6 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
             pattern: self.pattern.clone(),
             record_innovations: false,
             innovations: Vec::new(),
-            fix_outliers: self.fix_outliers,
-            alternative: None,
-            last_fix: None,
-            is_alternative: true,
         }
     }
 
@@ -188,8 +178,8 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
         self.initialised = other.initialised;
         self.history = other.history;
         self.last_reset = other.last_reset;
-        self.gated_fix_streak = other.gated_fix_streak;
-        self.unconfirmed = other.unconfirmed;
+        self.fixes.gated_streak = other.fixes.gated_streak;
+        self.fixes.unconfirmed = other.fixes.unconfirmed;
         self.seed_yaw = other.seed_yaw;
         self.seed_depth = other.seed_depth;
         self.pattern = other.pattern;
@@ -197,6 +187,6 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
 
     /// Whether a copy (the hypothesis that the last ambiguous fix was an outlier) is held.
     pub fn holds_alternative(&self) -> bool {
-        self.alternative.is_some()
+        self.fixes.alternative.is_some()
     }
 }

@@ -7,6 +7,7 @@ mod anchor;
 mod batch;
 mod config;
 mod fast;
+mod fixes;
 mod history;
 mod hypotheses;
 mod linear;
@@ -20,10 +21,7 @@ use nalgebra::{Matrix3, SMatrix, SVector, Vector3, Vector6};
 use shoal_protocol::Telemetry;
 
 pub use batch::{BatchProcessModel, BatchScratch};
-pub use config::{
-    CHI2_999_1, CHI2_999_2, CHI2_999_3, ConfigError, DivergenceBounds, EkfConfig, GateConfig,
-    InitialSigmas,
-};
+pub use config::{ConfigError, DivergenceBounds, EkfConfig, GateConfig, InitialSigmas};
 pub use hypotheses::MIN_FORK_PROBABILITY;
 pub use linear::LinearModel;
 pub use outliers::FixOutliers;
@@ -31,8 +29,9 @@ pub use update::{Measurement, MeasurementKind, discretise, substep_plan, wrap_an
 
 use anchor::{Decision, FixVote, Unconfirmed};
 use fast::{Pattern, all_finite, propagate_covariance, propagate_mean};
+use fixes::FixState;
 use history::{Event, History};
-use hypotheses::{Alternative, FixVerdict};
+use hypotheses::FixVerdict;
 pub use update::Innovation;
 use update::{RawOutcome, apply_measurement};
 
@@ -156,7 +155,7 @@ impl Counters {
 }
 
 /// An Extended Kalman Filter over the `N`-state model `M` (N >= 8; the first eight states
-/// follow the layout of the `IX_*` indices, [`IX_NORTH`](crate::IX_NORTH) first). Fixed-size matrices throughout; the history is
+/// follow the layout of the `IX_*` indices, [`IX_NORTH`](crate::layout::IX_NORTH) first). Fixed-size matrices throughout; the history is
 /// a ring buffer that stops allocating once it reaches its working size.
 pub struct Ekf<M: ProcessModel<N>, const N: usize> {
     model: M,
@@ -169,11 +168,8 @@ pub struct Ekf<M: ProcessModel<N>, const N: usize> {
     counters: Counters,
     history: History<N>,
     last_reset: Option<ResetReason>,
-    gated_fix_streak: u32,
-    /// Set while a filter initialised from a fix has not been confirmed by a later one.
-    unconfirmed: Option<Unconfirmed>,
-    /// A re-anchoring happened in this event: the history before it is dropped.
-    reanchored: bool,
+    /// Position fixes: gated streak, confirmation, outlier figures, hypotheses.
+    fixes: FixState<M, N>,
     seed_yaw: Option<(f64, f64)>,
     seed_depth: Option<(f64, f64)>,
     thrust_fn: Option<ThrustFn>,
@@ -187,15 +183,6 @@ pub struct Ekf<M: ProcessModel<N>, const N: usize> {
     /// Whether first-verdict updates are recorded in `innovations`.
     record_innovations: bool,
     innovations: Vec<InnovationEvent>,
-    /// The vehicle's fix outlier figures ([`Ekf::set_fix_outliers`]).
-    fix_outliers: Option<FixOutliers>,
-    /// The filter without the last ambiguous fix and with it in full, until the next fix
-    /// decides (`hypotheses.rs`).
-    alternative: Option<Box<Alternative<M, N>>>,
-    /// The first verdict of the position fix being processed (`hypotheses.rs`).
-    last_fix: Option<FixVerdict>,
-    /// This filter is one of those copies: it keeps none of its own and logs nothing.
-    is_alternative: bool,
 }
 
 /// One measurement update as it happened (first verdict only; late re-runs do not repeat
@@ -252,19 +239,13 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
             initialised: false,
             counters: Counters::default(),
             last_reset: None,
-            gated_fix_streak: 0,
-            unconfirmed: None,
-            reanchored: false,
+            fixes: FixState::new(),
             seed_yaw: None,
             seed_depth: None,
             record_innovations: false,
             innovations: Vec::new(),
-            fix_outliers: None,
             thrust_fn: None,
             rotor_commands: Vec::new(),
-            alternative: None,
-            last_fix: None,
-            is_alternative: false,
         })
     }
 
@@ -274,8 +255,8 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
     /// (see [`FixOutliers`]). `None` (the default): every fix that passes the gate is a
     /// good one.
     pub fn set_fix_outliers(&mut self, outliers: Option<FixOutliers>) {
-        self.fix_outliers = outliers;
-        self.alternative = None;
+        self.fixes.outliers = outliers;
+        self.fixes.alternative = None;
     }
 
     /// Installs the rotor-command-to-thrust map used for `ThrusterState` telemetry.
@@ -284,11 +265,11 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
     }
 
     /// The process model, mutably: e.g. to hand identified coefficients to a dynamic model
-    /// (`DynamicModel::set_hydrodynamics`). History re-runs after the change use the new
+    /// (`ProcessModel::set_hydrodynamics`). History re-runs after the change use the new
     /// model. Drops the copies kept for an ambiguous fix (`hypotheses.rs`), which would
     /// keep the old model.
     pub fn model_mut(&mut self) -> &mut M {
-        self.alternative = None;
+        self.fixes.alternative = None;
         &mut self.model
     }
 
@@ -371,8 +352,8 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
         self.p = p;
         self.stamp_ns = stamp_ns;
         self.initialised = true;
-        self.unconfirmed = None;
-        self.alternative = None;
+        self.fixes.unconfirmed = None;
+        self.fixes.alternative = None;
         self.counters.initialisations += 1;
         self.history.clear();
         self.record(stamp_ns, Event::Anchor);
@@ -399,7 +380,7 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
     /// (the time is set at initialisation). Not recorded in the history: a late
     /// measurement's re-run integrates between recorded events only.
     pub fn predict_to(&mut self, stamp_ns: u64) {
-        if let Some(alt) = self.alternative.as_mut() {
+        if let Some(alt) = self.fixes.alternative.as_mut() {
             alt.outlier.predict_to(stamp_ns);
             alt.good.predict_to(stamp_ns);
         }
@@ -428,7 +409,7 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
         if !(self.model.uses_imu() || self.config.gyro_updates) {
             return UpdateOutcome::Ignored;
         }
-        self.process(
+        self.route_event(
             stamp_ns,
             Event::Imu {
                 specific_force: specific_force_body_mps2,
@@ -443,13 +424,13 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
             self.counters.invalid_inputs += 1;
             return UpdateOutcome::Invalid;
         }
-        self.process(stamp_ns, Event::Thrust(tau_body))
+        self.route_event(stamp_ns, Event::Thrust(tau_body))
     }
 
     /// Applies a measurement taken at `stamp_ns` (predicting to it first, or through the
     /// late path if it is older than the filter time).
     pub fn apply(&mut self, stamp_ns: u64, measurement: Measurement) -> UpdateOutcome {
-        self.process(stamp_ns, Event::Meas(measurement))
+        self.route_event(stamp_ns, Event::Meas(measurement))
     }
 
     /// DVL body velocity (u, v, w) with one-sigma noise per axis.
@@ -561,20 +542,20 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
 
     /// One event, for the filter and the copies it keeps for an ambiguous fix
     /// (`hypotheses.rs`).
-    fn process(&mut self, stamp_ns: u64, event: Event) -> UpdateOutcome {
+    fn route_event(&mut self, stamp_ns: u64, event: Event) -> UpdateOutcome {
         if matches!(event, Event::Meas(Measurement::Position { .. })) {
-            self.process_fix(stamp_ns, event)
+            self.decide_fix_hypotheses(stamp_ns, event)
         } else {
-            self.process_with_alternative(stamp_ns, event)
+            self.feed_with_hypotheses(stamp_ns, event)
         }
     }
 
     /// One event, then the history dropped if the event re-anchored the filter: a later
     /// roll-back to before the re-anchoring would re-run the fix that caused it without
     /// its vote (first verdicts only) and undo it.
-    fn process_one(&mut self, stamp_ns: u64, event: Event) -> UpdateOutcome {
-        let out = self.process_event(stamp_ns, event);
-        if std::mem::take(&mut self.reanchored) && self.initialised {
+    fn apply_and_reanchor(&mut self, stamp_ns: u64, event: Event) -> UpdateOutcome {
+        let out = self.apply_in_order_or_late(stamp_ns, event);
+        if std::mem::take(&mut self.fixes.reanchored) && self.initialised {
             self.history.clear();
             self.record(self.stamp_ns, Event::Anchor);
         }
@@ -582,7 +563,7 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
     }
 
     /// In-order or late processing of one event.
-    fn process_event(&mut self, stamp_ns: u64, event: Event) -> UpdateOutcome {
+    fn apply_in_order_or_late(&mut self, stamp_ns: u64, event: Event) -> UpdateOutcome {
         if !self.initialised || stamp_ns >= self.stamp_ns {
             if self.initialised {
                 self.predict_internal(stamp_ns);
@@ -734,7 +715,7 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
         }
         self.initialise(x, sigma, stamp_ns);
         if self.initialised {
-            self.unconfirmed = self.config.confirm_initial_fix.then(Unconfirmed::default);
+            self.fixes.unconfirmed = self.config.confirm_initial_fix.then(Unconfirmed::default);
             UpdateOutcome::Initialised
         } else {
             UpdateOutcome::Invalid
@@ -743,7 +724,8 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
 
     fn measure(&mut self, stamp_ns: u64, m: &Measurement, count: bool) -> UpdateOutcome {
         let outliers = self
-            .fix_outliers
+            .fixes
+            .outliers
             .as_ref()
             .filter(|_| self.config.robust_fixes);
         // The vote of a fix on an unconfirmed filter (`anchor.rs`; first verdicts only):
@@ -752,7 +734,7 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
             Measurement::Position {
                 ned_m,
                 covariance_m2,
-            } if count && self.unconfirmed.is_some() => {
+            } if count && self.fixes.unconfirmed.is_some() => {
                 let prior_ne_m = self.x.fixed_rows::<2>(IX_NORTH).into_owned();
                 Some(FixVote {
                     agrees: false,
@@ -789,7 +771,7 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
         {
             let gated = matches!(raw, RawOutcome::Gated(_));
             if m.kind() == MeasurementKind::Position {
-                self.last_fix = Some(FixVerdict {
+                self.fixes.last_verdict = Some(FixVerdict {
                     innovation: *innovation,
                     accepted: !gated,
                 });
@@ -825,11 +807,11 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
         }
         if let Some(mut vote) = vote
             && verdict != Verdict::Invalid
-            && let Some(unconfirmed) = self.unconfirmed.as_mut()
+            && let Some(unconfirmed) = self.fixes.unconfirmed.as_mut()
         {
             vote.posterior_ne_m = self.x.fixed_rows::<2>(IX_NORTH).into_owned();
             match unconfirmed.vote(&vote, self.config.gating.position_2d) {
-                Decision::Confirmed => self.unconfirmed = None,
+                Decision::Confirmed => self.fixes.unconfirmed = None,
                 Decision::Pending => {}
                 Decision::Reanchor => {
                     self.reanchor(stamp_ns, &vote);
@@ -839,14 +821,14 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
         }
         // Only first verdicts count (`count`): a late re-run re-applies old fixes.
         if count && m.kind() == MeasurementKind::Position {
-            self.gated_fix_streak = match verdict {
-                Verdict::Gated => self.gated_fix_streak + 1,
+            self.fixes.gated_streak = match verdict {
+                Verdict::Gated => self.fixes.gated_streak + 1,
                 Verdict::Accepted => 0,
-                Verdict::Invalid => self.gated_fix_streak,
+                Verdict::Invalid => self.fixes.gated_streak,
             };
             let limit = self.config.divergence.max_consecutive_gated_fixes;
-            if limit > 0 && self.gated_fix_streak >= limit {
-                let streak = self.gated_fix_streak;
+            if limit > 0 && self.fixes.gated_streak >= limit {
+                let streak = self.fixes.gated_streak;
                 self.reset(ResetReason::GatedFixes(streak));
             }
         }
@@ -879,7 +861,7 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
     /// Moves the horizontal position to the fix of `vote` with the fix's covariance and no
     /// correlation with the other states, which keep their estimates.
     fn reanchor(&mut self, stamp_ns: u64, vote: &FixVote) {
-        if !self.is_alternative {
+        if !self.fixes.is_alternative {
             tracing::warn!(
                 model = self.model.name(),
                 stamp_ns,
@@ -896,9 +878,9 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
             .copy_from(&((vote.fix_cov_m2 + vote.fix_cov_m2.transpose()) * 0.5));
         self.x[IX_NORTH] = vote.fix_ne_m.x;
         self.x[IX_EAST] = vote.fix_ne_m.y;
-        self.unconfirmed = None;
-        self.gated_fix_streak = 0;
-        self.reanchored = true;
+        self.fixes.unconfirmed = None;
+        self.fixes.gated_streak = 0;
+        self.fixes.reanchored = true;
         self.counters.reanchors += 1;
     }
 
@@ -913,21 +895,21 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
         self.initialised = false;
         self.history.clear();
         self.last_reset = None;
-        self.gated_fix_streak = 0;
-        self.unconfirmed = None;
-        self.reanchored = false;
+        self.fixes.gated_streak = 0;
+        self.fixes.unconfirmed = None;
+        self.fixes.reanchored = false;
         self.seed_yaw = None;
         self.seed_depth = None;
         self.innovations.clear();
-        self.alternative = None;
-        self.last_fix = None;
+        self.fixes.alternative = None;
+        self.fixes.last_verdict = None;
     }
 
     /// Marks the filter uninitialised (until the next fix), keeping a finite state.
     fn reset(&mut self, reason: ResetReason) {
         // A copy kept for an ambiguous fix is a hypothesis, not the published filter: its
         // reset only drops it (`hypotheses.rs`).
-        if !self.is_alternative {
+        if !self.fixes.is_alternative {
             tracing::warn!(
                 model = self.model.name(),
                 ?reason,
@@ -940,12 +922,12 @@ impl<M: ProcessModel<N>, const N: usize> Ekf<M, N> {
             self.p = SMatrix::identity();
         }
         self.initialised = false;
-        self.gated_fix_streak = 0;
-        self.unconfirmed = None;
+        self.fixes.gated_streak = 0;
+        self.fixes.unconfirmed = None;
         self.last_reset = Some(reason);
         self.counters.resets += 1;
         self.history.clear();
-        self.alternative = None;
+        self.fixes.alternative = None;
     }
 }
 

@@ -5,7 +5,8 @@
 //! out. A filter that is uncertain (a kinematic filter a minute into a DVL outage has a
 //! position sigma of several metres) cannot, and a 5-20 m outlier that passes the gate
 //! moves its position by that much, and its velocity with it, with the covariance of a good
-//! fix. The next good fixes are then gated and the filter is reset (docs/accuracy.md).
+//! fix. The next good fixes are then gated and the filter is reset (docs/accuracy.md,
+//! "Position fixes and outliers").
 //!
 //! With the vehicle's outlier figures (probability `p`, horizontal displacement uniform in
 //! `[min, max]` m, direction uniform: the description's `sensors.acoustic`), each fix

@@ -5,6 +5,7 @@ use nalgebra::{Matrix3, SMatrix, SVector, Vector3, Vector6};
 use shoal_protocol::Telemetry;
 use shoal_protocol::{Dvl, MsgHeader, ThrusterState};
 
+use super::config::CHI2_999_3;
 use super::*;
 use crate::model::{IX_DOWN, IX_EAST, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW};
 
@@ -317,7 +318,7 @@ fn a_far_fix_confirmed_by_the_next_one_stays() {
     assert_eq!(on.covariance(), off.covariance());
 
     let mut confident = filter(EkfConfig::default());
-    confident.set_fix_outliers(uncertain(EkfConfig::default()).fix_outliers);
+    confident.set_fix_outliers(uncertain(EkfConfig::default()).fixes.outliers);
     let near = Vector3::new(x0()[0] + 1.0, x0()[1] - 0.5, x0()[2]);
     confident.update_position(S, near, cov);
     assert!(!confident.holds_alternative());

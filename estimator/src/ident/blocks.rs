@@ -24,8 +24,9 @@
 
 use std::collections::VecDeque;
 
+use super::Row;
+use super::refit::huber_weight;
 use super::regressor::{N_PARAMS, Physics};
-use super::{Row, huber_weight};
 
 /// Rows per cached block (8 s of rows at the default 2 rows/s).
 pub(crate) const BLOCK_ROWS: usize = 16;

@@ -5,8 +5,10 @@
 use nalgebra::{SVector, Vector6};
 use shoal_protocol::{CoefficientStatus, VehicleDescription};
 
+use super::refit::noise_power_given_residual;
 use super::*;
-use crate::{DynamicConfig, DynamicModel, IX_R, IX_U, IX_V, IX_W, Inputs, ProcessModel};
+use crate::layout::{IX_R, IX_U, IX_V, IX_W};
+use crate::{DynamicConfig, DynamicModel, Inputs, ProcessModel};
 
 /// xorshift64*: deterministic numbers in [-1, 1] without a rand dependency.
 struct Rng(u64);

@@ -21,7 +21,7 @@
 //!   rigid-body mass about the origin, general CG, and the symmetrised full added mass,
 //!   off-diagonals among these four DOF included). Positive added-mass values: the inertia
 //!   term is `m + A_ii`. Factored (Cholesky, then inverted once) in `new` and in
-//!   [`DynamicModel::set_hydrodynamics`]; a call costs one 4x4 product.
+//!   [`ProcessModel::set_hydrodynamics`](crate::ProcessModel::set_hydrodynamics); a call costs one 4x4 product.
 //! * Coriolis, Fossen's momentum (Kirchhoff) form, valid for `M_RB` (Theorem 3.2) and `M_A`
 //!   (eq. 6.43): with the 6-DOF velocity `nu6 = (u, v, w, 0, 0, r)` and
 //!   `[b1; b2] = M nu6`, `C(nu6) nu6 = [omega x b1; v x b1 + omega x b2]`. With
@@ -40,7 +40,7 @@
 //! * `tau4 = tau_body[(0, 1, 2, 5)]` (X, Y, Z, N) when `Inputs::thrust_valid`, else zero.
 //!   [`generalized_thrust`](super::generalized_thrust) computes `tau_body` from rotor commands.
 //! * Current (only [`DynamicCurrentModel`]): `c_n_dot = c_e_dot = 0`, a random walk.
-//! * Gyro z bias `b_gz` (both models, index [`IX_GYRO_BIAS_Z`](crate::IX_GYRO_BIAS_Z)): a
+//! * Gyro z bias `b_gz` (both models, index [`IX_GYRO_BIAS_Z`](crate::layout::IX_GYRO_BIAS_Z)): a
 //!   random walk that does not enter the dynamics; the gyro, applied as a measurement of
 //!   `r + b_gz`, then complements the thrust-driven prediction of r instead of pinning it to
 //!   the biased gyro.
@@ -90,7 +90,7 @@ use crate::model::{
 };
 
 /// Index of the north water current (m/s, NED) in [`DynamicCurrentModel`]'s state (after
-/// the gyro z bias at [`IX_GYRO_BIAS_Z`](crate::IX_GYRO_BIAS_Z)).
+/// the gyro z bias at [`IX_GYRO_BIAS_Z`](crate::layout::IX_GYRO_BIAS_Z)).
 pub const IX_CURRENT_N: usize = 9;
 /// Index of the east water current (m/s, NED) in [`DynamicCurrentModel`]'s state.
 pub const IX_CURRENT_E: usize = 10;
@@ -465,12 +465,6 @@ impl DynamicModel {
         })
     }
 
-    /// Replaces added mass and damping (online identification) and re-factors `M4`. On error
-    /// the previous coefficients stay in force.
-    pub fn set_hydrodynamics(&mut self, hydro: &HydroCoefficients) -> Result<(), ModelError> {
-        self.core.set_hydrodynamics(hydro)
-    }
-
     /// The coefficients in force.
     pub fn hydrodynamics(&self) -> &HydroCoefficients {
         &self.core.hydro
@@ -478,6 +472,11 @@ impl DynamicModel {
 }
 
 impl ProcessModel<10> for DynamicModel {
+    /// Re-factors `M4` (one 4x4 product).
+    fn set_hydrodynamics(&mut self, hydro: &HydroCoefficients) -> Result<bool, ModelError> {
+        self.core.set_hydrodynamics(hydro).map(|()| true)
+    }
+
     fn name(&self) -> &str {
         "dynamic"
     }
@@ -546,12 +545,6 @@ impl DynamicCurrentModel {
         })
     }
 
-    /// Replaces added mass and damping (online identification) and re-factors `M4`. On error
-    /// the previous coefficients stay in force.
-    pub fn set_hydrodynamics(&mut self, hydro: &HydroCoefficients) -> Result<(), ModelError> {
-        self.core.set_hydrodynamics(hydro)
-    }
-
     /// The coefficients in force.
     pub fn hydrodynamics(&self) -> &HydroCoefficients {
         &self.core.hydro
@@ -559,6 +552,11 @@ impl DynamicCurrentModel {
 }
 
 impl ProcessModel<12> for DynamicCurrentModel {
+    /// Re-factors `M4` (one 4x4 product).
+    fn set_hydrodynamics(&mut self, hydro: &HydroCoefficients) -> Result<bool, ModelError> {
+        self.core.set_hydrodynamics(hydro).map(|()| true)
+    }
+
     fn name(&self) -> &str {
         "dynamic-current"
     }
@@ -649,12 +647,6 @@ impl DynamicGmModel {
         })
     }
 
-    /// Replaces added mass and damping (online identification) and re-factors `M4`. On error
-    /// the previous coefficients stay in force.
-    pub fn set_hydrodynamics(&mut self, hydro: &HydroCoefficients) -> Result<(), ModelError> {
-        self.core.set_hydrodynamics(hydro)
-    }
-
     /// The coefficients in force.
     pub fn hydrodynamics(&self) -> &HydroCoefficients {
         &self.core.hydro
@@ -681,6 +673,11 @@ const GM_WHITE_NAMES: [&str; 4] = [
 ];
 
 impl ProcessModel<14> for DynamicGmModel {
+    /// Re-factors `M4` (one 4x4 product).
+    fn set_hydrodynamics(&mut self, hydro: &HydroCoefficients) -> Result<bool, ModelError> {
+        self.core.set_hydrodynamics(hydro).map(|()| true)
+    }
+
     fn name(&self) -> &str {
         "dynamic-gm"
     }

@@ -70,7 +70,7 @@ use crate::model::{
 };
 
 /// Index of the x accelerometer bias (m/s^2) in [`KinematicBiasModel`]'s state (after the
-/// gyro z bias at [`IX_GYRO_BIAS_Z`](crate::IX_GYRO_BIAS_Z)).
+/// gyro z bias at [`IX_GYRO_BIAS_Z`](crate::layout::IX_GYRO_BIAS_Z)).
 pub const IX_BIAS_X: usize = 9;
 /// Index of the y accelerometer bias (m/s^2) in [`KinematicBiasModel`]'s state.
 pub const IX_BIAS_Y: usize = 10;
@@ -314,7 +314,7 @@ impl KinematicModel {
 
 impl ProcessModel<8> for KinematicModel {
     fn name(&self) -> &str {
-        "kinematic"
+        "kinematic-nobias"
     }
 
     fn derivative(
@@ -357,7 +357,7 @@ impl KinematicBiasModel {
 
 impl ProcessModel<13> for KinematicBiasModel {
     fn name(&self) -> &str {
-        "kinematic-bias"
+        "kinematic"
     }
 
     fn derivative(

@@ -55,7 +55,7 @@ use shoal_protocol::ImuConfig;
 
 use crate::model::{IX_DOWN, IX_EAST, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW};
 
-/// The gyro z-bias state (index [`IX_GYRO_BIAS_Z`](crate::IX_GYRO_BIAS_Z)) as the models carry
+/// The gyro z-bias state (index [`IX_GYRO_BIAS_Z`](crate::layout::IX_GYRO_BIAS_Z)) as the models carry
 /// it: a random walk (`b_gz_dot` = white noise, so f and the Jacobian row are zero) whose
 /// density is the IMU's bias random walk, and whose initial sigma covers the turn-on bias
 /// plus the stationary part of the simulator's Gauss-Markov bias. A random walk rather than

@@ -528,7 +528,7 @@ fn process_noise_comes_from_the_sensor_figures() {
     // rad/s turn-on bias and the 1000 s Gauss-Markov part (3.8785e-5 * sqrt(500)).
     let gyro_q = 3.8785e-5f64.powi(2);
     let gyro_s0 = (0.0087f64.powi(2) + gyro_q * 500.0).sqrt();
-    let g = crate::IX_GYRO_BIAS_Z;
+    let g = crate::layout::IX_GYRO_BIAS_Z;
     assert_eq!(model.gyro_bias_index(), Some(g));
     assert!((q[(g, g)] - gyro_q).abs() < 1e-20);
     assert!((s0[g] - gyro_s0).abs() < 1e-15);
@@ -693,7 +693,11 @@ fn ins_noise_is_the_imus() {
     for i in [IX_ROLL_INS, IX_PITCH_INS] {
         assert_eq!(q[(i, i)], 0.000_339_4f64.powi(2));
     }
-    for i in [crate::IX_GYRO_BIAS_Z, IX_GYRO_BIAS_X, IX_GYRO_BIAS_Y] {
+    for i in [
+        crate::layout::IX_GYRO_BIAS_Z,
+        IX_GYRO_BIAS_X,
+        IX_GYRO_BIAS_Y,
+    ] {
         assert_eq!(q[(i, i)], 3.8785e-5f64.powi(2));
     }
     assert_eq!(q[(IX_BIAS_Y, IX_BIAS_Y)], 0.006f64.powi(2));

@@ -164,12 +164,51 @@ pub enum OverflowPolicy {
     Drop,
 }
 
+/// How a process joins the Zenoh network.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ZenohMode {
+    /// Talks to other peers directly, and to the routers it connects to (default).
+    #[default]
+    Peer,
+    /// Talks only through the router it connects to.
+    Client,
+}
+
+impl ZenohMode {
+    /// The name in config files and Zenoh's own configuration: `peer` or `client`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Peer => "peer",
+            Self::Client => "client",
+        }
+    }
+}
+
+impl std::fmt::Display for ZenohMode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl std::str::FromStr for ZenohMode {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "peer" => Ok(Self::Peer),
+            "client" => Ok(Self::Client),
+            _ => Err(format!("{s:?} is neither \"peer\" nor \"client\"")),
+        }
+    }
+}
+
 /// Zenoh session settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ZenohSettings {
     /// `peer` (default) or `client`.
-    pub mode: String,
+    pub mode: ZenohMode,
     /// Endpoints to connect to, e.g. `tcp/127.0.0.1:7447`.
     pub connect: Vec<String>,
     /// Endpoints to listen on.
@@ -185,7 +224,7 @@ pub struct ZenohSettings {
 impl Default for ZenohSettings {
     fn default() -> Self {
         Self {
-            mode: "peer".into(),
+            mode: ZenohMode::Peer,
             connect: Vec::new(),
             listen: Vec::new(),
             multicast_scouting: true,
@@ -206,13 +245,7 @@ impl ZenohSettings {
                     reason: format!("{value}: {}", readable_zenoh_error(&e.to_string())),
                 })
         };
-        if !matches!(self.mode.as_str(), "peer" | "client") {
-            return Err(ConfigError::Invalid {
-                key: "zenoh.mode".into(),
-                reason: format!("{:?} is neither \"peer\" nor \"client\"", self.mode),
-            });
-        }
-        set("mode", format!("{:?}", self.mode))?;
+        set("mode", format!("{:?}", self.mode.as_str()))?;
         let json = |v: &Vec<String>| serde_json::to_string(v).expect("strings serialise");
         if !self.connect.is_empty() {
             set("connect/endpoints", json(&self.connect))?;
@@ -347,14 +380,14 @@ impl ServiceConfig {
 
     /// Parses the configuration a live run logged (its `shoal.config` record), so that a
     /// replay runs what the live run ran. A logged configuration holds every key, except
-    /// those added after it was written, which take the behaviour of the time, not
-    /// today's default:
-    /// - `[neural] precision` (2026-12-21): absent means f64;
-    /// - `[filter] robust_fixes` (2026-12-21): absent means false (fixes not weighed);
-    /// - `[filter] confirm_initial_fix` (2026-12-21): absent means false (no
-    ///   re-anchoring of an unconfirmed filter);
-    /// - `[filter] fix_hypotheses` (2026-12-21, later): absent means false (an ambiguous
-    ///   fix is not decided by the next one).
+    /// those added after it was written, which take the behaviour of the build that
+    /// wrote it, not the current default:
+    /// - `[neural] precision`: absent means f64;
+    /// - `[filter] robust_fixes`: absent means false (fixes not weighed);
+    /// - `[filter] confirm_initial_fix`: absent means false (no re-anchoring of an
+    ///   unconfirmed filter);
+    /// - `[filter] fix_hypotheses`: absent means false (an ambiguous fix is not decided by
+    ///   the next one).
     pub fn from_logged_toml(text: &str, origin: &str) -> Result<Self, ConfigError> {
         let mut config = Self::from_toml_str(text, origin)?;
         let table = toml::from_str::<toml::Table>(text).ok();

@@ -52,8 +52,8 @@ fn bad_values_name_their_key() {
             "[estimates]\nmodels = [\"dynamic\", \"dynamic\"]",
             "estimates.models",
         ),
-        ("[zenoh]\nmode = \"router\"", "zenoh.mode"),
-        // serde's enum error points at the line and lists the choices.
+        // serde's enum errors point at the line and list the choices.
+        ("[zenoh]\nmode = \"router\"", "expected `peer` or `client`"),
         ("[neural]\nprecision = \"f16\"", "expected `f64` or `f32`"),
     ] {
         let result = ServiceConfig::from_toml_str(text, "x").and_then(|c| {

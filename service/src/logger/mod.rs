@@ -325,11 +325,6 @@ impl LogBatcher {
         }
     }
 
-    /// The sender's counters.
-    pub fn counters(&self) -> &LogCounters {
-        self.sender.counters()
-    }
-
     /// [`LogSender::register`].
     pub fn register(&self, topic: &str, msg_path: &'static str) -> TopicId {
         self.sender.register(topic, msg_path)

@@ -3,16 +3,17 @@
 //! full evaluation against the dynamic and kinematic filters (ignored: it takes trained
 //! models; docs/neural.md has the commands and the figures).
 
-mod support;
+use crate::support;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use nalgebra::{SMatrix, SVector, Vector2};
 use shoal_agents::{CourseSpec, FleetConfig, FleetSim, SensorPreset, SimEvent, layout_fleet};
+use shoal_estimator::layout::{IX_EAST, IX_NORTH, IX_R, IX_U, IX_V, IX_W};
 use shoal_estimator::{
-    DynamicConfig, DynamicModel, Ekf, EkfConfig, IX_EAST, IX_NORTH, IX_R, IX_U, IX_V, IX_W, Inputs,
-    KinematicBiasModel, KinematicConfig, KinematicModel, ProcessModel, generalized_thrust,
+    DynamicConfig, DynamicModel, Ekf, EkfConfig, Inputs, KinematicBiasModel, KinematicConfig,
+    KinematicModel, ProcessModel, generalized_thrust,
 };
 use shoal_neural::{FeatureConfig, Network, NeuralConfig, NeuralModel, Precision, SeriesBuilder};
 use shoal_protocol::{RunLog, Telemetry, VehicleDescription};
@@ -349,7 +350,7 @@ fn neural_ekf_against_dynamic_and_kinematic_on_dvl_outage() {
         let imu = &desc.sensors.imu;
         let mut filters: Vec<(String, Box<dyn Filter>)> = vec![
             (
-                "kinematic".into(),
+                "kinematic-nobias".into(),
                 Box::new(
                     Ekf::new(
                         KinematicModel::new(imu, &KinematicConfig::default()).unwrap(),
@@ -359,7 +360,7 @@ fn neural_ekf_against_dynamic_and_kinematic_on_dvl_outage() {
                 ),
             ),
             (
-                "kinematic-bias".into(),
+                "kinematic".into(),
                 Box::new(
                     Ekf::new(
                         KinematicBiasModel::new(imu, &KinematicConfig::default()).unwrap(),

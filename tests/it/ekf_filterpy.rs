@@ -4,14 +4,12 @@
 //! heading, depth and position (3-D and 2-D) updates with gating off. States and
 //! covariances must agree to 1e-9 after every step.
 
-mod support;
+use crate::support;
 
 use nalgebra::{DMatrix, Matrix3, SMatrix, SVector, Vector3};
 use serde_json::{Value, json};
-use shoal_estimator::{
-    Ekf, EkfConfig, IX_DOWN, IX_EAST, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW, LinearModel,
-    UpdateOutcome, discretise, substep_plan,
-};
+use shoal_estimator::layout::{IX_DOWN, IX_EAST, IX_NORTH, IX_R, IX_U, IX_V, IX_W, IX_YAW};
+use shoal_estimator::{Ekf, EkfConfig, LinearModel, UpdateOutcome, discretise, substep_plan};
 
 type M8 = SMatrix<f64, 8, 8>;
 type V8 = SVector<f64, 8>;

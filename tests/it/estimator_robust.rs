@@ -2,7 +2,7 @@
 //! more vehicle ids than Zenoh has key-expression ids, vehicles beyond `max_vehicles`,
 //! malformed payloads, and a vehicle whose stamps go bad, then recover.
 
-mod support;
+use crate::support;
 
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};

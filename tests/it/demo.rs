@@ -1,6 +1,6 @@
 //! `shoal demo`: same seed, same summary, and the summary's counts match its log.
 
-mod support;
+use crate::support;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -3,7 +3,7 @@
 //! checked before the work, a damaged log recovered, and a second estimator with a live
 //! instance's id refused.
 
-mod support;
+use crate::support;
 
 use std::process::{Command, Output};
 use std::time::{Duration, Instant};

@@ -2,7 +2,7 @@
 //! with nothing but docs/protocol.md (its example client), and that our own subscriber sees
 //! on every documented key.
 
-mod support;
+use crate::support;
 
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};

@@ -1,7 +1,7 @@
 //! `shoal sim` end to end: deterministic bytes, and a log that Python's `mcap` +
 //! `mcap-ros2-support` read back completely from its own schemas.
 
-mod support;
+use crate::support;
 
 use std::path::Path;
 use std::process::Command;

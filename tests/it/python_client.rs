@@ -1,7 +1,7 @@
 //! The Python client example of docs/protocol.md, run against Shoal's codec over Zenoh on
 //! loopback: Python publishes an IMU sample that we decode, and decodes one that we publish.
 
-mod support;
+use crate::support;
 
 use std::process::Stdio;
 use std::time::{Duration, Instant};

@@ -1,5 +1,4 @@
 //! Shared helpers of the integration tests: the Python virtual environment and free ports.
-#![allow(dead_code)] // each test binary uses a different subset
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};

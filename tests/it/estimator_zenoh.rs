@@ -5,7 +5,7 @@
 //! decodes, and `kill -9` leaves a log readable up to its last flush (with identification on,
 //! whose coefficients reach a subscriber).
 
-mod support;
+use crate::support;
 
 use std::collections::BTreeMap;
 use std::path::Path;

@@ -8,7 +8,7 @@
 //!   `safetensors.torch.save_file`, load here and give torch's outputs (float64 to 1e-12,
 //!   float32 to float32 rounding).
 
-mod support;
+use crate::support;
 
 use serde_json::{Value, json};
 use shoal_neural::{

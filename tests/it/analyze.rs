@@ -3,7 +3,7 @@
 //! (report files, determinism, truncated, non-MCAP and foreign files), and an independent
 //! recomputation of the RMSE in Python (`mcap` + `mcap-ros2-support`).
 
-mod support;
+use crate::support;
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
@@ -13,10 +13,10 @@ use std::sync::OnceLock;
 use nalgebra::{SMatrix, SVector};
 use shoal_agents::{CourseSpec, FleetConfig, FleetSim, SensorPreset, SimEvent, layout_fleet};
 use shoal_analysis::{Metrics, analyze_file};
+use shoal_estimator::layout::{IX_DOWN, IX_EAST, IX_NORTH, IX_U, IX_YAW};
 use shoal_estimator::{
-    DynamicConfig, DynamicModel, Ekf, EkfConfig, IX_DOWN, IX_EAST, IX_NORTH, IX_U, IX_YAW,
-    KinematicBiasModel, KinematicConfig, ProcessModel, UpdateOutcome, generalized_thrust,
-    wrap_angle,
+    DynamicConfig, DynamicModel, Ekf, EkfConfig, KinematicBiasModel, KinematicConfig, ProcessModel,
+    UpdateOutcome, generalized_thrust, wrap_angle,
 };
 use shoal_protocol::{
     Coefficients, Covariance6, Dvl, Estimate, GroundTruth, Header, Id, Innovation, InnovationKind,

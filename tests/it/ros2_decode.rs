@@ -2,7 +2,7 @@
 //! whose schemas are the `.msg` texts, then decoded by Python's `mcap-ros2-support` from
 //! those texts alone. Every field must match what we encoded.
 
-mod support;
+use crate::support;
 
 use std::collections::BTreeMap;
 use std::io::BufWriter;

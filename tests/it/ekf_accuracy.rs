@@ -12,11 +12,14 @@ use std::sync::OnceLock;
 
 use nalgebra::{DMatrix, DVector, Matrix2, SVector, Vector2, Vector3};
 use shoal_agents::{CourseSpec, FleetConfig, FleetSim, SensorPreset, SimEvent, layout_fleet};
+use shoal_estimator::layout::{
+    IX_ACCEL_ERROR, IX_BIAS_X, IX_DOWN, IX_EAST, IX_GYRO_BIAS_X, IX_GYRO_BIAS_Y, IX_GYRO_BIAS_Z,
+    IX_NORTH, IX_R, IX_ROLL_INS, IX_U, IX_V, IX_W, IX_YAW,
+};
 use shoal_estimator::{
-    DynamicConfig, DynamicGmModel, DynamicModel, Ekf, EkfConfig, FixOutliers, IX_ACCEL_ERROR,
-    IX_BIAS_X, IX_DOWN, IX_EAST, IX_GYRO_BIAS_X, IX_GYRO_BIAS_Y, IX_GYRO_BIAS_Z, IX_NORTH, IX_R,
-    IX_ROLL_INS, IX_U, IX_V, IX_W, IX_YAW, InsModel, KinematicBiasModel, KinematicConfig,
-    KinematicModel, ProcessModel, generalized_thrust, wrap_angle,
+    DynamicConfig, DynamicGmModel, DynamicModel, Ekf, EkfConfig, FixOutliers, InsModel,
+    KinematicBiasModel, KinematicConfig, KinematicModel, ProcessModel, generalized_thrust,
+    wrap_angle,
 };
 use shoal_protocol::{GroundTruth, Telemetry, VehicleDescription};
 
@@ -159,10 +162,10 @@ impl<M: ProcessModel<N>, const N: usize> Filter for Ekf<M, N> {
         if let Some(ip) = self.model().pitch_index() {
             t[ip] = truth.pitch_rad;
         }
-        // The accelerometer biases, in the kinematic-bias and INS models; roll and the
+        // The accelerometer biases, in the kinematic (bias) and INS models; roll and the
         // gyro x, y biases in the INS.
         let name = self.model().name();
-        if name == "kinematic-bias" || name == "kinematic-ins" {
+        if name == "kinematic" || name == "kinematic-ins" {
             for k in 0..3 {
                 t[IX_BIAS_X + k] = truth.accel_bias_mps2[k];
             }
@@ -239,8 +242,8 @@ impl Model {
 
     fn name(self) -> &'static str {
         match self {
-            Self::Kinematic => "kinematic",
-            Self::KinematicBias => "kinematic-bias",
+            Self::Kinematic => "kinematic-nobias",
+            Self::KinematicBias => "kinematic",
             Self::KinematicIns => "kinematic-ins",
             Self::Dynamic => "dynamic",
             Self::DynamicNominal => "dynamic-nominal",
@@ -951,10 +954,11 @@ fn nees_on_nominal_runs() {
 }
 
 /// An outlier fix 60 s into the DVL outage (BE1, seed 42, the fix stamped at 180 s: the
-/// scenario's 2 % outliers of 5-20 m) passes the gate of the kinematic-bias filter, whose
-/// position sigma is then several metres. Taken as a good fix it moved the filter about
-/// 22 m, the next three fixes were gated and the filter was reset at 210 s
-/// (docs/accuracy.md). Weighed by its outlier probability it no longer resets the filter.
+/// scenario's 2 % outliers of 5-20 m) passes the gate of the kinematic filter, whose
+/// position sigma is then several metres. Taken as a good fix it moves the filter by about
+/// its displacement, the next fixes are gated and the filter is reset (docs/accuracy.md,
+/// "Outlier fixes, weighed"). Weighed by its outlier probability it does not reset the
+/// filter.
 #[test]
 fn an_outlier_fix_in_the_outage_is_weighed_not_trusted() {
     let weighed = Variant::default_of(Model::KinematicBias);

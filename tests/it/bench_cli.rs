@@ -2,7 +2,7 @@
 //! bench.json carries the documented fields (docs/performance.md), including the latency
 //! windows and the steady saturation rates.
 
-mod support;
+use crate::support;
 
 use std::process::Command;
 

@@ -1,11 +1,11 @@
-//! Online identification on simulator data (issue 6). Truth = `rexrov`, prior =
+//! Online identification on simulator data. Truth = `rexrov`, prior =
 //! `rexrov-nominal`. Prints tables (run with `--nocapture`); the figures go into
 //! docs/identification.md. Set `SHOAL_IDENT_SVG=path.svg` to write the convergence plot.
 //!
 //! The synthetic-data test with exact recovery lives with the identifier
 //! (`estimator/src/ident/tests.rs`): it needs exact accelerations, which no sensor gives.
 
-mod support;
+use crate::support;
 
 use std::collections::BTreeMap;
 
@@ -13,11 +13,11 @@ use nalgebra::{SVector, Vector2};
 use shoal_agents::{
     CourseSpec, FleetConfig, FleetSim, RandomCourseConfig, SensorPreset, SimEvent, layout_fleet,
 };
+use shoal_estimator::layout::{IX_EAST, IX_NORTH, IX_R, IX_U, IX_V, IX_W};
 use shoal_estimator::{
     AccelerationSource, CoefficientEstimate, DynamicConfig, DynamicModel, Ekf, EkfConfig,
-    IX_ADDED_MASS_UV, IX_ADDED_MASS_VR, IX_EAST, IX_HEAVE_BIAS, IX_NORTH, IX_R, IX_U, IX_V, IX_W,
-    IdentConfig, Identifier, N_PARAMS, NoiseCorrection, PARAM_NAMES, VelocitySource,
-    generalized_thrust, status_name,
+    IX_ADDED_MASS_UV, IX_ADDED_MASS_VR, IX_HEAVE_BIAS, IdentConfig, Identifier, N_PARAMS,
+    NoiseCorrection, PARAM_NAMES, ProcessModel, VelocitySource, generalized_thrust, status_name,
 };
 use shoal_protocol::{
     CoefficientStatus, GroundTruth, HydroCoefficients, Telemetry, Time, VehicleDescription,
@@ -63,7 +63,7 @@ fn true_params() -> [f64; N_PARAMS] {
     p
 }
 
-/// The coefficients issue 6 calls well excited on the random course: the diagonal added
+/// The coefficients the identification target calls well excited on the random course: the diagonal added
 /// masses and the quadratic damping of every DOF.
 const WELL_EXCITED: [&str; 8] = [
     "X_udot", "Y_vdot", "Z_wdot", "N_rdot", "X_uu", "Y_vv", "Z_ww", "N_rr",
@@ -465,9 +465,9 @@ fn random_course_identifies_the_well_excited_coefficients_within_180_s() {
     }
 }
 
-/// Issue 6's accuracy target: every well-excited coefficient within 5 % at 180 s, on three
-/// seeds of the random course. Met on seeds 21 and 31, not on 11 (Y_vv -9.1 %, N_rr
-/// -6.4 %, X_udot +5.5 %: see docs/identification.md); run with `--ignored`.
+/// The identification accuracy target: every well-excited coefficient within 5 % at 180 s, on three
+/// seeds of the random course. Met on seeds 21 and 31, not on 11 (Y_vv: see
+/// docs/identification.md, section 6); run with `--ignored`.
 #[test]
 #[ignore = "issue-6 target not met on every seed yet: see docs/identification.md"]
 fn issue_target_five_percent_within_180_s() {
@@ -645,7 +645,7 @@ fn forty_seed_table_with(
     (table, met)
 }
 
-/// Issue 6's target as a rate: the same 180 s of the random course on the forty seeds of
+/// The identification target as a rate: the same 180 s of the random course on the forty seeds of
 /// [`forty_seeds`], so that a coefficient's real spread is measured instead of read off
 /// three runs. Asserts what holds at the measured level (docs/identification.md, section
 /// 6): the added masses and X_uu identified on every seed and within 5 % on at least 38 of
@@ -730,9 +730,10 @@ fn the_noise_correction_given_the_residual_removes_the_huber_bias_of_the_added_m
 /// dampings at the truth (the held X_u, Y_v, N_r no longer a few percent off), then with
 /// longer courses and windows (360 and 720 s; the course's default length is 300 s), then
 /// on the plant without the off-diagonal added mass that the regression holds.
-/// Prints the tables of docs/identification.md, section 6, "Forty seeds".
+/// Prints the table of docs/identification.md, section 6, "Forty seeds", of where the
+/// misses come from.
 #[test]
-#[ignore = "diagnostic: prints the tables of docs/identification.md, section 6"]
+#[ignore = "diagnostic: prints the table of docs/identification.md, section 6"]
 fn diagnose_the_forty_seed_spread() {
     let noise_free = |mut d: VehicleDescription| {
         d.sensors.dvl.velocity_sigma_mps = 1e-7;
@@ -970,8 +971,8 @@ fn learned_coefficients_beat_the_nominal_ones_and_improve_on_the_course() {
     }
 }
 
-/// Issue 6's adaptive-filter target, on three identification seeds: the continuing
-/// identifier within 15 % of the true coefficients on every course (measured 0.93-1.14x,
+/// The adaptive-filter target, on three identification seeds: the continuing
+/// identifier within 15 % of the true coefficients on every course (measured 0.94-1.14x,
 /// docs/identification.md, section 7).
 #[test]
 fn learned_coefficients_bring_the_outage_error_close_to_the_true_ones() {
@@ -1269,7 +1270,7 @@ fn filter_velocity_source_matches_the_sensor_source() {
         let j = PARAM_NAMES.iter().position(|n| *n == e.name).unwrap();
         // The same picture as the sensor source (guard, not a target): within 25 %, or
         // within two of its own standard deviations where 180 s determine a coefficient
-        // no better than that (Y_vv: -25.6 +- 15.6 % here, -9.1 +- 15.4 % from the sensors).
+        // no better than that (Y_vv's spread over seeds: docs/identification.md, section 2).
         let err = err_pct(e.value, truth[j]);
         assert!(
             err.abs() < 25.0 || (e.value - truth[j]).abs() < 2.0 * e.std_dev,
@@ -1393,14 +1394,14 @@ fn truth_row(truth: &BTreeMap<u64, GroundTruth>, stamp: u64) -> Option<([f64; 4]
     Some((v.map(|x| x / w_sum), sxt.map(|x| x / stt)))
 }
 
-/// Diagnosis of the surge/sway added-mass bias (docs/identification.md, section 6): the
+/// Diagnosis of the surge/sway added-mass bias: the
 /// same 200 s of rows fitted offline (whole window, no errors-in-variables correction, which
 /// needs the row noise variances that `observe_sample` does not carry) with the velocities
 /// and/or accelerations replaced by the ground truth's, smoothed with the rows' kernel
 /// (weighted mean with weight h^2 - dt^2, least-squares slope, h = 0.5 s), on the true
 /// plant and on the plant without off-diagonal added mass. Prints errors in percent.
 #[test]
-#[ignore = "diagnostic: prints the table of docs/identification.md, section 6"]
+#[ignore = "diagnostic: ground-truth rows against sensor rows"]
 fn diagnose_the_added_mass_bias_with_ground_truth_rows() {
     let truth_p = true_params();
     println!("offline fits of the same rows (errors %, * = not-excited)");
@@ -1599,13 +1600,13 @@ fn straight_runs_hold_the_added_masses() {
     }
 }
 
-/// Diagnosis of identification on straight runs (docs/identification.md, section 7): 200 s
+/// Diagnosis of identification on straight runs: 200 s
 /// of BE1 and BE3 (and the random course for comparison) on the plant without off-diagonal
 /// added mass, prior = that plant, fitted offline with the sensor rows and with their
 /// velocities and/or accelerations replaced by the ground truth's. Prints the row errors
 /// and the added masses and yaw damping of each fit.
 #[test]
-#[ignore = "diagnostic: prints the figures of docs/identification.md, section 7"]
+#[ignore = "diagnostic: straight runs with ground-truth rows"]
 fn diagnose_straight_runs_with_ground_truth_rows() {
     let plant = diagonal_truth_desc();
     for course in [CourseSpec::Be1, CourseSpec::Be3, CourseSpec::Random] {
@@ -1679,7 +1680,7 @@ fn diagnose_straight_runs_with_ground_truth_rows() {
 /// noise-free sensors on the plant without off-diagonal added mass (so the model class is
 /// exact and what remains is signal processing), then the nominal sensors on the truth.
 #[test]
-#[ignore = "diagnostic: prints the table of docs/identification.md, section 2"]
+#[ignore = "diagnostic: prints the figures of docs/identification.md, section 2 (thruster report rate)"]
 fn diagnose_the_thruster_report_rate() {
     let with_rate = |mut d: VehicleDescription, rate_hz: f64, noise_free: bool| {
         d.sensors.thrusters.rate_hz = rate_hz;

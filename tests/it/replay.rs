@@ -1,7 +1,7 @@
 //! `shoal replay`: determinism, reproduction of a live run's estimates, other model sets,
 //! truncated inputs, simulated runs.
 
-mod support;
+use crate::support;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -3,7 +3,7 @@
 //! returns: `shoal agents` twice against one `shoal estimator`, separate processes on
 //! loopback.
 
-mod support;
+use crate::support;
 
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
