@@ -324,7 +324,7 @@ pub struct Dvl {
     pub velocity_body_mps: Vector3,
     /// False when bottom lock is lost.
     pub bottom_lock: bool,
-    /// One-sigma noise per axis (m/s).
+    /// One-sigma noise (m/s), the same for each of the three axes.
     pub velocity_sigma_mps: f64,
 }
 
@@ -515,7 +515,7 @@ pub struct Coefficients {
     pub std_devs: Vec<f64>,
     /// One status byte per coefficient ([`CoefficientStatus`]).
     pub status: Vec<u8>,
-    /// Rows in the regression window.
+    /// Rows fitted at this refit (the held-out rows not counted).
     pub window_rows: u32,
     /// Whether this set was handed to the dynamic model.
     pub adopted: bool,

@@ -32,7 +32,7 @@ pub enum Measurement {
     Dvl {
         /// (u, v, w) (m/s).
         velocity_body_mps: Vector3<f64>,
-        /// One-sigma noise per axis (m/s).
+        /// One-sigma noise (m/s), the same for each of the three axes (R = sigma^2 I).
         sigma_mps: f64,
     },
     /// Gyro z (rad/s): a measurement of r + b_gz when the model carries the gyro bias

@@ -11,7 +11,7 @@ float64[] values
 float64[] std_devs
 # One STATUS_* per coefficient.
 uint8[] status
-# Rows in the regression window.
+# Rows fitted at this refit (the held-out rows not counted).
 uint32 window_rows
 # True when this set was handed over to the dynamic model.
 bool adopted

@@ -3,7 +3,9 @@ shoal_msgs/MsgHeader header
 # Process model of the filter that produced it: kinematic, dynamic, neural, ...
 string model
 # Standard odometry: header.frame_id "ned", pose of the body origin in NED, twist in the body
-# frame (child_frame_id "<vehicle>/base_link"). Roll and pitch are zero (4-DOF filter).
+# frame (child_frame_id "<vehicle>/base_link"). Roll is estimated by kinematic-ins only;
+# pitch is the trim-pitch state of kinematic, dynamic* and neural and the attitude pitch
+# of kinematic-ins; both are zero for a filter without the state.
 # Covariance rows and columns for states the filter does not estimate are zero, except the
 # diagonal, which is -1 for such states.
 nav_msgs/Odometry odometry

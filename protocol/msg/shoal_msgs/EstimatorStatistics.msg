@@ -1,4 +1,5 @@
 # Counters of one estimator instance, cumulative since it started.
+# header.stamp: the estimator's wall clock at publication (the log time in a replay).
 shoal_msgs/MsgHeader header
 string instance
 uint32 vehicles

@@ -1,4 +1,5 @@
 # Per-vehicle estimator counters, cumulative since the vehicle's filters were created.
+# header.stamp: the estimator's wall clock at publication (the log time in a replay).
 shoal_msgs/MsgHeader header
 uint64 messages
 # Measurements applied, rejected by the Mahalanobis gate, or invalid (bad values).
