@@ -14,13 +14,13 @@ use shoal_estimator::{
     VehicleFilter, generalized_thrust,
 };
 use shoal_neural::NeuralModel;
-
 use shoal_protocol::{
     Coefficients, Estimate, Id, Innovation, InnovationKind, MsgHeader, Telemetry,
-    VehicleDescription,
+    VehicleDescription, VehicleStatistics,
 };
 
 use crate::screen::{Screened, StampScreen, StampSettings};
+use crate::stats::LatencyHistogram;
 
 /// A process model the service can run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
@@ -536,6 +536,31 @@ impl VehiclePipeline {
             c.resets += k.resets;
         }
         c
+    }
+
+    /// The vehicle's `VehicleStatistics` (on `.../vehicles/<v>/stats`), stamped `stamp_ns`,
+    /// with the latency quantiles of `latency`, live and in replay alike.
+    pub fn statistics(
+        &self,
+        stamp_ns: u64,
+        seq: u32,
+        latency: &LatencyHistogram,
+    ) -> VehicleStatistics {
+        let c = self.counters();
+        VehicleStatistics {
+            header: MsgHeader::new(stamp_ns, seq),
+            messages: c.messages,
+            accepted: c.accepted,
+            gated: c.gated,
+            invalid: c.invalid,
+            late_dropped: c.late_dropped,
+            late_applied: c.late_applied,
+            latency_p50_ms: latency.quantile_ms(0.5),
+            latency_p99_ms: latency.quantile_ms(0.99),
+            rejected_stamp: c.rejected_stamp,
+            duplicates: c.duplicates,
+            clock_resets: c.clock_resets,
+        }
     }
 }
 

@@ -347,20 +347,7 @@ impl Worker<'_> {
 /// The vehicle's `VehicleStatistics` (as the live worker's housekeeping publishes them).
 fn stats_item(v: &mut Vehicle, index: u64, log_ns: u64, scratch: &mut Vec<u8>, block: &mut Block) {
     let c = v.pipeline.counters();
-    let msg = VehicleStatistics {
-        header: MsgHeader::new(log_ns, v.stats_seq),
-        messages: c.messages,
-        accepted: c.accepted,
-        gated: c.gated,
-        invalid: c.invalid,
-        late_dropped: c.late_dropped,
-        late_applied: c.late_applied,
-        latency_p50_ms: v.latency.quantile_ms(0.5),
-        latency_p99_ms: v.latency.quantile_ms(0.99),
-        rejected_stamp: c.rejected_stamp,
-        duplicates: c.duplicates,
-        clock_resets: c.clock_resets,
-    };
+    let msg = v.pipeline.statistics(log_ns, v.stats_seq, &v.latency);
     v.stats_seq = v.stats_seq.wrapping_add(1);
     if encode_into(&msg, scratch).is_ok() {
         block.push(

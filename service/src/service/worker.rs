@@ -9,7 +9,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use shoal_protocol::keys;
-use shoal_protocol::{Id, Message, MsgHeader, Telemetry, TelemetryKind, VehicleStatistics, encode};
+use shoal_protocol::{Id, Message, Telemetry, TelemetryKind, VehicleStatistics, encode};
 use tracing::{debug, info, warn};
 use zenoh::Wait;
 use zenoh::key_expr::KeyExpr;
@@ -539,20 +539,9 @@ impl Worker {
                 evict.push(vehicle.clone());
                 continue;
             }
-            let msg = VehicleStatistics {
-                header: MsgHeader::new(now, state.stats_seq),
-                messages: c.messages,
-                accepted: c.accepted,
-                gated: c.gated,
-                invalid: c.invalid,
-                late_dropped: c.late_dropped,
-                late_applied: c.late_applied,
-                latency_p50_ms: state.latency.quantile_ms(0.5),
-                latency_p99_ms: state.latency.quantile_ms(0.99),
-                rejected_stamp: c.rejected_stamp,
-                duplicates: c.duplicates,
-                clock_resets: c.clock_resets,
-            };
+            let msg = state
+                .pipeline
+                .statistics(now, state.stats_seq, &state.latency);
             state.stats_seq = state.stats_seq.wrapping_add(1);
             let Ok(bytes) = encode(&msg) else { continue };
             if let Err(e) = put(&self.session, &state.stats_key, bytes.clone()) {
