@@ -20,11 +20,16 @@
 //!   `.../vehicles/<v>/state` are answered by the owning worker; a liveliness token
 //!   `.../estimators/<instance>/alive` announces the instance.
 //!
-//! [`VehiclePipeline`] has no networking: replay and the demo's summary drive the same code.
+//! The vehicles of each worker live in a fleet engine (module `fleet`), the same code
+//! for the live service and the replay: vehicle slots, creation and idleness, the neural
+//! batch and per-vehicle statistics, writing what it produces to sinks (live: Zenoh, the
+//! instance counters and the logger; replay: the output log). [`VehiclePipeline`] has no
+//! networking: replay and the demo's summary drive the same code.
 //! Configuration is [`ServiceConfig`] (TOML, `deploy/estimator.toml`).
 
 mod admission;
 mod config;
+mod fleet;
 mod logger;
 mod ownership;
 mod pipeline;

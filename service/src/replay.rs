@@ -39,21 +39,15 @@ use std::time::{Duration, Instant};
 use shoal_protocol::keys;
 use shoal_protocol::{
     EstimatorStatistics, Id, LogEntry, LogError, LogOptions, LogRecord, LogSummary, McapLog,
-    Message, MsgHeader, ReadError, Telemetry, TelemetryKind, VehicleStatistics, encode_into,
-    shard_of,
+    Message, MsgHeader, ReadError, Telemetry, TelemetryKind, encode_into, shard_of,
 };
-use tracing::warn;
 
-use crate::config::{ConfigError, DescriptionCache, ServiceConfig};
-use crate::pipeline::{
-    ModelKind, NEURAL_BATCH_MAX, NeuralBatch, PipelineConfig, PipelineCounters, PipelineOutput,
-    VehiclePipeline, neural_batch_candidates, predict_neural_batch,
-};
-use crate::screen::{Screened, StampScreen};
+use crate::config::{ConfigError, ServiceConfig};
+use crate::fleet::{Fleet, FleetRules, OutputClock, Statistics};
+use crate::pipeline::{PipelineCounters, VehiclePipeline};
 use crate::service::{ServiceError, pipeline_config};
-use crate::stats::{LatencyHistogram, estimate_latency_ns};
 use feeder::Feeder;
-use worker::Worker;
+use worker::{ReplaySink, Worker};
 use writer::{WriteCounts, Writer};
 
 /// Why a replay could not run.
@@ -289,21 +283,15 @@ pub fn replay(
             for index in 0..threads {
                 let (tx, rx) = sync_channel::<Vec<Job>>(BLOCKS_IN_FLIGHT);
                 let (out_tx, out_rx) = sync_channel::<Block>(BLOCKS_IN_FLIGHT);
-                let worker = Worker {
-                    config,
-                    pipeline: pipeline.clone(),
-                    descriptions: DescriptionCache::default(),
-                    vehicles: HashMap::new(),
-                    period_ns,
+                let rules = FleetRules {
                     idle_ns,
-                    unusable: Vec::new(),
+                    statistics: Statistics::LogGrid { period_ns },
+                    output_clock: OutputClock::AfterTrigger,
+                };
+                let worker = Worker {
+                    fleet: Fleet::new(rules, config.vehicles.clone(), pipeline.clone(), None),
+                    sink: ReplaySink::default(),
                     busy: Duration::ZERO,
-                    scratch: Vec::with_capacity(1024),
-                    outputs: Vec::new(),
-                    neural_batch: pipeline
-                        .models
-                        .contains(&ModelKind::Neural)
-                        .then(NeuralBatch::default),
                 };
                 let handle = std::thread::Builder::new()
                     .name(format!("shoal-replay-{index}"))

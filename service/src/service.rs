@@ -16,6 +16,7 @@
 
 mod ingest;
 mod instance_stats;
+mod sinks;
 mod worker;
 
 use std::collections::BTreeMap;
@@ -163,6 +164,16 @@ pub fn wall_clock_ns() -> u64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)
         .map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// Nanoseconds of a monotonic clock since its first reading in this process: what
+/// idleness is measured on live (the wall clock can step).
+fn monotonic_ns() -> u64 {
+    static EPOCH: std::sync::OnceLock<std::time::Instant> = std::sync::OnceLock::new();
+    EPOCH
+        .get_or_init(std::time::Instant::now)
+        .elapsed()
+        .as_nanos() as u64
 }
 
 enum WorkItem {
