@@ -8,11 +8,8 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
-// The estimator's records are allocated on one thread (Zenoh's receive thread, the
-// workers) and freed on another (the MCAP logger); mimalloc's thread-free lists handle
-// that cross-thread traffic without the contention of glibc's arenas (docs/performance.md).
 #[global_allocator]
-static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+static GLOBAL: heap::CountingMiMalloc = heap::CountingMiMalloc;
 
 mod agents_cmd;
 mod analyze_cmd;
@@ -21,6 +18,7 @@ mod bench_load;
 mod demo_cmd;
 mod estimator_cmd;
 mod fleet_publish;
+mod heap;
 mod identify_cmd;
 mod log_cmd;
 mod outputs;
@@ -113,6 +111,7 @@ fn init_tracing(filter: Option<&str>) {
 }
 
 fn main() -> ExitCode {
+    heap::disable_transparent_huge_pages();
     let cli = Cli::parse();
     init_tracing(cli.log.as_deref());
     let result = match cli.command {

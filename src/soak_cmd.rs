@@ -25,6 +25,7 @@ use tracing::info;
 
 use crate::bench_cmd::{LatencyWindow, base_config, free_port, session_config, wait_received};
 use crate::bench_load::{self, LoadArgs};
+use crate::heap::live_mib;
 use crate::proc_stats::rss_mib;
 
 const FLEET: &str = "soak";
@@ -201,8 +202,8 @@ async fn run_async(args: &SoakArgs, plan: Plan) -> Result<()> {
     let mut rss_tick = tokio::time::interval(Duration::from_secs_f64(RSS_PERIOD_S));
     let window = Duration::from_secs_f64(plan.window_s);
     let mut window_tick = tokio::time::interval_at((start + window).into(), window);
-    // (seconds since start, RSS MiB, vehicles held)
-    let mut memory: Vec<(f64, f64, u64)> = Vec::new();
+    // (seconds since start, RSS MiB, live heap MiB, vehicles held)
+    let mut memory: Vec<(f64, f64, f64, u64)> = Vec::new();
     let mut windows: Vec<LatencyWindow> = Vec::new();
     let take_window = |service: &EstimatorService, windows: &mut Vec<LatencyWindow>| {
         let h = service.take_latency();
@@ -215,7 +216,7 @@ async fn run_async(args: &SoakArgs, plan: Plan) -> Result<()> {
             _ = rss_tick.tick() => {
                 let vehicles = service.stats().vehicles;
                 vehicles_max = vehicles_max.max(vehicles);
-                memory.push((start.elapsed().as_secs_f64(), rss_mib().0, vehicles));
+                memory.push((start.elapsed().as_secs_f64(), rss_mib().0, live_mib(), vehicles));
             }
             _ = window_tick.tick() => take_window(&service, &mut windows),
         }
@@ -229,12 +230,11 @@ async fn run_async(args: &SoakArgs, plan: Plan) -> Result<()> {
         .map_err(crate::zenoh_args::zenoh_error)?;
     let s = &done.stats;
 
-    let judged_memory: Vec<f64> = memory
-        .iter()
-        .filter(|(t, ..)| *t >= plan.warmup_s)
-        .map(|&(_, rss, _)| rss)
-        .collect();
-    let memory_verdict = memory_verdict(&judged_memory, args.rss_tolerance);
+    let judged = || memory.iter().filter(|(t, ..)| *t >= plan.warmup_s);
+    let judged_rss: Vec<f64> = judged().map(|&(_, rss, ..)| rss).collect();
+    let judged_heap: Vec<f64> = judged().map(|&(_, _, heap, _)| heap).collect();
+    let memory_verdict = memory_verdict(&judged_rss, args.rss_tolerance);
+    let heap_levels = levels(&judged_heap).map(Levels::to_json);
     let judged_windows: Vec<f64> = windows
         .iter()
         .filter(|w| w.end_s - plan.window_s >= plan.warmup_s && w.samples > 0)
@@ -281,11 +281,13 @@ async fn run_async(args: &SoakArgs, plan: Plan) -> Result<()> {
         "loss": loss,
         "zero_loss": zero_loss,
         "memory": memory_verdict,
+        "heap": heap_levels,
         "latency": latency_verdict,
         "latency_windows": windows,
-        "rss_samples": memory.iter().map(|&(t, rss, vehicles)| json!({
+        "rss_samples": memory.iter().map(|&(t, rss, heap, vehicles)| json!({
             "t_s": t,
             "rss_mib": rss,
+            "heap_mib": heap,
             "vehicles": vehicles,
         })).collect::<Vec<_>>(),
         "cores": std::thread::available_parallelism().map_or(0, |n| n.get()),
@@ -314,29 +316,56 @@ async fn run_async(args: &SoakArgs, plan: Plan) -> Result<()> {
     Ok(())
 }
 
-/// Memory after the warm-up: the level at its end (the mean of the last tenth of the
-/// samples, at least 3) against the level at its start (the first tenth). Levels, not
-/// single samples: a burst the estimator absorbs and frees again is not growth, and is
-/// reported as the largest excursion.
-fn memory_verdict(rss_mib: &[f64], tolerance_percent: f64) -> Value {
-    if rss_mib.len() < 6 {
-        return json!({ "flat": false, "reason": "fewer than 6 samples after the warm-up" });
+/// Levels of a memory series after the warm-up: at its start (the mean of the first
+/// tenth of the samples, at least 3), at its end (the last tenth) and its largest sample.
+/// Levels, not single samples: a burst the estimator absorbs and frees again is not
+/// growth, and shows as the largest excursion.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Levels {
+    baseline_mib: f64,
+    last_mib: f64,
+    max_mib: f64,
+}
+
+impl Levels {
+    fn drift_percent(&self) -> f64 {
+        100.0 * (self.last_mib - self.baseline_mib) / self.baseline_mib
     }
-    let n = (rss_mib.len() / 10).max(3);
+
+    fn to_json(self) -> Value {
+        json!({
+            "baseline_mib": self.baseline_mib,
+            "last_mib": self.last_mib,
+            "max_mib": self.max_mib,
+            "max_growth_percent": 100.0 * (self.max_mib - self.baseline_mib) / self.baseline_mib,
+            "drift_percent": self.drift_percent(),
+        })
+    }
+}
+
+fn levels(samples_mib: &[f64]) -> Option<Levels> {
+    if samples_mib.len() < 6 {
+        return None;
+    }
+    let n = (samples_mib.len() / 10).max(3);
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
-    let baseline = mean(&rss_mib[..n]);
-    let last = mean(&rss_mib[rss_mib.len() - n..]);
-    let max = rss_mib.iter().copied().fold(f64::MIN, f64::max);
-    let growth_percent = 100.0 * (max - baseline) / baseline;
-    json!({
-        "baseline_mib": baseline,
-        "last_mib": last,
-        "max_mib": max,
-        "max_growth_percent": growth_percent,
-        "drift_percent": 100.0 * (last - baseline) / baseline,
-        "tolerance_percent": tolerance_percent,
-        "flat": 100.0 * (last - baseline) / baseline <= tolerance_percent,
+    Some(Levels {
+        baseline_mib: mean(&samples_mib[..n]),
+        last_mib: mean(&samples_mib[samples_mib.len() - n..]),
+        max_mib: samples_mib.iter().copied().fold(f64::MIN, f64::max),
     })
+}
+
+/// Resident memory is flat when its level at the end is within the tolerance of its
+/// level at the start of the judged part.
+fn memory_verdict(rss_mib: &[f64], tolerance_percent: f64) -> Value {
+    let Some(levels) = levels(rss_mib) else {
+        return json!({ "flat": false, "reason": "fewer than 6 samples after the warm-up" });
+    };
+    let mut verdict = levels.to_json();
+    verdict["tolerance_percent"] = json!(tolerance_percent);
+    verdict["flat"] = json!(levels.drift_percent() <= tolerance_percent);
+    verdict
 }
 
 /// The p99 of the latency windows after the warm-up: the median of the last quarter
