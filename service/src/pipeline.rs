@@ -774,4 +774,4 @@ fn finish<M: ProcessModel<N> + 'static, const N: usize>(
 }
 
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;

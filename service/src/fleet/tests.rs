@@ -1,8 +1,7 @@
 //! Unit tests of the fleet engine, through a sink that records what it is given.
 
-use shoal_protocol::{Dvl, Heading, Imu, MsgHeader, Point, PositionFix, Quaternion, Vector3};
-
 use super::*;
+use crate::pipeline::tests::at_rest_message;
 
 /// What a sink saw, in order.
 #[derive(Debug, Clone, PartialEq)]
@@ -110,47 +109,15 @@ fn fleet<S2: Sink<Box<str>>>(
     Fleet::new(rules, vehicles, PipelineConfig::default(), admission)
 }
 
-/// A vehicle at rest: a fix, then DVL, heading and IMU at 50 Hz; stamps and receive times
-/// from `t0_ns`, one message every 20 ms.
+/// A vehicle at rest (a fix every 100 messages, DVL, heading and IMU between): stamps and
+/// receive times from `t0_ns`, one message every 20 ms.
 fn messages(vehicle: &str, t0_ns: u64, n: u64, index0: u64) -> Vec<Received<Box<str>>> {
-    let v3 = |x, y, z| Vector3 { x, y, z };
     (0..n)
         .map(|k| {
             let t = t0_ns + k * 20_000_000;
-            let header = MsgHeader::new(t, k as u32);
-            let telemetry = match k % 4 {
-                0 if k % 100 == 0 => Telemetry::Fix(PositionFix {
-                    header,
-                    source: 0,
-                    position_ned_m: Point {
-                        x: 0.0,
-                        y: 0.0,
-                        z: 20.0,
-                    },
-                    covariance_ned_m2: [0.5, 0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0, 0.5],
-                }),
-                1 => Telemetry::Dvl(Dvl {
-                    header,
-                    velocity_body_mps: v3(0.0, 0.0, 0.0),
-                    bottom_lock: true,
-                    velocity_sigma_mps: 0.015,
-                }),
-                2 => Telemetry::Heading(Heading {
-                    header,
-                    yaw_rad: 0.0,
-                    yaw_sigma_rad: 0.02,
-                }),
-                _ => Telemetry::Imu(Imu {
-                    header,
-                    specific_force_body_mps2: v3(0.0, 0.0, -9.81),
-                    angular_rate_body_radps: v3(0.0, 0.0, 0.0),
-                    has_orientation: false,
-                    ned_from_body: Quaternion::default(),
-                }),
-            };
             Received {
                 key: vehicle.into(),
-                telemetry,
+                telemetry: at_rest_message(k, t, 100, 0.0),
                 raw: None,
                 receive_ns: t,
                 seen_ns: t,

@@ -5,6 +5,46 @@ use shoal_protocol::{Point, Quaternion, Vector3};
 
 use super::*;
 
+/// Message `k` of a vehicle at rest at 20 m depth, rolled `roll_rad` to starboard, stamped
+/// `t_ns`: a position fix every `fix_every` messages, else DVL, heading and IMU in turn.
+pub(crate) fn at_rest_message(k: u64, t_ns: u64, fix_every: u64, roll_rad: f64) -> Telemetry {
+    use shoal_protocol::{Dvl, Heading, Imu, PositionFix};
+    let g = 9.81;
+    let v3 = |x, y, z| Vector3 { x, y, z };
+    let header = MsgHeader::new(t_ns, k as u32);
+    match k % 5 {
+        _ if k.is_multiple_of(fix_every) => Telemetry::Fix(PositionFix {
+            header,
+            source: 0,
+            position_ned_m: Point {
+                x: 0.0,
+                y: 0.0,
+                z: 20.0,
+            },
+            covariance_ned_m2: [0.5, 0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0, 0.5],
+        }),
+        1 => Telemetry::Dvl(Dvl {
+            header,
+            velocity_body_mps: v3(0.0, 0.0, 0.0),
+            bottom_lock: true,
+            velocity_sigma_mps: 0.015,
+        }),
+        2 => Telemetry::Heading(Heading {
+            header,
+            yaw_rad: 0.0,
+            yaw_sigma_rad: 0.02,
+        }),
+        // The accelerometer reads -R^T g.
+        _ => Telemetry::Imu(Imu {
+            header,
+            specific_force_body_mps2: v3(0.0, -g * roll_rad.sin(), -g * roll_rad.cos()),
+            angular_rate_body_radps: v3(0.0, 0.0, 0.0),
+            has_orientation: false,
+            ned_from_body: Quaternion::default(),
+        }),
+    }
+}
+
 /// Every output goes through the worker's output buffer by value: the estimate (792
 /// bytes) is boxed, so that an innovation (the most frequent output, 96 bytes) is not
 /// copied at an estimate's size.
@@ -26,50 +66,17 @@ fn outputs_are_not_copied_at_an_estimates_size() {
 /// vehicle; their outputs and estimates are the same, bit for bit.
 #[test]
 fn the_ins_estimate_reports_its_roll() {
-    use shoal_protocol::{Dvl, Heading, Imu, PositionFix};
     let config = PipelineConfig {
         models: vec![ModelKind::Kinematic, ModelKind::KinematicIns],
         ..PipelineConfig::default()
     };
     let desc = Arc::new(VehicleDescription::builtin_or_file("rexrov").unwrap());
     let mut pipeline = VehiclePipeline::new(Id::new("auv1").unwrap(), desc, &config).unwrap();
-    // At rest, rolled 0.05 rad to starboard: the accelerometer reads -R^T g.
-    let (roll, g) = (0.05_f64, 9.81);
-    let v3 = |x, y, z| Vector3 { x, y, z };
+    let roll = 0.05;
     let mut out = Vec::new();
     for k in 0..3000_u64 {
         let t = 1_000_000_000 + k * 20_000_000; // 60 s at 50 Hz
-        let header = MsgHeader::new(t, k as u32);
-        let msg = match k % 5 {
-            _ if k.is_multiple_of(500) => Telemetry::Fix(PositionFix {
-                header,
-                source: 0,
-                position_ned_m: Point {
-                    x: 0.0,
-                    y: 0.0,
-                    z: 20.0,
-                },
-                covariance_ned_m2: [0.5, 0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0, 0.5],
-            }),
-            1 => Telemetry::Dvl(Dvl {
-                header,
-                velocity_body_mps: v3(0.0, 0.0, 0.0),
-                bottom_lock: true,
-                velocity_sigma_mps: 0.015,
-            }),
-            2 => Telemetry::Heading(Heading {
-                header,
-                yaw_rad: 0.0,
-                yaw_sigma_rad: 0.02,
-            }),
-            _ => Telemetry::Imu(Imu {
-                header,
-                specific_force_body_mps2: v3(0.0, -g * roll.sin(), -g * roll.cos()),
-                angular_rate_body_radps: v3(0.0, 0.0, 0.0),
-                has_orientation: false,
-                ned_from_body: Quaternion::default(),
-            }),
-        };
+        let msg = at_rest_message(k, t, 500, roll);
         pipeline.handle(&msg, &mut out);
     }
     let estimates = pipeline.current_estimates();
